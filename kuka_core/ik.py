@@ -1,0 +1,158 @@
+"""Position inverse kinematics of the end effector, as in the course, made robust.
+
+The update is the course's: Δθ = J⁺(x_des − x), θ ← θ + αΔθ, optionally with the null-space
+posture term (I − J⁺J)(θ0 − θ). Two changes make it dependable:
+
+* J⁺ is **damped least squares** (`damped_pinv`), because the home pose q = 0 is singular
+  (the 3×7 Jacobian has rank 1 there) and a bare pseudo-inverse either stalls or jumps.
+* θ is projected into the joint limits after each step, and if the iteration stalls
+  (a limit or a local minimum) it restarts from seeded random postures — deterministic, so
+  the same call always returns the same θ.
+
+An unreachable target is not an error: the result says `success=False` and gives the
+closest position reached and its distance.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .robot import Robot
+
+STALL_WINDOW = 20
+COURSE_POSTURE = np.array([1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
+"""The course's null-space posture θ0 [rad] for the 7-DOF arm."""
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of an IK solve.
+
+    Attributes:
+        q: best joint vector found (inside the joint limits) [rad].
+        success: the error reached `tol`.
+        error: ‖x_des − x(q)‖ at `q` [m].
+        iterations: update steps used, over all restarts.
+        closest: x(q), the closest position reached [m].
+        time_ms: wall time of the solve [ms].
+    """
+
+    target: np.ndarray
+    q: np.ndarray
+    success: bool
+    error: float
+    iterations: int
+    closest: np.ndarray
+    time_ms: float
+
+    def to_json(self) -> dict:
+        """The CLI's JSON object: target, q, success, error, iterations, closest, time_ms."""
+        return {"target": self.target.tolist(), "q": self.q.tolist(), "success": bool(self.success),
+                "error": float(self.error), "iterations": int(self.iterations),
+                "closest": self.closest.tolist(), "time_ms": float(self.time_ms)}
+
+
+def damped_pinv(J: np.ndarray, damping: float) -> np.ndarray:
+    """Damped least-squares inverse J⁺ = Jᵀ(JJᵀ + λ²I)⁻¹ (λ = `damping`).
+
+    Equals the Moore–Penrose pseudo-inverse as λ → 0 away from singularities and stays
+    bounded (‖J⁺‖ ≤ 1/(2λ)) at them, so a singular pose gives a finite, useful step.
+    """
+    m = J.shape[0]
+    return J.T @ np.linalg.solve(J @ J.T + (damping * damping) * np.eye(m), np.eye(m))
+
+
+def ik_step(J: np.ndarray, error: np.ndarray, q: np.ndarray, damping: float,
+            posture: np.ndarray | None = None, nullspace_gain: float = 1.0) -> np.ndarray:
+    """One course IK step Δθ = J⁺(x_des − x) [+ k(I − J⁺J)(θ0 − θ)] [rad].
+
+    Args:
+        J: 3×n position Jacobian at q. error: x_des − x(q) [m].
+        posture: θ0; when given, the null-space term pulls θ toward it with gain k.
+    """
+    J_pinv = damped_pinv(J, damping)
+    dq = J_pinv @ error
+    if posture is not None:
+        dq += nullspace_gain * ((np.eye(q.size) - J_pinv @ J) @ (posture - q))
+    return dq
+
+
+def _check_inputs(robot: Robot, target: np.ndarray, tol: float, step: float, max_iters: int) -> np.ndarray:
+    target = np.asarray(target, dtype=float).reshape(-1)
+    if target.shape != (3,):
+        raise ValueError(f"target must have 3 values (x y z in m), got {target.size}")
+    if not np.all(np.isfinite(target)):
+        raise ValueError(f"target contains a non-finite value: {target.tolist()}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tolerance must be a positive number of metres, got {tol}")
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a positive number, got {step}")
+    if int(max_iters) < 1:
+        raise ValueError(f"max iterations must be at least 1, got {max_iters}")
+    return target
+
+
+def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None, tol: float = 1e-3,
+             step: float = 1.0, max_iters: int = 200, posture: np.ndarray | None = None,
+             nullspace_gain: float = 1.0, damping: float = 0.02, restarts: int = 8,
+             max_step_rad: float = 0.5, seed: int = 0) -> IKResult:
+    """Solve x(θ) = target for θ, starting at `q_init` (default: home, q = 0).
+
+    Iterates θ ← clip(θ + α·Δθ) with Δθ from `ik_step`; Δθ is capped at `max_step_rad`
+    (infinity norm) so a far target near a singularity cannot fling the arm around.
+    With `posture` it is the course's null-space IK. Stops when ‖x_des − x‖ < tol; if the
+    first start fails within `max_iters`, up to `restarts` seeded random starts follow and
+    the best θ over all is returned.
+
+    Raises ValueError for non-finite/wrong-length inputs or non-positive tol/step/max_iters.
+    """
+    t0 = time.perf_counter()
+    target = _check_inputs(robot, target, tol, step, max_iters)
+    q = robot.home() if q_init is None else robot.clamp(robot.check_q(q_init, "initial q"))
+    if posture is not None:
+        posture = robot.check_q(posture, "posture")
+    rng = np.random.default_rng(seed)
+    best_q, best_x, best_err = q, robot.ee_position(q), np.inf
+    iterations = 0
+    for attempt in range(restarts + 1):
+        if attempt > 0:
+            q = robot.random_q(rng)
+        err_window_start = np.inf
+        for k in range(int(max_iters)):
+            x, J = robot.position_and_jacobian(q)
+            e = target - x
+            err = float(np.linalg.norm(e))
+            if err < best_err:
+                best_q, best_x, best_err = q, x, err
+            if err < tol:
+                break
+            # Stalled (unreachable target, or pinned at a limit): <0.1 % progress in 20 steps.
+            if k % STALL_WINDOW == 0:
+                if err > (1.0 - 1e-3) * err_window_start:
+                    break
+                err_window_start = err
+            dq = step * ik_step(J, e, q, damping, posture, nullspace_gain)
+            peak = np.max(np.abs(dq))
+            if peak > max_step_rad:
+                dq *= max_step_rad / peak
+            q = robot.clamp(q + dq)
+            iterations += 1
+        else:
+            x = robot.ee_position(q)
+            err = float(np.linalg.norm(target - x))
+            if err < best_err:
+                best_q, best_x, best_err = q, x, err
+        if best_err < tol:
+            break
+    return IKResult(target, best_q.copy(), bool(best_err < tol), best_err, iterations, best_x,
+                    (time.perf_counter() - t0) * 1e3)
+
+
+def solve_ik_nullspace(robot: Robot, target: np.ndarray, posture: np.ndarray | None = None, **kwargs) -> IKResult:
+    """Null-space IK: as `solve_ik`, pulling θ toward `posture` (default the course's θ0)."""
+    if posture is None:
+        posture = COURSE_POSTURE if robot.nq == 7 else robot.home()
+    return solve_ik(robot, target, posture=posture, **kwargs)

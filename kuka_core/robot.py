@@ -1,0 +1,219 @@
+"""The robot model: a Pinocchio model + data, the end-effector frame and the limits.
+
+`load_robot("iiwa14")` gives the bundled KUKA LBR iiwa 14 (published inertias);
+`"iiwa14-course"` the same kinematics with the course's inertias; other names load an arm
+from example-robot-data's URDF files (data only, no network), with extra joints such as
+gripper fingers locked at their neutral position so every robot is a plain serial arm.
+
+A `Robot` owns one `pinocchio.Data`, so it is **not thread-safe**: a thread that evaluates
+kinematics or dynamics (the sim thread, a GUI callback) takes its own `robot.clone()`,
+which shares the immutable model and gets fresh data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Where a robot's URDF lives and which frame is its end effector."""
+
+    name: str
+    urdf: str  # path relative to its root (bundled models dir or example-robot-data robots dir)
+    ee_frame: str
+    bundled: bool = False
+    description: str = ""
+
+
+ROBOTS: dict[str, RobotSpec] = {
+    "iiwa14": RobotSpec("iiwa14", "iiwa14.urdf", "ee", True, "KUKA LBR iiwa 14 R820, published inertias"),
+    "iiwa14-course": RobotSpec("iiwa14-course", "iiwa14-course.urdf", "ee", True, "iiwa14 with the course's inertias"),
+    "panda": RobotSpec("panda", "panda_description/urdf/panda.urdf", "panda_hand_tcp", False, "Franka Emika Panda (7 DOF)"),
+    "ur5": RobotSpec("ur5", "ur_description/urdf/ur5_robot.urdf", "tool0", False, "Universal Robots UR5 (6 DOF)"),
+    "xarm7": RobotSpec("xarm7", "xarm_description/urdf/xarm7.urdf", "link7", False, "UFACTORY xArm7 (7 DOF)"),
+    "z1": RobotSpec("z1", "z1_description/urdf/z1.urdf", "link06", False, "Unitree Z1 (6 DOF)"),
+}
+
+
+class RobotLoadError(ValueError):
+    """A robot name, URDF file or end-effector frame could not be used."""
+
+
+def example_robot_data_dir() -> Path | None:
+    """Return the `robots/` folder of the installed example-robot-data package, if any.
+
+    example-robot-data ≥ 4.4 installs its data under `cmeel.prefix/share/example-robot-data`
+    next to pinocchio, with no Python loader; we find it relative to site-packages.
+    """
+    import site
+    import sys
+
+    roots = [Path(p) for p in site.getsitepackages() + [site.getusersitepackages()] + sys.path if p]
+    for root in roots:
+        candidate = root / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+        if candidate.is_dir():
+            return candidate
+    return None
+
+
+def available_robots() -> list[str]:
+    """Names `load_robot` can load on this machine (bundled ones always)."""
+    erd = example_robot_data_dir()
+    return [n for n, s in ROBOTS.items() if s.bundled or (erd is not None and (erd / s.urdf).is_file())]
+
+
+@dataclass
+class Robot:
+    """A fixed-base serial arm: model, data, ee frame, limits (SI units throughout).
+
+    Attributes:
+        q_lower, q_upper: joint position limits [rad].
+        v_max: joint velocity limits [rad/s].
+        tau_max: joint torque (effort) limits [N·m].
+        damping: viscous joint damping from the URDF [N·m·s/rad].
+    """
+
+    name: str
+    model: pin.Model
+    ee_frame: str
+    urdf_path: Path
+    package_dirs: list[str] = field(default_factory=list)
+    visual_model: pin.GeometryModel | None = None
+    data: pin.Data = field(init=False)
+    ee_id: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not self.model.existFrame(self.ee_frame):
+            raise RobotLoadError(f"robot {self.name!r} has no frame {self.ee_frame!r}")
+        self.data = self.model.createData()
+        self.ee_id = self.model.getFrameId(self.ee_frame)
+        self.q_lower = np.array(self.model.lowerPositionLimit, dtype=float)
+        self.q_upper = np.array(self.model.upperPositionLimit, dtype=float)
+        self.v_max = np.array(self.model.velocityLimit, dtype=float)
+        self.tau_max = np.array(self.model.effortLimit, dtype=float)
+        self.damping = np.array(self.model.damping, dtype=float)
+        self.joint_names = [str(n) for n in self.model.names[1:]]
+
+    @property
+    def nq(self) -> int:
+        """Number of joints (all revolute/prismatic with one DOF, so nq == nv)."""
+        return int(self.model.nq)
+
+    def clone(self) -> "Robot":
+        """A Robot sharing this model with its own `Data` (one per thread)."""
+        other = dataclasses.replace(self)
+        return other
+
+    def check_q(self, q: np.ndarray, what: str = "q") -> np.ndarray:
+        """Return `q` as a float array, or raise ValueError naming what is wrong."""
+        arr = np.asarray(q, dtype=float).reshape(-1)
+        if arr.shape != (self.nq,):
+            raise ValueError(f"{what} must have {self.nq} values for {self.name}, got {arr.size}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{what} contains a non-finite value: {arr.tolist()}")
+        return arr
+
+    def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """End-effector pose in the world: (position [m] shape (3,), rotation shape (3, 3))."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        placement = self.data.oMf[self.ee_id]
+        return placement.translation.copy(), placement.rotation.copy()
+
+    def ee_position(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position x(q) [m] in the world frame."""
+        pin.forwardKinematics(self.model, self.data, q)
+        return pin.updateFramePlacement(self.model, self.data, self.ee_id).translation.copy()
+
+    def position_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """3×n position Jacobian J(q) = ∂x/∂q of the ee point, world-aligned axes [m/rad].
+
+        Also leaves the ee placement updated in `data.oMf[ee_id]`.
+        """
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+        return J[:3].copy()
+
+    def position_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x(q), J(q)) with a single kinematics pass (the hot path of IK and controllers)."""
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+        x = pin.updateFramePlacement(self.model, self.data, self.ee_id).translation.copy()
+        return x, J[:3].copy()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Generalised gravity torque g(q) [N·m] (τ that holds the arm still)."""
+        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia M(q) [kg·m²], symmetric (CRBA fills the upper half only)."""
+        M = pin.crba(self.model, self.data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    def nonlinear_effects(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Coriolis, centrifugal and gravity torques h(q, q̇) = C(q, q̇)q̇ + g(q) [N·m]."""
+        return pin.nonLinearEffects(self.model, self.data, q, dq).copy()
+
+    def clamp(self, q: np.ndarray) -> np.ndarray:
+        """`q` clipped into the joint limits."""
+        return np.clip(q, self.q_lower, self.q_upper)
+
+    def random_q(self, rng: np.random.Generator) -> np.ndarray:
+        """A uniformly random joint vector inside the limits."""
+        return rng.uniform(self.q_lower, self.q_upper)
+
+    def home(self) -> np.ndarray:
+        """The home configuration q = 0 (clamped into the limits for arms where 0 is outside)."""
+        return self.clamp(np.zeros(self.nq))
+
+
+def _lock_extra_joints(model: pin.Model, visual: pin.GeometryModel | None, keep: int) -> tuple[pin.Model, pin.GeometryModel | None]:
+    """Lock every joint after the first `keep` actuated ones (grippers), at neutral."""
+    if model.njoints - 1 <= keep:
+        return model, visual
+    lock = list(range(keep + 1, model.njoints))
+    q0 = pin.neutral(model)
+    if visual is None:
+        return pin.buildReducedModel(model, lock, q0), None
+    reduced, (reduced_visual,) = pin.buildReducedModel(model, [visual], lock, q0)
+    return reduced, reduced_visual
+
+
+def load_urdf(path: str | Path, ee_frame: str, name: str | None = None, package_dirs: list[str] | None = None,
+              n_arm_joints: int | None = None, with_visuals: bool = True) -> Robot:
+    """Load any fixed-base URDF arm; joints beyond `n_arm_joints` are locked."""
+    path = Path(path)
+    if not path.is_file():
+        raise RobotLoadError(f"URDF file not found: {path}")
+    dirs = list(package_dirs or [])
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+        visual = pin.buildGeomFromUrdf(model, str(path), pin.GeometryType.VISUAL, package_dirs=dirs) if with_visuals else None
+    except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError with long C++ text
+        raise RobotLoadError(f"could not parse URDF {path}: {str(exc).splitlines()[0]}") from exc
+    if n_arm_joints is not None:
+        model, visual = _lock_extra_joints(model, visual, n_arm_joints)
+    return Robot(name or path.stem, model, ee_frame, path, dirs, visual)
+
+
+# Actuated arm joints to keep per example-robot-data arm (the rest are gripper fingers).
+_ARM_JOINTS = {"panda": 7, "ur5": 6, "xarm7": 7, "z1": 6}
+
+
+def load_robot(name: str = "iiwa14", with_visuals: bool = True) -> Robot:
+    """Load a robot by name (see `ROBOTS`); raises RobotLoadError with a usable sentence."""
+    if name not in ROBOTS:
+        raise RobotLoadError(f"unknown robot {name!r}; choose one of: {', '.join(ROBOTS)}")
+    spec = ROBOTS[name]
+    if spec.bundled:
+        return load_urdf(MODELS_DIR / spec.urdf, spec.ee_frame, name, [str(MODELS_DIR)], None, with_visuals)
+    erd = example_robot_data_dir()
+    if erd is None:
+        raise RobotLoadError(f"robot {name!r} needs the example-robot-data package (pip install example-robot-data)")
+    # package://example-robot-data/robots/... URIs resolve against the folder above `share/`.
+    return load_urdf(erd / spec.urdf, spec.ee_frame, name, [str(erd.parent.parent)], _ARM_JOINTS.get(name), with_visuals)

@@ -1,0 +1,98 @@
+"""Min-jerk point-to-point motion and schedules of several goals.
+
+s(r) = 10r³ − 15r⁴ + 6r⁵,  ṡ = (30r² − 60r³ + 30r⁴)/T,  s̈ = (60r − 180r² + 120r³)/T²,
+with r = t/T clamped to [0, 1]: zero velocity and acceleration at both ends, s(1) = 1.
+(The seed report prints 5r⁵ and 60r⁴; both are typos, since s(1) must be 1 and ṡ(T) 0.)
+Works on any array shape: joint vectors (n,) or ee points (3,).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def min_jerk_profile(t: float, duration: float) -> tuple[float, float, float]:
+    """(s, ṡ [1/s], s̈ [1/s²]) of the min-jerk time scaling at time t for duration T.
+
+    Clamped: s = 0 for t ≤ 0, s = 1 for t ≥ T, with ṡ = s̈ = 0 outside (0, T).
+    """
+    if duration <= 0:
+        raise ValueError(f"segment duration must be positive, got {duration}")
+    if t <= 0.0:
+        return 0.0, 0.0, 0.0
+    if t >= duration:
+        return 1.0, 0.0, 0.0
+    r = t / duration
+    r2 = r * r
+    r3 = r2 * r
+    s = r3 * (10.0 - 15.0 * r + 6.0 * r2)
+    ds = r2 * (30.0 - 60.0 * r + 30.0 * r2) / duration
+    dds = r * (60.0 - 180.0 * r + 120.0 * r2) / (duration * duration)
+    return s, ds, dds
+
+
+def point_to_point(start: np.ndarray, end: np.ndarray, duration: float, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Min-jerk motion from `start` to `end` in `duration` seconds, at time `t`.
+
+    Returns (position, velocity, acceleration): p = p0 + s(r)(p1 − p0), v = ṡ(p1 − p0),
+    a = s̈(p1 − p0); clamped outside [0, T].
+    """
+    start = np.asarray(start, dtype=float)
+    delta = np.asarray(end, dtype=float) - start
+    s, ds, dds = min_jerk_profile(t, duration)
+    return start + s * delta, ds * delta, dds * delta
+
+
+@dataclass
+class Schedule:
+    """Min-jerk segments through a sequence of waypoints: waypoint k reached at `times[k]`.
+
+    `points[0]` is the start (held until `times[0]`, usually 0), then each segment k runs
+    from `points[k]` at `times[k]` to `points[k+1]` at `times[k+1]`. After the last time the
+    last point is held. The course's task: points = [home, goal 1, goal 2], times = [0, 5, 10].
+    """
+
+    points: np.ndarray  # (K+1, d)
+    times: np.ndarray  # (K+1,), strictly increasing
+
+    def __post_init__(self) -> None:
+        self.points = np.atleast_2d(np.asarray(self.points, dtype=float))
+        self.times = np.asarray(self.times, dtype=float).reshape(-1)
+        if self.points.shape[0] != self.times.size or self.times.size < 1:
+            raise ValueError("a schedule needs one time per point")
+        if not (np.all(np.isfinite(self.points)) and np.all(np.isfinite(self.times))):
+            raise ValueError("schedule points and times must be finite")
+        if np.any(np.diff(self.times) <= 0):
+            raise ValueError(f"waypoint times must increase strictly, got {self.times.tolist()}")
+
+    @classmethod
+    def through(cls, start: np.ndarray, goals: list[np.ndarray] | np.ndarray, segment_time: float | list[float],
+                t_start: float = 0.0) -> "Schedule":
+        """Start at `start` at `t_start`, then each goal after `segment_time` seconds more."""
+        goals = np.atleast_2d(np.asarray(goals, dtype=float))
+        seg = np.broadcast_to(np.asarray(segment_time, dtype=float), (goals.shape[0],))
+        if np.any(~np.isfinite(seg)) or np.any(seg <= 0):
+            raise ValueError(f"segment times must be positive seconds, got {np.asarray(segment_time).tolist()}")
+        times = t_start + np.concatenate([[0.0], np.cumsum(seg)])
+        return cls(np.vstack([np.asarray(start, dtype=float)[None, :], goals]), times)
+
+    @property
+    def end_time(self) -> float:
+        """Time the last waypoint is reached [s]."""
+        return float(self.times[-1])
+
+    def segment_index(self, t: float) -> int:
+        """Index k of the segment active at t (0 … K−1), clamped at both ends."""
+        k = int(np.searchsorted(self.times, t, side="right")) - 1
+        return min(max(k, 0), max(self.times.size - 2, 0))
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Desired (position, velocity, acceleration) at time t."""
+        if self.times.size == 1:
+            p = self.points[0]
+            return p.copy(), np.zeros_like(p), np.zeros_like(p)
+        k = self.segment_index(t)
+        t0, t1 = self.times[k], self.times[k + 1]
+        return point_to_point(self.points[k], self.points[k + 1], t1 - t0, t - t0)
