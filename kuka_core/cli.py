@@ -61,17 +61,23 @@ def load_targets(path: str) -> np.ndarray:
             arr = np.load(p, allow_pickle=False)
         else:
             rows = []
+            header_allowed = True  # the first non-comment line may be a header such as "x,y,z"
             for lineno, line in enumerate(p.read_text().splitlines(), start=1):
                 line = line.strip()
                 if not line or line.startswith("#"):
                     continue
                 cells = [c.strip() for c in line.replace(";", ",").split(",")]
                 try:
-                    rows.append([float(c) for c in cells])
+                    values = [float(c) for c in cells]
                 except ValueError:
-                    if not rows and lineno == 1:  # a header row such as "x,y,z"
-                        continue
-                    raise UsageError(f"{path}: line {lineno} is not three numbers: {line!r}") from None
+                    values = None
+                first, header_allowed = header_allowed, False
+                if values is None and first:
+                    continue
+                # Per row, or 3 rows of 2 numbers would pass as a 2×3 array after transposing.
+                if values is None or len(values) != 3:
+                    raise UsageError(f"{path}: line {lineno} is not three numbers: {line!r}")
+                rows.append(values)
             arr = np.array(rows, dtype=float) if rows else np.zeros((0, 3))
     except UsageError:
         raise
