@@ -58,6 +58,10 @@ class Schedule:
     times: np.ndarray  # (K+1,), strictly increasing
 
     def __post_init__(self) -> None:
+        self._cache_t: float | None = None
+        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._table: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._table_t0, self._table_dt, self._table_n = 0.0, 1.0, 0
         self.points = np.atleast_2d(np.asarray(self.points, dtype=float))
         self.times = np.asarray(self.times, dtype=float).reshape(-1)
         if self.points.shape[0] != self.times.size or self.times.size < 1:
@@ -83,16 +87,67 @@ class Schedule:
         """Time the last waypoint is reached [s]."""
         return float(self.times[-1])
 
+    def tabulate(self, t0: float, dt: float, n: int) -> None:
+        """Precompute samples at t0 + k·dt, k < n (vectorised), so `sample` is a lookup there.
+
+        Used by headless runs, where every tick time is known in advance; values are the
+        same as `sample` computes (same formula, evaluated on arrays).
+        """
+        t = t0 + np.arange(n) * dt
+        P = np.repeat(self.points[-1:], n, axis=0)
+        V = np.zeros_like(P)
+        A = np.zeros_like(P)
+        P[t < self.times[0]] = self.points[0]
+        for k in range(self.times.size - 1):
+            ta, tb = self.times[k], self.times[k + 1]
+            sel = (t >= ta) & (t < tb) if k < self.times.size - 2 else (t >= ta)
+            if k == 0:
+                sel |= t < ta
+            T = tb - ta
+            r = np.clip((t[sel] - ta) / T, 0.0, 1.0)[:, None]
+            inside = (r > 0) & (r < 1)
+            r2 = r * r
+            s = np.where(r >= 1, 1.0, np.where(inside, r2 * r * (10.0 - 15.0 * r + 6.0 * r2), 0.0))
+            ds = np.where(inside, r2 * (30.0 - 60.0 * r + 30.0 * r2) / T, 0.0)
+            dds = np.where(inside, r * (60.0 - 180.0 * r + 120.0 * r2) / (T * T), 0.0)
+            delta = self.points[k + 1] - self.points[k]
+            P[sel] = self.points[k] + s * delta
+            V[sel] = ds * delta
+            A[sel] = dds * delta
+        self._table = (P, V, A)
+        self._table_t0, self._table_dt, self._table_n = float(t0), float(dt), int(n)
+
     def segment_index(self, t: float) -> int:
         """Index k of the segment active at t (0 … K−1), clamped at both ends."""
-        k = int(np.searchsorted(self.times, t, side="right")) - 1
-        return min(max(k, 0), max(self.times.size - 2, 0))
+        times = self.times
+        last = times.size - 2
+        if last <= 0 or t < times[1]:
+            return 0
+        if t >= times[last]:
+            return last
+        return int(np.searchsorted(times, t, side="right")) - 1
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Desired (position, velocity, acceleration) at time t."""
+        """Desired (position, velocity, acceleration) at time t.
+
+        The last sample is cached: a control tick asks for the same t several times
+        (torque, logging, stability margin). Treat the returned arrays as read-only.
+        """
+        if t == self._cache_t:
+            return self._cache  # type: ignore[return-value]
+        if self._table is not None:
+            k = int(round((t - self._table_t0) / self._table_dt))
+            if 0 <= k < self._table_n and t == self._table_t0 + k * self._table_dt:
+                P, V, A = self._table
+                out = (P[k], V[k], A[k])
+                self._cache_t, self._cache = t, out
+                return out
         if self.times.size == 1:
             p = self.points[0]
-            return p.copy(), np.zeros_like(p), np.zeros_like(p)
-        k = self.segment_index(t)
-        t0, t1 = self.times[k], self.times[k + 1]
-        return point_to_point(self.points[k], self.points[k + 1], t1 - t0, t - t0)
+            out = (p.copy(), np.zeros_like(p), np.zeros_like(p))
+        else:
+            k = self.segment_index(t)
+            t0, t1 = self.times[k], self.times[k + 1]
+            out = point_to_point(self.points[k], self.points[k + 1], t1 - t0, t - t0)
+        self._cache_t, self._cache = t, out
+        return out

@@ -1,0 +1,30 @@
+"""Controllers, one per file, all implementing `base.Controller`; `make_controller` by name."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..robot import Robot
+from .base import Controller, GainError, damping_matrix, stability_margin
+from .computed_torque import ComputedTorque
+from .impedance import Impedance
+from .osc import OperationalSpace
+from .pd import PD
+from .rrc import ResolvedRate
+
+CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (PD, ResolvedRate, Impedance, ComputedTorque, OperationalSpace)}
+
+
+class UnknownControllerError(ValueError):
+    """A controller name that is not registered."""
+
+
+def make_controller(name: str, robot: Robot, gains: dict[str, Any] | None = None) -> Controller:
+    """Instantiate a controller by registry name with validated gains."""
+    if name not in CONTROLLERS:
+        raise UnknownControllerError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
+    return CONTROLLERS[name](robot, gains)
+
+
+__all__ = ["CONTROLLERS", "Controller", "GainError", "UnknownControllerError", "make_controller",
+           "damping_matrix", "stability_margin", "PD", "ResolvedRate", "Impedance", "ComputedTorque", "OperationalSpace"]

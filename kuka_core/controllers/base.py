@@ -1,0 +1,226 @@
+"""The controller interface every kuka-lab controller implements.
+
+A controller is the course's function τ = controller(t, q, q̇) plus what an experiment
+needs around it: typed, validated gains (a msgspec Struct), a plan (reference motion built
+from the current state toward the goals, so re-planning mid-motion never jumps), the
+desired values to log, and its stability margin.
+
+Sampled-control stability: with τ held for a control period dt (zero-order hold), the
+joint-velocity feedback is stable only while dt·λmax(M⁻¹D_eff) < 2, D_eff = −∂τ/∂q̇.
+`stability_margin` computes that number by central finite differences of `compute` in q̇,
+so it works unchanged for any controller, including a user's own.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Annotated, Any, ClassVar
+
+import msgspec
+import numpy as np
+
+from ..ik import COURSE_POSTURE, solve_ik_nullspace
+from ..robot import Robot
+from ..trajectory import Schedule
+
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
+Gain = NonNegative | list[NonNegative]
+"""A gain: one non-negative number for every joint/axis, or one per joint/axis."""
+
+
+class GainError(ValueError):
+    """Gains that are not valid for a controller (negative, NaN, unknown name, wrong length)."""
+
+
+def validate_gains(gains_type: type[msgspec.Struct], values: dict[str, Any] | msgspec.Struct | None,
+                   base: msgspec.Struct | None = None) -> msgspec.Struct:
+    """Return `gains_type` from a dict (merged over `base`), or raise GainError naming the field."""
+    if isinstance(values, gains_type):
+        values = msgspec.structs.asdict(values)
+    merged = msgspec.structs.asdict(base) if base is not None else {}
+    merged.update(values or {})
+    try:
+        gains = msgspec.convert(merged, gains_type)
+    except msgspec.ValidationError as exc:
+        raise GainError(f"invalid {gains_type.__name__}: {exc}") from None
+    for name, value in msgspec.structs.asdict(gains).items():
+        for v in np.atleast_1d(np.asarray(value, dtype=object)).ravel():
+            if isinstance(v, float) and not math.isfinite(v):
+                raise GainError(f"invalid {gains_type.__name__}: {name} must be finite, got {v}")
+    return gains
+
+
+def per_joint(value: float | list[float], n: int, name: str) -> np.ndarray:
+    """Broadcast a gain to n values; a list must have exactly n entries."""
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.size == 1:
+        return np.full(n, float(arr[0]))
+    if arr.size != n:
+        raise GainError(f"gain {name} needs 1 or {n} values, got {arr.size}")
+    return arr
+
+
+@dataclass
+class GoalPlan:
+    """Where the plan goes: the requested goals, what is reachable, joint solutions."""
+
+    requested: np.ndarray  # (K, 3) [m]
+    targets: np.ndarray  # (K, 3) reachable targets actually tracked (closest point if unreachable) [m]
+    reachable: list[bool]
+    distance_m: list[float]  # distance from requested goal to what is tracked
+    q_goals: np.ndarray  # (K, n) null-space IK solutions [rad]
+    times: np.ndarray  # (K+1,) waypoint times [s], times[0] = plan start
+
+    def warnings(self) -> list[str]:
+        return [f"goal {k + 1} {self.requested[k].round(4).tolist()} is out of reach; tracking the closest "
+                f"point {self.targets[k].round(4).tolist()} ({self.distance_m[k] * 1e3:.1f} mm away)"
+                for k in range(len(self.reachable)) if not self.reachable[k]]
+
+
+def plan_goals(robot: Robot, q_start: np.ndarray, goals: np.ndarray, times: np.ndarray,
+               posture: np.ndarray | None = None, ik_tol: float = 1e-4) -> GoalPlan:
+    """Null-space IK for each goal (each from the previous solution, for continuity).
+
+    `times` holds K+1 waypoint times: the start and the time each goal is reached.
+    """
+    goals = np.atleast_2d(np.asarray(goals, dtype=float))
+    q_prev = np.asarray(q_start, dtype=float)
+    q_goals, targets, ok, dist = [], [], [], []
+    for goal in goals:
+        res = solve_ik_nullspace(robot, goal, posture=posture, q_init=q_prev, tol=ik_tol)
+        q_goals.append(res.q)
+        targets.append(goal if res.success else res.closest)
+        ok.append(res.success)
+        dist.append(0.0 if res.success else res.error)
+        q_prev = res.q
+    return GoalPlan(goals, np.array(targets), ok, dist, np.array(q_goals), np.asarray(times, dtype=float))
+
+
+@dataclass
+class Desired:
+    """The reference at one instant (for logging and plots)."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    x: np.ndarray
+    dx: np.ndarray
+
+
+class Controller(ABC):
+    """Base class: subclasses set the class variables and implement `_replan` and `compute`.
+
+    Class variables:
+        name: CLI/registry name.
+        space: "joint" (tracks a joint-space min-jerk between IK solutions) or "task".
+        gains_type: msgspec Struct of the gains, with defaults.
+        sim_gravity_comp: whether the course's simulator adds g(q) for this controller.
+    """
+
+    name: ClassVar[str]
+    space: ClassVar[str]
+    gains_type: ClassVar[type[msgspec.Struct]]
+    sim_gravity_comp: ClassVar[bool] = True
+    description: ClassVar[str] = ""
+
+    def __init__(self, robot: Robot, gains: dict[str, Any] | msgspec.Struct | None = None) -> None:
+        self.robot = robot.clone()  # own pinocchio Data: the controller is used from the sim thread
+        self.n = robot.nq
+        self.gains = validate_gains(self.gains_type, gains, self.gains_type())
+        self._apply_gains()
+        self.plan_info: GoalPlan | None = None
+        self.schedule: Schedule | None = None
+        self.posture = COURSE_POSTURE.copy() if self.n == 7 else robot.home()
+
+    def set_gains(self, changes: dict[str, Any]) -> None:
+        """Change some gains (validated first: on error nothing changes)."""
+        new = validate_gains(self.gains_type, changes, self.gains)
+        old = self.gains
+        self.gains = new
+        try:
+            self._apply_gains()
+        except GainError:
+            self.gains = old
+            self._apply_gains()
+            raise
+
+    def _apply_gains(self) -> None:
+        """Turn `self.gains` into the arrays `compute` uses (override to precompute)."""
+
+    def plan(self, t0: float, q0: np.ndarray, goals: np.ndarray, segment_times: float | list[float]) -> GoalPlan:
+        """Build the reference from the state at t0 through `goals` (min-jerk segments)."""
+        goals = np.atleast_2d(np.asarray(goals, dtype=float))
+        seg = np.broadcast_to(np.asarray(segment_times, dtype=float), (goals.shape[0],))
+        times = t0 + np.concatenate([[0.0], np.cumsum(seg)])
+        posture = np.asarray(getattr(self.gains, "posture", self.posture), dtype=float) if self.n == 7 else None
+        self.plan_info = plan_goals(self.robot, q0, goals, times, posture)
+        x0 = self.robot.ee_position(np.asarray(q0, dtype=float))
+        if self.space == "joint":
+            self.schedule = Schedule(np.vstack([q0[None, :], self.plan_info.q_goals]), times)
+        else:
+            self.schedule = Schedule(np.vstack([x0[None, :], self.plan_info.targets]), times)
+        self._replan(t0, np.asarray(q0, dtype=float))
+        return self.plan_info
+
+    def hold(self, t0: float, q0: np.ndarray) -> None:
+        """Hold the current pose (no goals): a one-point schedule."""
+        q0 = np.asarray(q0, dtype=float)
+        x0 = self.robot.ee_position(q0)
+        self.plan_info = None
+        self.schedule = Schedule((q0 if self.space == "joint" else x0)[None, :], np.array([t0]))
+        self._replan(t0, q0)
+
+    def _replan(self, t0: float, q0: np.ndarray) -> None:
+        """Hook after a new schedule (reset integrators etc.)."""
+
+    @abstractmethod
+    def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Joint torque τ [N·m] at time t for state (q [rad], q̇ [rad/s]); must not mutate state."""
+
+    def __call__(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        return self.compute(t, q, dq)
+
+    def desired(self, t: float, q: np.ndarray) -> Desired:
+        """Reference at t. Joint-space controllers: x_des = FK(q_des), ẋ_des = J(q_des)q̇_des.
+        Task-space controllers: q_des = q (there is no joint reference), q̇_des = J⁺ẋ_des."""
+        assert self.schedule is not None, "plan() or hold() first"
+        p, v, _ = self.schedule.sample(t)
+        if self.space == "joint":
+            x, J = self.robot.position_and_jacobian(p)
+            return Desired(p, v, x, J @ v)
+        from ..ik import damped_pinv
+
+        J = self.robot.position_jacobian(q)
+        return Desired(np.asarray(q, dtype=float).copy(), damped_pinv(J, 0.02) @ v, p, v)
+
+
+def damping_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, eps: float = 1e-4) -> np.ndarray:
+    """D_eff = −∂τ/∂q̇ by central differences of `controller.compute` [N·m·s/rad]."""
+    n = q.size
+    D = np.empty((n, n))
+    for i in range(n):
+        dp = dq.copy()
+        dm = dq.copy()
+        dp[i] += eps
+        dm[i] -= eps
+        D[:, i] = -(controller.compute(t, q, dp) - controller.compute(t, q, dm)) / (2 * eps)
+    return D
+
+
+def stability_margin(controller: Controller, mass_matrix: np.ndarray, t: float, q: np.ndarray, dq: np.ndarray,
+                     dt: float, extra_damping: np.ndarray | None = None) -> float:
+    """dt·λmax(M⁻¹D_eff): the sampled-control stability number; unstable at ≥ 2.
+
+    λ are the eigenvalues of the pencil (D_eff, M); D_eff is symmetrised (its skew part,
+    from Coriolis terms, does not damp). `extra_damping` adds held-torque damping that is
+    not in the controller (none today: the model's viscous damping acts continuously).
+    """
+    D = damping_matrix(controller, t, q, dq)
+    if extra_damping is not None:
+        D = D + extra_damping
+    D = 0.5 * (D + D.T)
+    L = np.linalg.cholesky(mass_matrix)
+    Linv = np.linalg.inv(L)
+    lam = np.linalg.eigvalsh(Linv @ D @ Linv.T)
+    return float(dt * max(lam.max(), 0.0))

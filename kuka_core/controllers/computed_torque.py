@@ -1,0 +1,40 @@
+"""Computed-torque (inverse dynamics) control in joint space."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import pinocchio as pin
+
+from .base import Controller, Gain, per_joint
+
+
+class ComputedTorqueGains(msgspec.Struct, forbid_unknown_fields=True):
+    """Kp [1/s²] and Kd [1/s]: the desired closed-loop error dynamics ë + Kd ė + Kp e = 0."""
+
+    Kp: Gain = 400.0
+    Kd: Gain = 40.0
+
+
+class ComputedTorque(Controller):
+    """τ = M(q)(q̈d + Kp(qd − q) + Kd(q̇d − q̇)) + C(q, q̇)q̇ + g(q)  (Pinocchio RNEA).
+
+    Linearises the arm exactly, so M⁻¹D_eff ≈ Kd·I: the margin is dt·Kd, independent of the
+    wrist's small inertia. Gravity is in the law, so the simulator adds none.
+    """
+
+    name = "computed_torque"
+    space = "joint"
+    gains_type = ComputedTorqueGains
+    sim_gravity_comp = False
+    description = "inverse dynamics τ = M(q̈d + Kp e + Kd ė) + h(q, q̇)"
+
+    def _apply_gains(self) -> None:
+        self.Kp = per_joint(self.gains.Kp, self.n, "Kp")
+        self.Kd = per_joint(self.gains.Kd, self.n, "Kd")
+
+    def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        q_des, dq_des, ddq_des = self.schedule.sample(t)
+        ddq_ref = ddq_des + self.Kp * (q_des - q) + self.Kd * (dq_des - dq)
+        # RNEA(q, q̇, a) = M a + C q̇ + g in one pass.
+        return pin.rnea(self.robot.model, self.robot.data, q, dq, ddq_ref).copy()

@@ -1,0 +1,64 @@
+"""Operational-space control of the ee position (Khatib), with null-space posture."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import pinocchio as pin
+
+from .base import Controller, Gain, NonNegative, per_joint
+
+
+class OSCGains(msgspec.Struct, forbid_unknown_fields=True):
+    """Kp [1/s²], Kd [1/s] of the task error dynamics; k_null [1/s²], d_null [1/s] of the
+    posture task in the null space; reg: regularisation of Λ⁻¹ near singularities [m²/kg]."""
+
+    Kp: Gain = 400.0
+    Kd: Gain = 40.0
+    k_null: NonNegative = 10.0
+    d_null: NonNegative = 5.0
+    nullspace: bool = True
+    posture: list[float] = msgspec.field(default_factory=lambda: [1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
+    reg: NonNegative = 1e-3
+
+
+class OperationalSpace(Controller):
+    """τ = JᵀΛ(ẍd + Kp(xd − x) + Kd(ẋd − ẋ) − J̇q̇) + h(q, q̇) + (I − JᵀJ̄ᵀ)M(k_n(θ0 − θ) − d_n θ̇),
+
+    Λ = (JM⁻¹Jᵀ + reg·I)⁻¹ (regularised: home is singular), J̄ = M⁻¹JᵀΛ.
+    h = Cq̇ + g from Pinocchio, so the simulator adds no gravity compensation.
+    """
+
+    name = "osc"
+    space = "task"
+    gains_type = OSCGains
+    sim_gravity_comp = False
+    description = "operational space: Λ = (JM⁻¹Jᵀ)⁻¹, null-space posture"
+
+    def _apply_gains(self) -> None:
+        self.Kp = per_joint(self.gains.Kp, 3, "Kp")
+        self.Kd = per_joint(self.gains.Kd, 3, "Kd")
+        self.theta0 = (np.asarray(self.gains.posture, dtype=float) if len(self.gains.posture) == self.n
+                       else self.robot.home())
+
+    def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        model, data, ee = self.robot.model, self.robot.data, self.robot.ee_id
+        x_des, dx_des, ddx_des = self.schedule.sample(t)
+        # One kinematics pass with zero acceleration gives x, J and J̇q̇ (classical).
+        pin.forwardKinematics(model, data, q, dq, np.zeros(self.n))
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        J = pin.getFrameJacobian(model, data, ee, pin.LOCAL_WORLD_ALIGNED)[:3]
+        dJdq = pin.getFrameClassicalAcceleration(model, data, ee, pin.LOCAL_WORLD_ALIGNED).linear
+        x = data.oMf[ee].translation
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        Minv_JT = np.linalg.solve(M, J.T)
+        Lambda = np.linalg.inv(J @ Minv_JT + self.gains.reg * np.eye(3))
+        acc = ddx_des + self.Kp * (x_des - x) + self.Kd * (dx_des - J @ dq) - dJdq
+        tau = J.T @ (Lambda @ acc) + pin.nonLinearEffects(model, data, q, dq)
+        if self.gains.nullspace:
+            J_bar = Minv_JT @ Lambda  # dynamically consistent inverse, n×3
+            tau0 = M @ (self.gains.k_null * (self.theta0 - q) - self.gains.d_null * dq)
+            tau += tau0 - J.T @ (J_bar.T @ tau0)
+        return tau

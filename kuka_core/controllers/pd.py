@@ -1,0 +1,41 @@
+"""Joint-space PD tracking of a min-jerk joint trajectory (the course's question 2)."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+
+from .base import Controller, Gain, per_joint
+
+
+class PDGains(msgspec.Struct, forbid_unknown_fields=True):
+    """P [N·m/rad] and D [N·m·s/rad], one value for all joints or one per joint."""
+
+    P: Gain = 100.0
+    D: Gain = 2.0
+
+
+class PD(Controller):
+    """τ = P(θd − θ) + D(θ̇d − θ̇); θd is min-jerk between null-space IK solutions of the goals.
+
+    Gravity is compensated by the simulator (the course's setting), so D_eff = D·I.
+    """
+
+    name = "pd"
+    space = "joint"
+    gains_type = PDGains
+    sim_gravity_comp = True
+    description = "joint PD on a min-jerk joint trajectory (IK of the goals)"
+
+    def _apply_gains(self) -> None:
+        self.P = per_joint(self.gains.P, self.n, "P")
+        self.D = per_joint(self.gains.D, self.n, "D")
+
+    def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        q_des, dq_des, _ = self.schedule.sample(t)
+        return pd_torque(self.P, self.D, q_des, q, dq_des, dq)
+
+
+def pd_torque(P: np.ndarray, D: np.ndarray, q_des: np.ndarray, q: np.ndarray, dq_des: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """τ = P(θd − θ) + D(θ̇d − θ̇) [N·m]."""
+    return P * (q_des - q) + D * (dq_des - dq)

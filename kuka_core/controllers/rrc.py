@@ -1,0 +1,64 @@
+"""Resolved-rate control: task-space velocity resolved into joints (the course's question 3)."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+
+from ..ik import damped_pinv
+from .base import Controller, Gain, NonNegative, per_joint
+
+
+class RRCGains(msgspec.Struct, forbid_unknown_fields=True):
+    """P: task-space position gain [1/s]; D: joint velocity gain [N·m·s/rad];
+    k_null: null-space posture gain [1/s]; nullspace: the posture term on/off;
+    posture: θ0 [rad]; damping: DLS damping λ of J⁺ [m]."""
+
+    P: Gain = 10.0
+    D: Gain = 4.0
+    k_null: NonNegative = 1.0
+    nullspace: bool = True
+    posture: list[float] = msgspec.field(default_factory=lambda: [1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
+    damping: NonNegative = 0.02
+
+
+class ResolvedRate(Controller):
+    """θ̇d = J⁺(P(xd − x) + ẋd) + k(I − J⁺J)(θ0 − θ);  τ = D(θ̇d − θ̇).
+
+    xd is min-jerk in task space from the current ee position; J⁺ is damped least squares
+    (the start, home, is singular). Gravity is compensated by the simulator. D_eff = D·I.
+    """
+
+    name = "rrc"
+    space = "task"
+    gains_type = RRCGains
+    sim_gravity_comp = True
+    description = "resolved rate: θ̇d = J⁺(P(xd−x)+ẋd) + null-space posture, τ = D(θ̇d−θ̇)"
+
+    def _apply_gains(self) -> None:
+        self.P = per_joint(self.gains.P, 3, "P")
+        self.D = per_joint(self.gains.D, self.n, "D")
+        if len(self.gains.posture) != self.n:
+            # Non-7-DOF arms: the course posture does not apply; use home.
+            self.theta0 = self.robot.home()
+        else:
+            self.theta0 = np.asarray(self.gains.posture, dtype=float)
+        self.eye = np.eye(self.n)
+
+    def joint_velocity_command(self, t: float, q: np.ndarray) -> np.ndarray:
+        """θ̇d = J⁺(P(xd − x) + ẋd) + k(I − J⁺J)(θ0 − θ) [rad/s]."""
+        x_des, dx_des, _ = self.schedule.sample(t)
+        x, J = self.robot.position_and_jacobian(q)
+        J_pinv = damped_pinv(J, self.gains.damping)
+        dq_des = J_pinv @ (self.P * (x_des - x) + dx_des)
+        if self.gains.nullspace:
+            dq_des += self.gains.k_null * ((self.eye - J_pinv @ J) @ (self.theta0 - q))
+        return dq_des
+
+    def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        return self.D * (self.joint_velocity_command(t, q) - dq)
+
+    def desired(self, t: float, q: np.ndarray):
+        d = super().desired(t, q)
+        d.dq = self.joint_velocity_command(t, q)
+        return d
