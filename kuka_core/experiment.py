@@ -50,6 +50,7 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     goals: list[list[float]] = msgspec.field(default_factory=lambda: [list(g) for g in COURSE_GOALS])
     segment_time: float | list[float] = 5.0
     hold_time: float = 2.0  # simulated after the last goal is due [s]
+    duration: float | None = None  # total simulated time [s]; None: segments + hold_time
     dt: float | None = None
     substeps: int = 1
     integrator: str = "semi_implicit_euler"
@@ -64,7 +65,10 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         seg = np.broadcast_to(np.asarray(self.segment_time, dtype=float), (len(self.goals),))
         return [float(s) for s in seg]
 
-    def duration(self) -> float:
+    def total_time(self) -> float:
+        """Simulated time of the run [s]: `duration`, or the segments plus the hold time."""
+        if self.duration is not None:
+            return float(self.duration)
         return float(sum(self.segment_times()) + self.hold_time)
 
     def validate(self) -> None:
@@ -81,6 +85,8 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             raise ValueError(f"segment time must be positive seconds (one, or one per goal), got {self.segment_time}")
         if not (math.isfinite(self.hold_time) and self.hold_time >= 0):
             raise ValueError(f"hold time must be ≥ 0 s, got {self.hold_time}")
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {self.duration}")
         if self.dt is not None:
             SimOptions(dt=self.dt).validate()
         SimOptions(substeps=self.substeps, integrator=self.integrator, joint_limits=self.joint_limits).validate()
@@ -208,7 +214,7 @@ class Runner:
         self.plan = self.controller.plan(0.0, self.q_start, goals, scenario.segment_times())
         self.warnings: list[str] = self.plan.warnings()
         self.goal_times = list(self.plan.times[1:])
-        self.n_steps = int(round(scenario.duration() / self.dt))
+        self.n_steps = int(round(scenario.total_time() / self.dt))
         self.log = Log(self.robot.nq, log_capacity or self.n_steps, ring=ring)
         self.events = sorted(scenario.events, key=lambda e: e.step)
         self._next_event = 0
