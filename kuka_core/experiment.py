@@ -33,11 +33,12 @@ class Event(msgspec.Struct, forbid_unknown_fields=True):
 
     kind: "gains" (data = gain changes), "switches" (data = gravity_comp / joint_damping /
     saturate booleans), "goals" (data = {"goals": [[x,y,z],…], "segment_time": s}),
-    "controller" (data = {"name": …, "gains": {…}}), "force" (data = {"force": [fx,fy,fz]} N).
+    "controller" (data = {"name": …, "gains": {…}}), "force" (data = {"force": [fx,fy,fz]} N),
+    "dt" (data = {"dt": s}, a new control period from this tick on).
     """
 
     step: int
-    kind: Literal["gains", "switches", "goals", "controller", "force"]
+    kind: Literal["gains", "switches", "goals", "controller", "force", "dt"]
     data: dict[str, Any] = {}
 
 
@@ -131,7 +132,7 @@ class Log:
     def append(self, t: float, q, dq, q_des, dq_des, tau, x, x_des, dx, dx_des, saturated: bool, at_limit: bool) -> None:
         i = self.count % self.capacity if self.ring else self.count
         if i >= self.capacity:
-            raise IndexError("log is full")
+            self._grow()  # a mid-run dt change can need more rows than planned
         a = self.arrays
         self.t[i] = t
         a["q"][i] = q
@@ -146,6 +147,14 @@ class Log:
         self.saturated[i] = saturated
         self.at_limit[i] = at_limit
         self.count += 1
+
+    def _grow(self) -> None:
+        extra = max(self.capacity, 1)
+        self.t = np.concatenate([self.t, np.zeros(extra)])
+        self.arrays = {k: np.concatenate([a, np.zeros((extra, a.shape[1]))]) for k, a in self.arrays.items()}
+        self.saturated = np.concatenate([self.saturated, np.zeros(extra, dtype=bool)])
+        self.at_limit = np.concatenate([self.at_limit, np.zeros(extra, dtype=bool)])
+        self.capacity += extra
 
     def __len__(self) -> int:
         return min(self.count, self.capacity)
@@ -213,11 +222,14 @@ class Runner:
         self.sim = Simulator(self.robot, self.options, self.q_start)
         self.plan = self.controller.plan(0.0, self.q_start, goals, scenario.segment_times())
         self.warnings: list[str] = self.plan.warnings()
+        self.holding = False  # True: no task, the controller holds the pose (dashboard idle)
         self.goal_times = list(self.plan.times[1:])
+        self.scenario_dt = self.dt
         self.n_steps = int(round(scenario.total_time() / self.dt))
         self.log = Log(self.robot.nq, log_capacity or self.n_steps, ring=ring)
         self.events = sorted(scenario.events, key=lambda e: e.step)
         self._next_event = 0
+        self.ticks = 0  # control ticks done; events are keyed by it (dt may change mid-run)
         self.force = np.zeros(3)
         self._has_force = False
         self.margin = float("nan")
@@ -241,12 +253,15 @@ class Runner:
                 if key in d:
                     setattr(self.sim.options, key, bool(d[key]))
         elif event.kind == "goals":
+            self.holding = False
             goals = np.asarray(d["goals"], dtype=float)
             self.plan = self.controller.plan(self.sim.t, self.sim.q, goals, d.get("segment_time", 2.0))
             self.goal_times = list(self.plan.times[1:])
             self.warnings.extend(self.plan.warnings())
         elif event.kind == "controller":
             self.switch_controller(d["name"], d.get("gains") or {})
+        elif event.kind == "dt":
+            self.set_dt(float(d["dt"]))
         elif event.kind == "force":
             self.force = np.asarray(d.get("force", [0, 0, 0]), dtype=float).reshape(3)
             self._has_force = bool(np.any(self.force != 0))
@@ -257,6 +272,11 @@ class Runner:
         the goals not yet due, so the reference starts where the arm is (no jump)."""
         new = make_controller(name, self.robot, gains)
         t = self.sim.t
+        if self.holding:
+            new.hold(t, self.sim.q)
+            self.controller = new
+            self.sim.options.gravity_comp = new.sim_gravity_comp
+            return
         remaining = [(g, tg) for g, tg in zip(self.plan.requested, self.goal_times) if tg > t + 1e-9]
         if remaining:
             goals = np.array([g for g, _ in remaining])
@@ -268,6 +288,19 @@ class Runner:
         self.goal_times = list(self.plan.times[1:])
         self.controller = new
         self.sim.options.gravity_comp = new.sim_gravity_comp
+
+    def set_dt(self, dt: float) -> None:
+        """Change the control period from the current tick on (ticks keep counting)."""
+        self.sim.set_dt(dt)
+        self.dt = float(dt)
+        self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
+        self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
+
+    def hold(self) -> None:
+        """Hold the current pose: no task (the dashboard's idle state)."""
+        self.holding = True
+        self.controller.hold(self.sim.t, self.sim.q)
+        self.goal_times = []
 
     # -- stepping --------------------------------------------------------------------------
     def _update_margin(self) -> None:
@@ -285,7 +318,7 @@ class Runner:
 
     @property
     def done(self) -> bool:
-        return self.diverged is not None or self.sim.steps >= self.n_steps
+        return self.diverged is not None or self.sim.t >= self.n_steps * self.scenario_dt - 1e-12
 
     def tick(self) -> bool:
         """One control period: events due, τ = controller(t, q, q̇), integrate, log.
@@ -294,10 +327,10 @@ class Runner:
         every state up to the last finite one.
         """
         sim = self.sim
-        while self._next_event < len(self.events) and self.events[self._next_event].step <= sim.steps:
+        while self._next_event < len(self.events) and self.events[self._next_event].step <= self.ticks:
             self.apply_event(self.events[self._next_event])
             self._next_event += 1
-        if sim.steps % self._margin_every == 0:
+        if self.ticks % self._margin_every == 0:
             self._update_margin()
         t, q, dq = sim.t, sim.q, sim.dq
         try:
@@ -309,6 +342,7 @@ class Runner:
             # Row k: the state at t_k and the torque held over [t_k, t_k + dt).
             self.log.append(t, q, dq, des.q, des.dq, tau, x, des.x, dx, des.dx, sim.flags.saturated, sim.flags.at_limit)
             sim.advance(tau, self.force if self._has_force else None)
+            self.ticks += 1
             # With saturation on, a sampled-control instability does not blow up: it
             # chatters between the torque limits. Stop it rather than show a buzzing arm.
             self._saturated_ticks = self._saturated_ticks + 1 if sim.flags.saturated else 0
