@@ -395,15 +395,16 @@ def compute_metrics(runner: Runner) -> dict[str, Any]:
     """
     log = runner.log
     t, x, x_des, q, q_des, tau = (log.column(k) for k in ("t", "x", "x_des", "q", "q_des", "tau"))
-    dt = runner.dt
+    # Per-row durations: the control period may change during a run ("dt" events).
+    row_dt = np.diff(t, append=t[-1] + runner.dt) if len(t) else np.zeros(0)
     err = np.linalg.norm(x_des - x, axis=1)
     goals = np.asarray(runner.plan.requested, dtype=float)
-    times = runner.goal_times
+    times = runner.goal_times or [float(t[-1])]
     at_goal: list[float | None] = []
     for g, tg in zip(goals, times):
-        k = int(round(tg / dt))
+        k = int(np.searchsorted(t, tg - 1e-9))
         # A goal due exactly at the end of the run is read off the last row.
-        k = len(t) - 1 if k == len(t) and not runner.diverged else k
+        k = len(t) - 1 if k == len(t) and not runner.diverged and tg <= t[-1] + runner.dt + 1e-9 else k
         at_goal.append(float(np.linalg.norm(x[k] - g)) if k < len(t) else None)
     final_goal = goals[-1]
     dist_final = np.linalg.norm(x - final_goal, axis=1)
@@ -426,11 +427,11 @@ def compute_metrics(runner: Runner) -> dict[str, Any]:
         "final_error_m": float(dist_final[-1]),
         "rms_error_m": float(np.sqrt(np.mean(err ** 2))),
         "max_error_m": float(np.max(err)),
-        "effort": float(np.sum(np.sum(tau ** 2, axis=1)) * dt),
+        "effort": float(np.sum(np.sum(tau ** 2, axis=1) * row_dt)),
         "settling_time_s": settling,
         "overshoot_m": overshoot,
-        "saturation_time_s": float(np.count_nonzero(log.column("saturated")) * dt),
-        "joint_limit_time_s": float(np.count_nonzero(log.column("at_limit")) * dt),
+        "saturation_time_s": float(np.sum(row_dt[log.column("saturated")])),
+        "joint_limit_time_s": float(np.sum(row_dt[log.column("at_limit")])),
         "stability_margin": float(runner.margin),
         "max_stability_margin": float(runner.max_margin),
     }
