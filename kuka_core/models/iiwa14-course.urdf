@@ -29,17 +29,12 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.07560000000000001" length="0.07700000000000001"/></geometry>
+      <geometry><cylinder radius="0.0742" length="0.035"/></geometry>
       <material name="kuka_orange"/>
     </visual>
     <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><sphere radius="0.07"/></geometry>
-      <material name="iiwa_white"/>
-    </visual>
-    <visual>
       <origin xyz="0 0 0.10125" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.06440000000000001" length="0.2025"/></geometry>
+      <geometry><cylinder radius="0.0644" length="0.2025"/></geometry>
       <material name="iiwa_white"/>
     </visual>
   </link>
@@ -51,17 +46,17 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.07560000000000001" length="0.07700000000000001"/></geometry>
-      <material name="kuka_orange"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><sphere radius="0.07"/></geometry>
+      <geometry><cylinder radius="0.07" length="0.14"/></geometry>
       <material name="iiwa_white"/>
     </visual>
     <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.0546" length="0.148"/></geometry>
+      <material name="kuka_orange"/>
+    </visual>
+    <visual>
       <origin xyz="0 0.10225 0" rpy="-1.5707963267948966 0 0"/>
-      <geometry><cylinder radius="0.06440000000000001" length="0.2045"/></geometry>
+      <geometry><cylinder radius="0.0644" length="0.2045"/></geometry>
       <material name="iiwa_white"/>
     </visual>
   </link>
@@ -73,17 +68,12 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.07020000000000001" length="0.07150000000000001"/></geometry>
+      <geometry><cylinder radius="0.0689" length="0.0325"/></geometry>
       <material name="kuka_orange"/>
     </visual>
     <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><sphere radius="0.065"/></geometry>
-      <material name="iiwa_white"/>
-    </visual>
-    <visual>
       <origin xyz="0 0 0.10775" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.059800000000000006" length="0.2155"/></geometry>
+      <geometry><cylinder radius="0.0598" length="0.2155"/></geometry>
       <material name="iiwa_white"/>
     </visual>
   </link>
@@ -95,17 +85,17 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.07020000000000001" length="0.07150000000000001"/></geometry>
-      <material name="kuka_orange"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><sphere radius="0.065"/></geometry>
+      <geometry><cylinder radius="0.065" length="0.13"/></geometry>
       <material name="iiwa_white"/>
     </visual>
     <visual>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.0507" length="0.138"/></geometry>
+      <material name="kuka_orange"/>
+    </visual>
+    <visual>
       <origin xyz="0 0.09225 0" rpy="-1.5707963267948966 0 0"/>
-      <geometry><cylinder radius="0.059800000000000006" length="0.1845"/></geometry>
+      <geometry><cylinder radius="0.0598" length="0.1845"/></geometry>
       <material name="iiwa_white"/>
     </visual>
   </link>
@@ -117,13 +107,8 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0648" length="0.066"/></geometry>
+      <geometry><cylinder radius="0.0636" length="0.03"/></geometry>
       <material name="kuka_orange"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><sphere radius="0.06"/></geometry>
-      <material name="iiwa_white"/>
     </visual>
     <visual>
       <origin xyz="0 0 0.10775" rpy="0 0 0"/>
@@ -139,13 +124,13 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.0594" length="0.060500000000000005"/></geometry>
-      <material name="kuka_orange"/>
+      <geometry><cylinder radius="0.055" length="0.11"/></geometry>
+      <material name="iiwa_white"/>
     </visual>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><sphere radius="0.055"/></geometry>
-      <material name="iiwa_white"/>
+      <geometry><cylinder radius="0.0429" length="0.118"/></geometry>
+      <material name="kuka_orange"/>
     </visual>
     <visual>
       <origin xyz="0 0.0405 0" rpy="-1.5707963267948966 0 0"/>
@@ -161,17 +146,17 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.048600000000000004" length="0.0495"/></geometry>
+      <geometry><cylinder radius="0.0477" length="0.0225"/></geometry>
       <material name="kuka_orange"/>
     </visual>
     <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><sphere radius="0.045"/></geometry>
+      <origin xyz="0 0 0.006" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.0414" length="0.012"/></geometry>
       <material name="iiwa_white"/>
     </visual>
     <visual>
-      <origin xyz="0 0 0.025" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.045" length="0.03"/></geometry>
+      <origin xyz="0 0 0.026" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.036" length="0.028"/></geometry>
       <material name="iiwa_grey"/>
     </visual>
   </link>

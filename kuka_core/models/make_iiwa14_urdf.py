@@ -57,7 +57,10 @@ GREY = ("iiwa_grey", (0.55, 0.56, 0.58, 1.0))
 ORANGE = ("kuka_orange", (1.0, 108 / 255, 10 / 255, 1.0))
 
 # Visual primitives per link, in the link frame: each segment runs from the link origin
-# to the next joint's origin; the orange housing sits on the link's own joint axis (z).
+# to the next joint's origin. The drive housing sits on the link's own joint axis (z):
+# a roll joint (axis along the arm: 1, 3, 5, 7) gets an orange band around the arm; a
+# pitch joint (axis across the arm: 2, 4, 6) gets a white drum across the arm with orange
+# side covers, which is what makes the silhouette read as an iiwa rather than a tube.
 SEGMENT_RADIUS = {"link_1": 0.07, "link_2": 0.07, "link_3": 0.065, "link_4": 0.065,
                   "link_5": 0.06, "link_6": 0.055, "link_7": 0.045}
 
@@ -75,27 +78,35 @@ def _visual(geom: str, xyz: tuple[float, ...], rpy: tuple[float, ...], material:
             f'      <geometry>{geom}</geometry>\n      <material name="{material[0]}"/>\n    </visual>\n')
 
 
+def _cylinder(radius: float, length: float) -> str:
+    return f'<cylinder radius="{_f(round(radius, 6))}" length="{_f(round(length, 6))}"/>'
+
+
 def _link_visuals(link: str, next_origin: tuple[float, float, float] | None) -> str:
     out = ""
     if link == "link_0":
-        # Base: a squat grey drum with a white flange, as the iiwa's base plate.
-        out += _visual('<cylinder radius="0.11" length="0.04"/>', (0, 0, 0.02), (0, 0, 0), GREY)
-        out += _visual('<cylinder radius="0.085" length="0.12"/>', (0, 0, 0.1), (0, 0, 0), WHITE)
+        # Base: a squat grey plate with a white drum, as the iiwa's base.
+        out += _visual(_cylinder(0.11, 0.04), (0, 0, 0.02), (0, 0, 0), GREY)
+        out += _visual(_cylinder(0.085, 0.12), (0, 0, 0.1), (0, 0, 0), WHITE)
         return out
     r = SEGMENT_RADIUS[link]
-    # Orange drive housing around this link's own joint axis (z of the link frame).
-    out += _visual(f'<cylinder radius="{_f(r * 1.08)}" length="{_f(r * 1.1)}"/>', (0, 0, 0), (0, 0, 0), ORANGE)
-    out += _visual(f'<sphere radius="{_f(r)}"/>', (0, 0, 0), (0, 0, 0), WHITE)
-    if next_origin is not None:
-        x, y, z = next_origin
-        length = math.sqrt(x * x + y * y + z * z)
-        mid = (x / 2, y / 2, z / 2)
-        # A URDF cylinder is along its local z; a segment along y needs a roll of -π/2.
-        rpy = (0, 0, 0) if abs(z) > abs(y) else (-PI / 2, 0, 0)
-        out += _visual(f'<cylinder radius="{_f(r * 0.92)}" length="{_f(length)}"/>', mid, rpy, WHITE)
+    if next_origin is None:
+        # Joint 7 and the tool flange: orange band, short white body, grey tool plate.
+        out += _visual(_cylinder(r * 1.06, r * 0.5), (0, 0, 0), (0, 0, 0), ORANGE)
+        out += _visual(_cylinder(r * 0.92, 0.012), (0, 0, 0.006), (0, 0, 0), WHITE)
+        out += _visual(_cylinder(r * 0.8, 0.028), (0, 0, 0.026), (0, 0, 0), GREY)
+        return out
+    x, y, z = next_origin
+    length = math.sqrt(x * x + y * y + z * z)
+    along_axis = abs(z) > abs(y)  # the segment runs along this link's joint axis: a roll joint
+    if along_axis:
+        out += _visual(_cylinder(r * 1.06, r * 0.5), (0, 0, 0), (0, 0, 0), ORANGE)
     else:
-        # Flange: grey tool plate at the ee.
-        out += _visual(f'<cylinder radius="{_f(r)}" length="0.03"/>', (0, 0, 0.025), (0, 0, 0), GREY)
+        out += _visual(_cylinder(r, r * 2.0), (0, 0, 0), (0, 0, 0), WHITE)
+        out += _visual(_cylinder(r * 0.78, r * 2.0 + 0.008), (0, 0, 0), (0, 0, 0), ORANGE)
+    # A URDF cylinder is along its local z; a segment along y needs a roll of -π/2.
+    rpy = (0, 0, 0) if along_axis else (-PI / 2, 0, 0)
+    out += _visual(_cylinder(r * 0.92, length), (x / 2, y / 2, z / 2), rpy, WHITE)
     return out
 
 
