@@ -32,7 +32,8 @@ class Event(msgspec.Struct, forbid_unknown_fields=True):
     """A change applied at the start of control tick `step` (t = step·dt).
 
     kind: "gains" (data = gain changes), "switches" (data = gravity_comp / joint_damping /
-    saturate booleans), "goals" (data = {"goals": [[x,y,z],…], "segment_time": s}),
+    saturate booleans), "goals" (data = {"goals": [[x,y,z],…], "segment_time": s} to go there
+    from the current state, or {"goals": …, "due": [t1, …]} to keep a task's due times),
     "controller" (data = {"name": …, "gains": {…}}), "force" (data = {"force": [fx,fy,fz]} N),
     "dt" (data = {"dt": s}, a new control period from this tick on).
     """
@@ -255,9 +256,12 @@ class Runner:
         elif event.kind == "goals":
             self.holding = False
             goals = np.asarray(d["goals"], dtype=float)
-            self.plan = self.controller.plan(self.sim.t, self.sim.q, goals, d.get("segment_time", 2.0))
-            self.goal_times = list(self.plan.times[1:])
-            self.warnings.extend(self.plan.warnings())
+            if "due" in d:  # moved goals of a running task: keep the schedule's due times
+                self._plan_remaining(self.controller, goals, [float(x) for x in d["due"]])
+            else:  # follow: min-jerk from the current state, one segment per goal
+                self.plan = self.controller.plan(self.sim.t, self.sim.q, goals, d.get("segment_time", 2.0))
+                self.goal_times = list(self.plan.times[1:])
+                self.warnings.extend(self.plan.warnings())
         elif event.kind == "controller":
             self.switch_controller(d["name"], d.get("gains") or {})
         elif event.kind == "dt":
@@ -271,23 +275,27 @@ class Runner:
         """Swap the controller mid-motion: the new one plans from the current state toward
         the goals not yet due, so the reference starts where the arm is (no jump)."""
         new = make_controller(name, self.robot, gains)
-        t = self.sim.t
         if self.holding:
-            new.hold(t, self.sim.q)
-            self.controller = new
-            self.sim.options.gravity_comp = new.sim_gravity_comp
-            return
-        remaining = [(g, tg) for g, tg in zip(self.plan.requested, self.goal_times) if tg > t + 1e-9]
-        if remaining:
-            goals = np.array([g for g, _ in remaining])
-            times = [remaining[0][1] - t] + [b[1] - a[1] for a, b in zip(remaining[:-1], remaining[1:])]
-            self.plan = new.plan(t, self.sim.q, goals, [max(x, 0.5) for x in times])
+            new.hold(self.sim.t, self.sim.q)
         else:
-            goals = self.plan.requested[-1:]
-            self.plan = new.plan(t, self.sim.q, goals, 1.0)
-        self.goal_times = list(self.plan.times[1:])
+            self._plan_remaining(new, self.plan.requested, self.goal_times)
         self.controller = new
         self.sim.options.gravity_comp = new.sim_gravity_comp
+
+    def _plan_remaining(self, controller: Controller, goals: np.ndarray, due: list[float]) -> None:
+        """Plan `controller` from the current state through the goals whose due time is
+        still ahead, keeping their due times (each segment at least 0.5 s); if all are past,
+        go to the last goal in 1 s."""
+        t = self.sim.t
+        ahead = [(np.asarray(g, dtype=float), tg) for g, tg in zip(goals, due) if tg > t + 1e-9]
+        if ahead:
+            seg = [ahead[0][1] - t] + [b[1] - a[1] for a, b in zip(ahead[:-1], ahead[1:])]
+            plan = controller.plan(t, self.sim.q, np.array([g for g, _ in ahead]), [max(x, 0.5) for x in seg])
+        else:
+            plan = controller.plan(t, self.sim.q, np.asarray(goals, dtype=float)[-1:], 1.0)
+        self.plan = plan
+        self.goal_times = list(plan.times[1:])
+        self.warnings.extend(plan.warnings())
 
     def set_dt(self, dt: float) -> None:
         """Change the control period from the current tick on (ticks keep counting)."""

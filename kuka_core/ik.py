@@ -134,7 +134,9 @@ def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None,
                 if err > (1.0 - 1e-3) * err_window_start:
                     break
                 err_window_start = err
-            dq = step * ik_step(J, e, q, damping, posture, nullspace_gain)
+            # The damped J⁺ leaks a little of the posture term into the task; near the
+            # target, drop it so the last steps converge to `tol` (the posture is mostly set).
+            dq = step * ik_step(J, e, q, damping, posture if err > 3.0 * tol else None, nullspace_gain)
             peak = np.max(np.abs(dq))
             if peak > max_step_rad:
                 dq *= max_step_rad / peak

@@ -1,0 +1,405 @@
+"""The dashboard's simulation thread: a command mailbox, wall-clock pacing, snapshots.
+
+Data flow (DESIGN.md): a GUI callback only `post`s a `Command` to the `Mailbox`; the sim
+thread applies pending commands at the start of a control tick, the Runner computes τ and
+integrates, and the UI reads `snapshot()` / `window()` at its own rates. Only the sim thread
+touches the Runner. The loop never waits on a browser.
+
+Pacing: the sim thread keeps sim time = anchor_sim + speed·(wall − anchor_wall), running
+the ticks that are due and sleeping on an Event until the next one (a posted command wakes
+it, so a command is applied at the next tick boundary). If it falls more than `MAX_LAG_S`
+behind, it re-anchors (the real-time factor shown drops below 1 instead of the sim racing
+to catch up). `speed=math.inf` runs as fast as possible, yielding the GIL regularly.
+
+Everything the user does during a task run is recorded as an `Event` keyed by tick, so
+`session_scenario()` replays the live run headlessly, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import msgspec
+import numpy as np
+
+from kuka_core.controllers import CONTROLLERS, GainError, make_controller
+from kuka_core.experiment import Event, Runner, Scenario, choose_control_period
+from kuka_core.robot import Robot, RobotLoadError, load_robot
+
+MAX_LAG_S = 0.1  # wall seconds behind before re-anchoring the pacing clock
+MAX_SLEEP_S = 0.002
+FAST_BATCH_S = 0.004  # in "as fast as possible" mode, yield the GIL this often
+RECORDED_KINDS = {"gains", "switches", "goals", "controller", "force", "dt"}
+
+
+@dataclass
+class Command:
+    """A request from the UI. `key`: a newer pending command with the same key replaces
+    this one (slider spam collapses to its latest value)."""
+
+    kind: str
+    data: dict[str, Any] = field(default_factory=dict)
+    key: str | None = None
+    posted_at: float = field(default_factory=time.perf_counter)
+
+
+class Mailbox:
+    """Thread-safe, coalescing command queue (many producers, one consumer)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._items: dict[Any, Command] = {}
+        self._seq = 0
+        self.wake = threading.Event()
+
+    def post(self, command: Command) -> None:
+        with self._lock:
+            if command.key is not None:
+                self._items.pop(command.key, None)  # re-insert at the end: keep arrival order
+                self._items[command.key] = command
+            else:
+                self._seq += 1
+                self._items[("seq", self._seq)] = command
+        self.wake.set()
+
+    def drain(self) -> list[Command]:
+        """All pending commands in arrival order (and the queue emptied)."""
+        if not self._items:  # unlocked peek: a miss is caught on the next tick
+            return []
+        with self._lock:
+            items = list(self._items.values())
+            self._items.clear()
+        return items
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+class Status(msgspec.Struct):
+    """What the status line shows; all numbers finite."""
+
+    robot: str
+    controller: str
+    t: float
+    dt: float
+    rtf: float
+    speed: float
+    margin: float
+    saturated: bool
+    at_limit: bool
+    paused: bool
+    task_running: bool
+    diverged: str | None
+    diverged_at: float | None
+    warnings: list[str]
+    generation: int  # bumps when the robot or run is replaced (UI rebuilds what it must)
+    ticks: int
+
+
+@dataclass
+class Settings:
+    """The user's current choices; a Run/Reset builds a Runner from them."""
+
+    robot: str = "iiwa14"
+    controller: str = "pd"
+    gains: dict[str, dict[str, Any]] = field(default_factory=dict)  # per controller
+    goals: list[list[float]] = field(default_factory=lambda: [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]])
+    segment_time: float = 5.0
+    dt: float | None = None  # None: auto (stable period for the controller)
+    gravity_comp: bool | None = None
+    joint_damping: bool = False
+    saturate: bool = True
+
+
+class SimLoop:
+    """Owns the Runner on a background thread; the UI posts commands and reads snapshots."""
+
+    def __init__(self, settings: Settings | None = None, window_s: float = 10.0,
+                 on_event: Callable[[str, str], None] | None = None) -> None:
+        self.settings = settings or Settings()
+        self.window_s = window_s
+        self.mailbox = Mailbox()
+        self.on_event = on_event  # (level, message) → UI notification; called from the sim thread
+        self._lock = threading.Lock()  # guards runner swaps and log reads
+        self._stop = threading.Event()
+        self.paused = False
+        self.speed = 1.0
+        self.generation = 0
+        self.task_running = False
+        self.task_scenario: Scenario | None = None
+        self.recorded: list[Event] = []
+        self.latencies: deque[tuple[float, float]] = deque(maxlen=10000)  # (latency s, dt s)
+        self.errors: deque[str] = deque(maxlen=50)
+        self._rtf_samples: deque[tuple[float, float]] = deque(maxlen=400)
+        self._robots: dict[str, Robot] = {}
+        self.runner = self._new_runner(task=False)
+        self._thread = threading.Thread(target=self._run, name="kuka-lab-sim", daemon=True)
+
+    # -- public API (any thread) -----------------------------------------------------------
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        self.mailbox.wake.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def post(self, kind: str, data: dict[str, Any] | None = None, key: str | None = None) -> None:
+        self.mailbox.post(Command(kind, data or {}, key))
+
+    def snapshot(self) -> dict[str, np.ndarray] | None:
+        """The newest logged row (copies), or None before the first tick."""
+        with self._lock:
+            log = self.runner.log
+            if len(log) == 0:
+                return None
+            i = (log.count - 1) % log.capacity
+            out = {k: a[i].copy() for k, a in log.arrays.items()}
+            out["t"] = np.array(log.t[i])
+            return out
+
+    def window(self, seconds: float | None = None, max_points: int = 600) -> dict[str, np.ndarray]:
+        """The last `seconds` of the log in time order, decimated to ≤ `max_points` rows."""
+        with self._lock:
+            log = self.runner.log
+            n = len(log)
+            if n == 0:
+                return {}
+            keep = min(n, int(math.ceil((seconds or self.window_s) / self.runner.dt)))
+            order = log._order()
+            idx = np.arange(n)[order][-keep:] if isinstance(order, slice) else order[-keep:]
+            step = max(1, int(math.ceil(keep / max_points)))
+            idx = idx[::-1][::step][::-1]  # keep the newest row
+            out = {k: a[idx] for k, a in log.arrays.items()}
+            out["t"] = log.t[idx]
+            out["saturated"] = log.saturated[idx]
+            return out
+
+    def status(self) -> Status:
+        r = self.runner
+        d = r.diverged
+        margin = r.margin if math.isfinite(r.margin) else 99.0
+        return Status(robot=self.settings.robot, controller=r.controller.name, t=float(r.sim.t), dt=float(r.dt),
+                      rtf=self.real_time_factor(), speed=self.speed if math.isfinite(self.speed) else -1.0,
+                      margin=float(margin), saturated=bool(r.sim.flags.saturated), at_limit=bool(r.sim.flags.at_limit),
+                      paused=self.paused, task_running=self.task_running,
+                      diverged=None if d is None else d.reason, diverged_at=None if d is None else float(d.t),
+                      warnings=list(r.warnings[-5:]), generation=self.generation, ticks=int(r.ticks))
+
+    def real_time_factor(self) -> float:
+        """Sim seconds per wall second over the last ~2 s (0 when paused)."""
+        s = list(self._rtf_samples)
+        if len(s) < 2 or self.paused:
+            return 0.0
+        (w0, t0), (w1, t1) = s[0], s[-1]
+        return float((t1 - t0) / (w1 - w0)) if w1 > w0 else 0.0
+
+    def robot(self, name: str | None = None) -> Robot:
+        """A cached Robot (with visuals) — the UI's scene uses its own clone."""
+        name = name or self.settings.robot
+        if name not in self._robots:
+            self._robots[name] = load_robot(name)
+        return self._robots[name]
+
+    def session_scenario(self) -> Scenario:
+        """The scenario that replays what was run (task run + recorded events), or the
+        current settings as a fresh task if nothing has been run."""
+        with self._lock:
+            if self.task_scenario is None:
+                return self._scenario(auto_dt=True)
+            return msgspec.structs.replace(self.task_scenario, events=list(self.recorded),
+                                           duration=max(float(self.runner.sim.t), self.runner.dt))
+
+    # -- construction ----------------------------------------------------------------------
+    def _scenario(self, auto_dt: bool = False) -> Scenario:
+        s = self.settings
+        return Scenario(robot=s.robot, controller=s.controller, gains=dict(s.gains.get(s.controller, {})),
+                        goals=[list(map(float, g)) for g in s.goals], segment_time=float(s.segment_time),
+                        dt=s.dt, gravity_comp=s.gravity_comp, joint_damping=s.joint_damping, saturate=s.saturate,
+                        hold_time=3600.0)
+
+    def _new_runner(self, task: bool) -> Runner:
+        scenario = self._scenario()
+        capacity = int(math.ceil(self.window_s / 1.25e-4)) + 8  # the window at the fastest auto period
+        runner = Runner(scenario, self.robot(scenario.robot), log_capacity=capacity, ring=True)
+        # Freeze the resolved dt into the recorded scenario so the replay uses the same one.
+        self.task_scenario = msgspec.structs.replace(scenario, dt=runner.dt) if task else None
+        self.recorded = []
+        self.task_running = task
+        if not task:
+            runner.hold()
+        self.generation += 1
+        return runner
+
+    # -- sim thread ------------------------------------------------------------------------
+    def _notify(self, level: str, message: str) -> None:
+        if self.on_event is not None:
+            try:
+                self.on_event(level, message)
+            except Exception:  # a UI callback must never kill the sim thread
+                self.errors.append(traceback.format_exc(limit=3))
+
+    def _apply(self, cmd: Command) -> None:
+        """Apply one command in the sim thread; user errors become notifications."""
+        r = self.runner
+        k, d = cmd.kind, cmd.data
+        # Latency from post (UI thread) to the moment the sim thread starts applying it.
+        self.latencies.append((time.perf_counter() - cmd.posted_at, r.dt))
+        try:
+            if k == "pause":
+                self.paused = True
+            elif k == "resume":
+                if r.diverged is None:
+                    self.paused = False
+            elif k == "toggle_pause":
+                self.paused = not self.paused if r.diverged is None else True
+            elif k == "step":
+                if r.diverged is None:
+                    self.paused = True
+                    for _ in range(max(1, int(d.get("n", 1)))):
+                        if not self._tick():
+                            break
+            elif k == "speed":
+                self.speed = float(d["speed"])
+            elif k in ("run_task", "reset"):
+                self._replace_runner(task=(k == "run_task"))
+                self.paused = False if k == "run_task" else self.paused
+            elif k == "robot":
+                name = str(d["name"])
+                self.robot(name)  # raises RobotLoadError before anything changes
+                self.settings.robot = name
+                self._replace_runner(task=False)
+            elif k == "settings":
+                # Changes that take effect on the next Run/Reset (dt mode, segment time, goals).
+                for key, value in d.items():
+                    setattr(self.settings, key, value)
+                if "dt" in d and d["dt"] is not None:
+                    self._record(Event(step=r.ticks, kind="dt", data={"dt": float(d["dt"])}))
+                elif "dt" in d:
+                    self._auto_dt(r.controller.name)
+            elif k == "controller":
+                name = str(d["name"])
+                gains = self.settings.gains.get(name, {})
+                make_controller(name, r.robot, gains)  # validate before recording
+                if self.settings.dt is None:  # new period first: the margin is never shown over 2 by mistake
+                    self._auto_dt(name)
+                self.settings.controller = name
+                self._record(Event(step=r.ticks, kind="controller", data={"name": name, "gains": gains}))
+            elif k == "gains":
+                self._record(Event(step=r.ticks, kind="gains", data=dict(d)))  # GainError: nothing changes
+                self.settings.gains.setdefault(r.controller.name, {}).update(d)
+            elif k == "switches":
+                for key in ("gravity_comp", "joint_damping", "saturate"):
+                    if key in d:
+                        setattr(self.settings, key, bool(d[key]))
+                self._record(Event(step=r.ticks, kind="switches", data=dict(d)))
+            elif k == "goals":
+                # mode "settings": only remembered for the next Run; "task": a running task's
+                # goals moved (keep due times); "follow": go there now from the current state.
+                goals = [list(map(float, g)) for g in d["goals"]]
+                if not all(len(g) == 3 and all(math.isfinite(v) for v in g) for g in goals):
+                    raise ValueError(f"goals must be finite x y z triples, got {goals}")
+                mode = d.get("mode", "settings")
+                self.settings.goals = goals
+                if mode == "task" and self.task_running and not r.holding:
+                    due = [(k + 1) * float(self.task_scenario.segment_time) for k in range(len(goals))]
+                    self._record(Event(step=r.ticks, kind="goals", data={"goals": goals, "due": due}))
+                elif mode == "follow":
+                    self._record(Event(step=r.ticks, kind="goals",
+                                       data={"goals": goals[-1:], "segment_time": float(d.get("segment_time", 1.0))}))
+            elif k == "force":
+                self._record(Event(step=r.ticks, kind="force", data={"force": [float(v) for v in d["force"]]}))
+            else:
+                raise ValueError(f"unknown command {k!r}")
+        except (ValueError, GainError, RobotLoadError, KeyError, TypeError) as exc:
+            self._notify("error", str(exc))
+
+    def _auto_dt(self, controller_name: str) -> None:
+        r = self.runner
+        ctrl = make_controller(controller_name, r.robot, self.settings.gains.get(controller_name, {}))
+        goals = np.asarray(self.settings.goals, dtype=float)
+        dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q)
+        if dt != r.dt:
+            self._record(Event(step=r.ticks, kind="dt", data={"dt": dt}))
+            self._notify("info", f"control period set to {dt * 1e3:g} ms for {controller_name} (stability margin)")
+
+    def _record(self, event: Event, apply: bool = True) -> None:
+        if apply:
+            self.runner.apply_event(event)
+        if self.task_scenario is not None:
+            self.recorded.append(event)
+
+    def _replace_runner(self, task: bool) -> None:
+        new = self._new_runner(task)
+        with self._lock:
+            self.runner = new
+        self._rtf_samples.clear()
+        self._anchor()
+
+    def _anchor(self) -> None:
+        self._anchor_wall = time.perf_counter()
+        self._anchor_sim = self.runner.sim.t
+
+    def _tick(self) -> bool:
+        with self._lock:
+            ok = self.runner.tick()
+        if not ok:
+            self.paused = True
+            d = self.runner.diverged
+            self._notify("error", f"Stopped: {d.reason} at t = {d.t:.3f} s. Press Reset to start again.")
+        return ok
+
+    def _run(self) -> None:
+        self._anchor()
+        last_sample = 0.0
+        while not self._stop.is_set():
+            try:
+                for cmd in self.mailbox.drain():
+                    self._apply(cmd)
+                r = self.runner
+                now = time.perf_counter()
+                if now - last_sample > 0.005:
+                    self._rtf_samples.append((now, r.sim.t))
+                    last_sample = now
+                if self.paused or r.diverged is not None:
+                    self.mailbox.wake.wait(0.05)
+                    self.mailbox.wake.clear()
+                    self._anchor()
+                    continue
+                if math.isinf(self.speed):
+                    end = now + FAST_BATCH_S
+                    while time.perf_counter() < end and not len(self.mailbox):
+                        if not self._tick():
+                            break
+                    time.sleep(0)  # let the UI threads have the GIL
+                    self._anchor()
+                    continue
+                due = self._anchor_sim + (now - self._anchor_wall) * self.speed
+                if due - r.sim.t > MAX_LAG_S * self.speed:
+                    self._anchor()  # too far behind: drop the debt rather than race
+                    due = r.sim.t + r.dt
+                while r.sim.t + 0.5 * r.dt <= due and not len(self.mailbox):
+                    if not self._tick():
+                        break
+                if len(self.mailbox):
+                    continue
+                wait = (r.sim.t + r.dt - self._anchor_sim) / self.speed + self._anchor_wall - time.perf_counter()
+                if wait > 0:
+                    self.mailbox.wake.wait(min(wait, MAX_SLEEP_S))
+                    self.mailbox.wake.clear()
+            except Exception:  # never let the sim thread die: report, pause, carry on
+                self.errors.append(traceback.format_exc(limit=5))
+                self.paused = True
+                self._notify("error", "internal error in the simulation thread (paused): "
+                             + self.errors[-1].strip().splitlines()[-1])
