@@ -73,6 +73,7 @@ def apply_theme(server: viser.ViserServer) -> None:
         titlebar = TitlebarConfig(buttons=(TitlebarButton(text="kuka-lab", icon=None, href=None),), image=None)
     server.gui.configure_theme(
         titlebar_content=titlebar,
+        control_layout="fixed",  # a sidebar: the 3D view is never hidden under the panel
         control_width="large",
         dark_mode=False,
         show_logo=False,

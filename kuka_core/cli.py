@@ -186,8 +186,32 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-# Later subcommands (run, compare, serve) register themselves here.
-_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
+def cmd_serve(args: argparse.Namespace) -> int:
+    # Imported here: kuka_core never imports viser at import time (DESIGN.md).
+    from app.server import PortInUse, serve
+
+    if not (0 <= args.port <= 65535):
+        raise UsageError(f"--port must be 0…65535, got {args.port}")
+    try:
+        return serve(args.host, args.port, args.robot, args.run_seconds)
+    except PortInUse as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _register_serve(sub: argparse._SubParsersAction) -> None:
+    from .robot import ROBOTS
+
+    sv = sub.add_parser("serve", help="start the browser dashboard")
+    sv.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1, this machine only)")
+    sv.add_argument("--port", type=int, default=8080)
+    sv.add_argument("--robot", default="iiwa14", choices=list(ROBOTS))
+    sv.add_argument("--run-seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests and benchmarks
+    sv.set_defaults(func=cmd_serve)
+
+
+# Later subcommands (run, compare) register themselves here.
+_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_register_serve]
+_EXTRA_COMMANDS.append(lambda sub: __import__("kuka_core.cli_run", fromlist=["register"]).register(sub))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

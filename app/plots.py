@@ -1,0 +1,139 @@
+"""Live time-series plots (viser's uPlot): sliding window, decimated, ~10 Hz.
+
+Each chart is a `ChartSpec` (title, which log fields, how to turn a log window into
+series); `LivePlots` owns the uPlot handles and refreshes the visible ones from
+`SimLoop.window()`. Only finite numbers are sent (the log holds no NaN by construction;
+this module checks anyway, so a bad row can never reach the browser).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+# Seven distinguishable joint colours (Tableau 10 subset).
+JOINT_COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+                "#7f7f7f", "#bcbd22"]
+AXIS_COLORS = ["#d62728", "#2ca02c", "#1f77b4"]
+
+Series = list[tuple[str, np.ndarray, dict]]  # (label, values, style)
+
+
+@dataclass
+class ChartSpec:
+    """A chart: `build(window, tau_max)` returns its series (label, y, uPlot style)."""
+
+    key: str
+    title: str
+    unit: str
+    build: Callable[[dict[str, np.ndarray], np.ndarray], Series]
+    default_on: bool = True
+
+
+def _joint_pair(actual: str, desired: str):
+    def build(w: dict[str, np.ndarray], _tau_max: np.ndarray) -> Series:
+        n = w[actual].shape[1]
+        out: Series = []
+        for j in range(n):
+            c = JOINT_COLORS[j % len(JOINT_COLORS)]
+            out.append((f"{j + 1}", w[actual][:, j], {"stroke": c, "width": 1.5}))
+        for j in range(n):
+            c = JOINT_COLORS[j % len(JOINT_COLORS)]
+            out.append((f"{j + 1} des", w[desired][:, j], {"stroke": c, "width": 1, "dash": (4, 4)}))
+        return out
+    return build
+
+
+def _ee_xyz(w: dict[str, np.ndarray], _tau_max: np.ndarray) -> Series:
+    out: Series = []
+    for i, axis in enumerate("xyz"):
+        out.append((axis, w["x"][:, i], {"stroke": AXIS_COLORS[i], "width": 1.5}))
+    for i, axis in enumerate("xyz"):
+        out.append((f"{axis} des", w["x_des"][:, i], {"stroke": AXIS_COLORS[i], "width": 1, "dash": (4, 4)}))
+    return out
+
+
+def _ee_error(w: dict[str, np.ndarray], _tau_max: np.ndarray) -> Series:
+    err_mm = 1e3 * np.linalg.norm(w["x_des"] - w["x"], axis=1)
+    return [("‖x_des − x‖", err_mm, {"stroke": "#ff6c0a", "width": 2, "fill": "rgba(255,108,10,0.12)"})]
+
+
+def _torque(w: dict[str, np.ndarray], tau_max: np.ndarray) -> Series:
+    pct = 100.0 * w["tau"] / tau_max[None, :]
+    out: Series = [(f"{j + 1}", pct[:, j], {"stroke": JOINT_COLORS[j % len(JOINT_COLORS)], "width": 1.5})
+                   for j in range(pct.shape[1])]
+    ones = np.ones(pct.shape[0])
+    out.append(("+limit", 100.0 * ones, {"stroke": "#c00", "width": 1, "dash": (6, 3)}))
+    out.append(("−limit", -100.0 * ones, {"stroke": "#c00", "width": 1, "dash": (6, 3)}))
+    return out
+
+
+CHARTS: list[ChartSpec] = [
+    ChartSpec("q", "Joint positions vs desired", "rad", _joint_pair("q", "q_des")),
+    ChartSpec("error", "End-effector error ‖x_des − x‖", "mm", _ee_error),
+    ChartSpec("dq", "Joint velocities vs desired", "rad/s", _joint_pair("dq", "dq_des"), default_on=False),
+    ChartSpec("x", "End-effector xyz vs desired", "m", _ee_xyz, default_on=False),
+    ChartSpec("tau", "Torques (% of limit)", "%", _torque),
+]
+
+
+def _finite(y: np.ndarray, decimals: int = 7) -> np.ndarray:
+    """Finite values only, rounded: 1e-17 noise must not autoscale a chart into a zoom on
+    round-off (and shorter numbers make smaller messages)."""
+    y = np.asarray(y, dtype=float)
+    return np.round(np.where(np.isfinite(y), y, 0.0), decimals)
+
+
+class LivePlots:
+    """The uPlot charts in a GUI container; `update(window)` refreshes the visible ones."""
+
+    def __init__(self, server: viser.ViserServer, n_joints: int, tau_max: np.ndarray, height: int = 210) -> None:
+        self.server = server
+        self.tau_max = np.asarray(tau_max, dtype=float)
+        self.height = height
+        self.handles: dict[str, viser.GuiUplotHandle] = {}
+        self.toggles: dict[str, viser.GuiCheckboxHandle] = {}
+        empty = {k: np.zeros((2, n_joints)) for k in ("q", "q_des", "dq", "dq_des", "tau")}
+        empty.update({k: np.zeros((2, 3)) for k in ("x", "x_des")})
+        empty["t"] = np.array([0.0, 1.0])
+        with server.gui.add_folder("Show", expand_by_default=False):
+            for spec in CHARTS:
+                self.toggles[spec.key] = server.gui.add_checkbox(spec.title, spec.default_on)
+        for spec in CHARTS:
+            series = spec.build(empty, self.tau_max)
+            handle = server.gui.add_uplot(
+                data=(empty["t"], *[_finite(y) for _, y, _ in series]),
+                series=(uplot.Series(label="t [s]"), *[uplot.Series(label=lab, **style) for lab, _, style in series]),
+                title=f"{spec.title} [{spec.unit}]",
+                scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
+                legend=uplot.Legend(show=spec.key in ("x", "error")),
+                aspect=2.0, height=height, visible=spec.default_on,
+            )
+            self.handles[spec.key] = handle
+            toggle = self.toggles[spec.key]
+            toggle.on_update(lambda _e, h=handle, tg=toggle: setattr(h, "visible", tg.value))
+
+    def update(self, window: dict[str, np.ndarray]) -> int:
+        """Push new data to the visible charts; returns how many were updated."""
+        if not window or window["t"].size < 2:
+            return 0
+        t = _finite(window["t"])
+        updated = 0
+        for spec in CHARTS:
+            handle = self.handles[spec.key]
+            if not handle.visible:
+                continue
+            series = spec.build(window, self.tau_max)
+            handle.data = (t, *[_finite(y) for _, y, _ in series])
+            updated += 1
+        return updated
+
+    def remove(self) -> None:
+        for h in self.handles.values():
+            h.remove()
+        for c in self.toggles.values():
+            c.remove()
