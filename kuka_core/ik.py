@@ -121,6 +121,7 @@ def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None,
         if attempt > 0:
             q = robot.random_q(rng)
         err_window_start = np.inf
+        use_posture = posture is not None
         for k in range(int(max_iters)):
             x, J = robot.position_and_jacobian(q)
             e = target - x
@@ -132,11 +133,14 @@ def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None,
             # Stalled (unreachable target, or pinned at a limit): <0.1 % progress in 20 steps.
             if k % STALL_WINDOW == 0:
                 if err > (1.0 - 1e-3) * err_window_start:
-                    break
+                    if not use_posture:
+                        break
+                    # The damped J⁺ leaks a little of the posture pull into the task, so
+                    # null-space IK plateaus just short of the target (~0.4 mm on the
+                    # course's goals): finish with plain steps, which barely move the posture.
+                    use_posture = False
                 err_window_start = err
-            # The damped J⁺ leaks a little of the posture term into the task; near the
-            # target, drop it so the last steps converge to `tol` (the posture is mostly set).
-            dq = step * ik_step(J, e, q, damping, posture if err > 3.0 * tol else None, nullspace_gain)
+            dq = step * ik_step(J, e, q, damping, posture if use_posture else None, nullspace_gain)
             peak = np.max(np.abs(dq))
             if peak > max_step_rad:
                 dq *= max_step_rad / peak

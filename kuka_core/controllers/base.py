@@ -21,7 +21,7 @@ from typing import Annotated, Any, ClassVar
 import msgspec
 import numpy as np
 
-from ..ik import COURSE_POSTURE, solve_ik, solve_ik_nullspace
+from ..ik import COURSE_POSTURE, solve_ik_nullspace
 from ..robot import Robot
 from ..trajectory import Schedule
 
@@ -79,25 +79,6 @@ class GoalPlan:
                 for k in range(len(self.reachable)) if not self.reachable[k]]
 
 
-def _solve_goal_ik(robot: Robot, goal: np.ndarray, posture: np.ndarray | None, q_init: np.ndarray, tol: float):
-    """Null-space IK from `q_init`, finished without the posture term, random restarts last.
-
-    The damped J⁺ leaks a little of the posture pull into the task, so null-space IK alone
-    stalls ~0.4 mm short of a reachable goal (e.g. the course's [0.7, 0.2, 0.7] at tol
-    0.1 mm) and the goal would be reported out of reach; a few plain DLS steps from there
-    converge without moving the posture. Restarts (which may land in another posture) only
-    when that fails too; the best result wins.
-    """
-    res = solve_ik_nullspace(robot, goal, posture=posture, q_init=q_init, tol=tol, restarts=0)
-    if not res.success:
-        polished = solve_ik(robot, goal, q_init=res.q, tol=tol, restarts=0)
-        res = polished if polished.error <= res.error else res
-    if not res.success:
-        retry = solve_ik_nullspace(robot, goal, posture=posture, q_init=q_init, tol=tol)
-        res = retry if retry.error < res.error else res
-    return res
-
-
 def plan_goals(robot: Robot, q_start: np.ndarray, goals: np.ndarray, times: np.ndarray,
                posture: np.ndarray | None = None, ik_tol: float = 1e-4) -> GoalPlan:
     """Null-space IK for each goal (each from the previous solution, for continuity).
@@ -108,7 +89,7 @@ def plan_goals(robot: Robot, q_start: np.ndarray, goals: np.ndarray, times: np.n
     q_prev = np.asarray(q_start, dtype=float)
     q_goals, targets, ok, dist = [], [], [], []
     for goal in goals:
-        res = _solve_goal_ik(robot, goal, posture, q_prev, ik_tol)
+        res = solve_ik_nullspace(robot, goal, posture=posture, q_init=q_prev, tol=ik_tol)
         q_goals.append(res.q)
         targets.append(goal if res.success else res.closest)
         ok.append(res.success)
