@@ -6,16 +6,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if [ ! -x .venv/bin/python ]; then
-    python=$(command -v python3.11 || command -v python3)
-    "$python" -m venv .venv
-fi
-
-stamp=.venv/.kuka-lab-installed
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[test]"
-    touch "$stamp"
-fi
+. scripts/_setup.sh
+kuka_setup_venv test
 
 if [ ! -x /usr/bin/chromium ] && command -v apt-get >/dev/null 2>&1; then
     if [ "$(id -u)" -eq 0 ]; then
