@@ -1,0 +1,247 @@
+"""Session files: a run's `Scenario` plus what was resolved at run time, as JSON.
+
+    {"format": "kuka-lab-session", "version": 1,
+     "scenario": {…Scenario…},
+     "resolved": {"dt": …, "gravity_comp": …, "gains": {…all gains…}},
+     "versions": {"kuka_lab": …, "pinocchio": …, "numpy": …, "python": …},
+     "created": "2026-05-09T07:35:25+00:00"}
+
+`resolved` pins what the scenario left to defaults (`dt=None` means "pick a stable period",
+`gravity_comp=None` "the controller's course default", gains not given mean "the defaults
+of this version"), so `load_session` gives a scenario that reproduces the log bit for bit
+even if a later kuka-lab changes those defaults. A value written explicitly in `scenario`
+wins over `resolved` (a hand edit of the scenario takes effect). `created` and `versions`
+are metadata only; nothing reads them back into the physics.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import platform
+from pathlib import Path
+from typing import Any, Literal
+
+import msgspec
+
+from .controllers import CONTROLLERS, GainError
+from .controllers.base import validate_gains
+from .experiment import Runner, Scenario
+from .robot import ROBOTS
+from .sim import SimOptions
+
+FORMAT = "kuka-lab-session"
+VERSION = 1
+SWITCH_KEYS = ("gravity_comp", "joint_damping", "saturate")
+
+
+class SessionError(ValueError):
+    """A session file that cannot be used; the message is one line naming the file and the problem."""
+
+
+class Resolved(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """Values the run resolved from defaults: control period [s], simulator gravity
+    compensation, and the controller's complete initial gains."""
+
+    dt: float
+    gravity_comp: bool
+    gains: dict[str, Any] = {}
+
+
+class Session(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """The session file's schema."""
+
+    format: Literal["kuka-lab-session"] = FORMAT
+    version: int = VERSION
+    scenario: Scenario
+    resolved: Resolved
+    versions: dict[str, str] = {}
+    created: str = ""
+
+    def replay_scenario(self) -> Scenario:
+        """The scenario with defaults pinned to what this session's run used."""
+        s = self.scenario
+        return msgspec.structs.replace(
+            s, dt=self.resolved.dt if s.dt is None else s.dt,
+            gravity_comp=self.resolved.gravity_comp if s.gravity_comp is None else s.gravity_comp,
+            gains={**self.resolved.gains, **s.gains})
+
+    def version_notes(self) -> list[str]:
+        """Differences between the recording's package versions and this environment's
+        (bit-for-bit reproduction is only promised with the same versions)."""
+        now = package_versions()
+        return [f"session recorded with {k} {v}, running {now[k]}" for k, v in self.versions.items()
+                if k in now and now[k] != v]
+
+
+def package_versions() -> dict[str, str]:
+    """Versions that can change a run's numbers."""
+    import numpy
+    import pinocchio
+
+    try:
+        from importlib.metadata import version
+
+        kuka_lab = version("kuka-lab")
+    except Exception:  # not installed as a distribution (a bare checkout on sys.path)
+        kuka_lab = "unknown"
+    return {"kuka_lab": kuka_lab, "pinocchio": str(pinocchio.__version__), "numpy": numpy.__version__,
+            "python": platform.python_version()}
+
+
+def initial_gains(scenario: Scenario) -> dict[str, Any]:
+    """The controller's complete gains at t = 0 (defaults merged with the scenario's)."""
+    gains_type = CONTROLLERS[scenario.controller].gains_type
+    return msgspec.to_builtins(validate_gains(gains_type, scenario.gains, gains_type()))
+
+
+def resolved_gravity_comp(scenario: Scenario) -> bool:
+    """Whether the simulator adds g(q) at t = 0 (the scenario's switch or the controller's default)."""
+    if scenario.gravity_comp is not None:
+        return scenario.gravity_comp
+    return CONTROLLERS[scenario.controller].sim_gravity_comp
+
+
+def scenario_label(scenario: Scenario) -> str:
+    """A row name for tables: the controller name, `impedance_no_damping` for impedance
+    without its joint damping term."""
+    if scenario.controller == "impedance" and not initial_gains(scenario).get("joint_damping", True):
+        return "impedance_no_damping"
+    return scenario.controller
+
+
+def make_session(runner: Runner) -> Session:
+    """The session of a runner (run or not yet run). Only the scenario and its initial control
+    period are read from the runner: its live options and dt may have been changed by events."""
+    return Session(scenario=runner.scenario,
+                   resolved=Resolved(dt=float(runner.scenario_dt), gravity_comp=resolved_gravity_comp(runner.scenario),
+                                     gains=initial_gains(runner.scenario)),
+                   versions=package_versions(),
+                   created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+
+
+def session_bytes(runner: Runner) -> bytes:
+    """The session file's content (indented JSON, trailing newline)."""
+    return msgspec.json.format(msgspec.json.encode(make_session(runner)), indent=2) + b"\n"
+
+
+def save_session(path: str | Path, runner: Runner) -> Path:
+    """Write the session file of `runner` to `path` (atomically; see export.write_files)."""
+    from .export import write_files
+
+    path = Path(path)
+    write_files({path.name: session_bytes(runner)}, path.parent)
+    return path
+
+
+def read_session(path: str | Path) -> Session:
+    """Parse and check a session file (a directory means its session.json); SessionError on any problem."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "session.json"
+    try:
+        raw = msgspec.json.decode(p.read_bytes())
+    except FileNotFoundError:
+        raise SessionError(f"session file not found: {p}") from None
+    except OSError as exc:
+        raise SessionError(f"cannot read session file {p}: {exc.strerror or exc}") from None
+    except msgspec.DecodeError as exc:
+        raise SessionError(f"session file {p} is not valid JSON ({exc})") from None
+    return parse_session(raw, str(p))
+
+
+def parse_session(raw: Any, where: str = "session") -> Session:
+    """Check decoded JSON against the session schema and the scenario's own rules."""
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise SessionError(f"{where} is not a kuka-lab session file (it needs \"format\": \"{FORMAT}\")")
+    version = raw.get("version")
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise SessionError(f"{where}: \"version\" must be a positive integer, got {version!r}")
+    if version > VERSION:
+        raise SessionError(f"{where} has session version {version}, newer than this kuka-lab reads "
+                           f"(up to {VERSION}); upgrade kuka-lab to use it")
+    try:
+        session = msgspec.convert(raw, Session)
+    except msgspec.ValidationError as exc:
+        raise SessionError(f"{where}: {exc}") from None
+    try:
+        check_scenario(session.scenario)
+        try:
+            SimOptions(dt=session.resolved.dt).validate()
+        except ValueError as exc:
+            raise ValueError(f"resolved.{exc}") from None
+        check_scenario(session.replay_scenario())
+    except ValueError as exc:
+        raise SessionError(f"{where}: {exc}") from None
+    return session
+
+
+def load_session(path: str | Path) -> Scenario:
+    """The scenario of a session file, ready to re-run bit for bit (see `Session.replay_scenario`)."""
+    return read_session(path).replay_scenario()
+
+
+def check_scenario(scenario: Scenario) -> None:
+    """`Scenario.validate` plus what it leaves to run time: robot name, gains, events.
+
+    Raises ValueError (GainError for gains) with a sentence, before anything runs.
+    """
+    scenario.validate()
+    if scenario.robot not in ROBOTS:
+        raise ValueError(f"unknown robot {scenario.robot!r}; choose one of: {', '.join(ROBOTS)}")
+    gains_type = CONTROLLERS[scenario.controller].gains_type
+    try:
+        gains = validate_gains(gains_type, scenario.gains, gains_type())
+    except GainError as exc:
+        raise GainError(f"{scenario.controller} gains: {exc}") from None
+    for event in scenario.events:
+        gains_type, gains = _check_event(event, gains_type, gains)
+
+
+def _check_event(event, gains_type, gains):
+    """Check one event's data; returns the (gains type, gains) in force after it."""
+    d, where = event.data, f"event at step {event.step} ({event.kind})"
+    if event.step < 0:
+        raise ValueError(f"{where}: step must be ≥ 0")
+    if event.kind == "gains":
+        gains = validate_gains(gains_type, d, gains)
+    elif event.kind == "switches":
+        bad = [k for k, v in d.items() if k not in SWITCH_KEYS or not isinstance(v, bool)]
+        if bad:
+            raise ValueError(f"{where}: switches are {', '.join(SWITCH_KEYS)} with true/false values, got {bad[0]!r}")
+    elif event.kind == "goals":
+        goals = d.get("goals")
+        if not isinstance(goals, list) or not goals or not all(_finite_vector(g, 3) for g in goals):
+            raise ValueError(f"{where}: goals must be a list of [x, y, z] finite numbers")
+        seg = d.get("segment_time", 2.0)
+        if not all(_finite(s) and s > 0 for s in (seg if isinstance(seg, list) else [seg])):
+            raise ValueError(f"{where}: segment_time must be positive seconds")
+        if "due" in d and not (isinstance(d["due"], list) and all(_finite(s) for s in d["due"])):
+            raise ValueError(f"{where}: due must be a list of times [s]")
+    elif event.kind == "controller":
+        name = d.get("name")
+        if name not in CONTROLLERS:
+            raise ValueError(f"{where}: unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
+        gains_type = CONTROLLERS[name].gains_type
+        gains = validate_gains(gains_type, d.get("gains") or {}, gains_type())
+    elif event.kind == "dt":
+        dt = d.get("dt")
+        if not _finite(dt):
+            raise ValueError(f"{where}: dt must be a number of seconds, got {dt!r}")
+        SimOptions(dt=float(dt)).validate()
+    elif event.kind == "force" and not _finite_vector(d.get("force", [0, 0, 0]), 3):
+        raise ValueError(f"{where}: force must be three finite numbers [N]")
+    return gains_type, gains
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _finite_vector(v: Any, n: int) -> bool:
+    return isinstance(v, list) and len(v) == n and all(_finite(x) for x in v)
+
+
+__all__ = ["FORMAT", "VERSION", "Resolved", "Session", "SessionError", "check_scenario", "initial_gains",
+           "load_session", "make_session", "package_versions", "parse_session", "read_session", "resolved_gravity_comp", "save_session",
+           "scenario_label", "session_bytes"]
