@@ -7,6 +7,7 @@ from typing import Any
 from ..robot import Robot
 from .base import Controller, GainError, damping_matrix, stability_margin
 from .computed_torque import ComputedTorque
+from .defaults import default_gains
 from .impedance import Impedance
 from .osc import OperationalSpace
 from .pd import PD
@@ -19,11 +20,17 @@ class UnknownControllerError(ValueError):
     """A controller name that is not registered."""
 
 
-def make_controller(name: str, robot: Robot, gains: dict[str, Any] | None = None) -> Controller:
-    """Instantiate a controller by registry name with validated gains."""
+def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None = None) -> Controller:
+    """Instantiate a controller by registry name: generic defaults, then the robot's own
+    defaults (`defaults.py`), then `gains` (a dict of overrides or a full gains Struct)."""
     if name not in CONTROLLERS:
         raise UnknownControllerError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
-    return CONTROLLERS[name](robot, gains)
+    cls = CONTROLLERS[name]
+    if gains is not None and not isinstance(gains, dict):
+        return cls(robot, gains)
+    merged = default_gains(robot.name, name)
+    merged.update(gains or {})
+    return cls(robot, merged)
 
 
 __all__ = ["CONTROLLERS", "Controller", "GainError", "UnknownControllerError", "make_controller",

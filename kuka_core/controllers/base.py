@@ -127,11 +127,22 @@ class Controller(ABC):
     def __init__(self, robot: Robot, gains: dict[str, Any] | msgspec.Struct | None = None) -> None:
         self.robot = robot.clone()  # own pinocchio Data: the controller is used from the sim thread
         self.n = robot.nq
+        self._kin_key: bytes | None = None
+        self._kin_val: tuple[np.ndarray, np.ndarray] = (np.zeros(3), np.zeros((3, self.n)))
         self.gains = validate_gains(self.gains_type, gains, self.gains_type())
         self._apply_gains()
         self.plan_info: GoalPlan | None = None
         self.schedule: Schedule | None = None
         self.posture = COURSE_POSTURE.copy() if self.n == 7 else robot.home()
+
+    def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x(q), J(q)) of the ee, cached for the last q: one tick asks several times
+        (torque, logging, the margin's finite differences in q̇)."""
+        key = q.tobytes()
+        if key != self._kin_key:
+            self._kin_key = key
+            self._kin_val = self.robot.position_and_jacobian(q)
+        return self._kin_val
 
     def set_gains(self, changes: dict[str, Any]) -> None:
         """Change some gains (validated first: on error nothing changes)."""
@@ -191,8 +202,8 @@ class Controller(ABC):
             return Desired(p, v, x, J @ v)
         from ..ik import damped_pinv
 
-        J = self.robot.position_jacobian(q)
-        return Desired(np.asarray(q, dtype=float).copy(), damped_pinv(J, 0.02) @ v, p, v)
+        _, J = self.kinematics(q)
+        return Desired(q, damped_pinv(J, 0.02) @ v, p, v)
 
 
 def damping_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, eps: float = 1e-4) -> np.ndarray:

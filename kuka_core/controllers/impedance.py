@@ -40,7 +40,7 @@ class Impedance(Controller):
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         x_des, dx_des, _ = self.schedule.sample(t)
-        x, J = self.robot.position_and_jacobian(q)
+        x, J = self.kinematics(q)
         force = self.K * (x_des - x) + self.d * (dx_des - J @ dq)
         tau = J.T @ force + self.robot.gravity(q)
         if self.gains.joint_damping:

@@ -44,15 +44,20 @@ class ResolvedRate(Controller):
         else:
             self.theta0 = np.asarray(self.gains.posture, dtype=float)
         self.eye = np.eye(self.n)
+        self._cmd_key: tuple[float, bytes] | None = None
 
     def joint_velocity_command(self, t: float, q: np.ndarray) -> np.ndarray:
-        """θ̇d = J⁺(P(xd − x) + ẋd) + k(I − J⁺J)(θ0 − θ) [rad/s]."""
+        """θ̇d = J⁺(P(xd − x) + ẋd) + k(I − J⁺J)(θ0 − θ) [rad/s] (cached per (t, q))."""
+        key = (t, q.tobytes())
+        if key == self._cmd_key:
+            return self._cmd
         x_des, dx_des, _ = self.schedule.sample(t)
-        x, J = self.robot.position_and_jacobian(q)
+        x, J = self.kinematics(q)
         J_pinv = damped_pinv(J, self.gains.damping)
         dq_des = J_pinv @ (self.P * (x_des - x) + dx_des)
         if self.gains.nullspace:
             dq_des += self.gains.k_null * ((self.eye - J_pinv @ J) @ (self.theta0 - q))
+        self._cmd_key, self._cmd = key, dq_des
         return dq_des
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
