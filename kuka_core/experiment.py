@@ -342,9 +342,11 @@ class Runner:
             self._update_margin()
         t, q, dq = sim.t, sim.q, sim.dq
         try:
-            tau = sim.command_torque(self.controller.compute(t, q, dq))
+            tau = np.asarray(self.controller.compute(t, q, dq), dtype=float)
+            # Checked before saturation, which would clip an inf to the limit unnoticed.
             if not float(tau @ tau) < math.inf:  # NaN or inf from a controller
                 raise Diverged("the controller returned a non-finite torque", t)
+            tau = sim.command_torque(tau)
             des = self.controller.desired(t, q)
             x, dx = sim.ee_state()
             # Row k: the state at t_k and the torque held over [t_k, t_k + dt).
