@@ -6,6 +6,7 @@ import msgspec
 import numpy as np
 import pinocchio as pin
 
+from ..ik import _inv_sym3
 from .base import Controller, Gain, NonNegative, per_joint
 
 
@@ -51,14 +52,18 @@ class OperationalSpace(Controller):
         J = pin.getFrameJacobian(model, data, ee, pin.LOCAL_WORLD_ALIGNED)[:3]
         dJdq = pin.getFrameClassicalAcceleration(model, data, ee, pin.LOCAL_WORLD_ALIGNED).linear
         x = data.oMf[ee].translation
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
-        Minv_JT = np.linalg.solve(M, J.T)
-        Lambda = np.linalg.inv(J @ Minv_JT + self.gains.reg * np.eye(3))
+        # M⁻¹ directly (Pinocchio's O(n²) algorithm fills the upper triangle).
+        Minv = pin.computeMinverse(model, data, q)
+        Minv = np.triu(Minv) + np.triu(Minv, 1).T
+        Minv_JT = Minv @ J.T
+        Lambda = _inv_sym3(J @ Minv_JT, self.gains.reg) if J.shape[0] == 3 else \
+            np.linalg.inv(J @ Minv_JT + self.gains.reg * np.eye(J.shape[0]))
         acc = ddx_des + self.Kp * (x_des - x) + self.Kd * (dx_des - J @ dq) - dJdq
         tau = J.T @ (Lambda @ acc) + pin.nonLinearEffects(model, data, q, dq)
         if self.gains.nullspace:
             J_bar = Minv_JT @ Lambda  # dynamically consistent inverse, n×3
+            M = pin.crba(model, data, q)
+            M = np.triu(M) + np.triu(M, 1).T
             tau0 = M @ (self.gains.k_null * (self.theta0 - q) - self.gains.d_null * dq)
             tau += tau0 - J.T @ (J_bar.T @ tau0)
         return tau
