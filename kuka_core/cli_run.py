@@ -40,9 +40,9 @@ RUN_EPILOG = f"""--no-damping: "damping not allowed", the seed's second case: im
 damping term -D*dq (gains joint_damping=false); for every controller it also keeps the
 model's viscous joint damping off (it is off by default; contradicts --joint-damping).
 --session FILE (or a folder holding session.json) re-runs a saved run bit for bit; flags
-given with it override the session's values. With a different --controller the session's
-gains are dropped, and with a different --controller or --robot the control period is
-chosen again unless --dt is given.
+given with it override the session's values. With a different --controller or --robot
+only what the session set itself carries over (not its gains if the controller changes);
+default gains and the control period are then those of the new choice.
 
 {EXIT_CODES}"""
 
@@ -135,12 +135,14 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
             raise UsageError(str(exc)) from None
         for note in session.version_notes():
             print(f"kuka-lab: note: {note}; the log may differ in the last bits", file=sys.stderr)
-        base = session.replay_scenario()
         raw = session.scenario
-        if args.controller and args.controller != raw.controller:
-            base = msgspec.structs.replace(raw, controller=args.controller, gains={})
-        elif args.robot and args.robot != raw.robot:
-            base = msgspec.structs.replace(base, dt=raw.dt)
+        new_controller = args.controller and args.controller != raw.controller
+        if new_controller or (args.robot and args.robot != raw.robot):
+            # Only what the session set itself carries over; defaults and dt are the new choice's.
+            base = msgspec.structs.replace(raw, controller=args.controller or raw.controller,
+                                           gains={} if new_controller else raw.gains)
+        else:
+            base = session.replay_scenario()
     elif args.controller:
         base = Scenario(controller=args.controller)
     else:

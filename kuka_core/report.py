@@ -20,7 +20,7 @@ import numpy as np
 from .controllers import CONTROLLERS
 from .experiment import SETTLE_TOL_M, RunResult
 from .robot import ROBOTS
-from .session import initial_gains, package_versions, resolved_gravity_comp, scenario_label
+from .session import initial_gains, package_versions, resolved_gravity_comp
 
 MAX_POINTS = 5000
 BRAND = "rgb(255,108,10)"  # KUKA orange
@@ -234,7 +234,7 @@ def _banner(run: dict[str, Any]) -> str:
 
 def _scenario_rows(result: RunResult) -> list[tuple[str, str]]:
     sc, runner = result.scenario, result.runner
-    gains = initial_gains(sc)
+    gains = initial_gains(sc, runner.robot)
     goal_times = [0.0, *np.cumsum(sc.segment_times()).tolist()]
     rows = [("robot", f"{sc.robot} ({ROBOTS[sc.robot].description})" if sc.robot in ROBOTS else sc.robot),
             ("controller", f"{sc.controller}: {CONTROLLERS[sc.controller].description}"),

@@ -24,10 +24,10 @@ from typing import Any, Literal
 
 import msgspec
 
-from .controllers import CONTROLLERS, GainError
+from .controllers import CONTROLLERS, GainError, make_controller
 from .controllers.base import validate_gains
 from .experiment import Runner, Scenario
-from .robot import ROBOTS
+from .robot import ROBOTS, Robot
 from .sim import SimOptions
 
 FORMAT = "kuka-lab-session"
@@ -89,10 +89,10 @@ def package_versions() -> dict[str, str]:
             "python": platform.python_version()}
 
 
-def initial_gains(scenario: Scenario) -> dict[str, Any]:
-    """The controller's complete gains at t = 0 (defaults merged with the scenario's)."""
-    gains_type = CONTROLLERS[scenario.controller].gains_type
-    return msgspec.to_builtins(validate_gains(gains_type, scenario.gains, gains_type()))
+def initial_gains(scenario: Scenario, robot: Robot) -> dict[str, Any]:
+    """The controller's complete gains at t = 0: its defaults, the robot's own defaults,
+    then the scenario's gains (exactly what the Runner builds)."""
+    return msgspec.to_builtins(make_controller(scenario.controller, robot, scenario.gains).gains)
 
 
 def resolved_gravity_comp(scenario: Scenario) -> bool:
@@ -105,7 +105,7 @@ def resolved_gravity_comp(scenario: Scenario) -> bool:
 def scenario_label(scenario: Scenario) -> str:
     """A row name for tables: the controller name, `impedance_no_damping` for impedance
     without its joint damping term."""
-    if scenario.controller == "impedance" and not initial_gains(scenario).get("joint_damping", True):
+    if scenario.controller == "impedance" and scenario.gains.get("joint_damping") is False:
         return "impedance_no_damping"
     return scenario.controller
 
@@ -115,7 +115,7 @@ def make_session(runner: Runner) -> Session:
     period are read from the runner: its live options and dt may have been changed by events."""
     return Session(scenario=runner.scenario,
                    resolved=Resolved(dt=float(runner.scenario_dt), gravity_comp=resolved_gravity_comp(runner.scenario),
-                                     gains=initial_gains(runner.scenario)),
+                                     gains=initial_gains(runner.scenario, runner.robot)),
                    versions=package_versions(),
                    created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
 

@@ -8,7 +8,6 @@ import os
 import subprocess
 import sys
 import zipfile
-from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -18,8 +17,7 @@ from kuka_core import export
 from kuka_core.experiment import Log, Scenario, run_scenario
 from kuka_core.export import ExportError, export_bundle, json_safe, log_columns, log_csv, write_files, write_run, zip_bundle
 from kuka_core.report import compare_report, run_report
-from kuka_core.session import (FORMAT, SessionError, load_session, make_session, parse_session, read_session,
-                               scenario_label, session_bytes)
+from kuka_core.session import FORMAT, SessionError, load_session, parse_session, read_session, scenario_label, session_bytes
 
 SHORT = dict(segment_time=0.5, hold_time=0.1)
 
@@ -49,7 +47,7 @@ def test_session_pins_the_automatic_dt_gravity_comp_and_default_gains(result):
     assert raw["format"] == FORMAT and raw["version"] == 1
     assert raw["scenario"]["dt"] is None and raw["resolved"]["dt"] == result.runner.dt
     assert raw["resolved"]["gravity_comp"] is False  # impedance compensates gravity itself
-    assert raw["resolved"]["gains"]["K"] == 1000.0
+    assert raw["resolved"]["gains"] == msgspec.to_builtins(result.runner.controller.gains)  # incl. robot defaults
     assert set(raw["versions"]) == {"kuka_lab", "pinocchio", "numpy", "python"}
     replay = parse_session(raw).replay_scenario()
     assert replay.dt == result.runner.dt and replay.gravity_comp is False and replay.gains["D"] == 0.1
