@@ -273,8 +273,9 @@ class SimLoop:
             elif k == "speed":
                 self.speed = float(d["speed"])
             elif k in ("run_task", "reset"):
+                # A run the guard stopped was paused by the guard, not by the user: Reset resumes.
+                self.paused = False if k == "run_task" or r.diverged is not None else self.paused
                 self._replace_runner(task=(k == "run_task"))
-                self.paused = False if k == "run_task" else self.paused
             elif k == "robot":
                 name = str(d["name"])
                 self.robot(name)  # raises RobotLoadError before anything changes
