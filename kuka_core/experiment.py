@@ -392,7 +392,16 @@ class RunResult:
         return {"controller": self.scenario.controller, "robot": self.scenario.robot,
                 "dt": self.runner.dt, "metrics": self.metrics, "diverged": d is not None,
                 "diverged_at_s": None if d is None else d.t, "diverged_reason": None if d is None else d.reason,
-                "warnings": list(self.runner.warnings), "sim_wall_s": self.wall_s}
+                "warnings": list(self.runner.warnings) + self._flag_warnings(), "sim_wall_s": self.wall_s}
+
+    def _flag_warnings(self) -> list[str]:
+        """Sentences for flags a user should not miss in a table of numbers."""
+        out = []
+        if self.metrics["joint_limit_time_s"] > 0:
+            out.append(f"joints were at their position limits for {self.metrics['joint_limit_time_s']:.3f} s")
+        if self.metrics["saturation_time_s"] > 0:
+            out.append(f"torques were saturated at the effort limits for {self.metrics['saturation_time_s']:.3f} s")
+        return out
 
 
 def compute_metrics(runner: Runner) -> dict[str, Any]:

@@ -41,6 +41,10 @@ def validate_gains(gains_type: type[msgspec.Struct], values: dict[str, Any] | ms
         values = msgspec.structs.asdict(values)
     merged = msgspec.structs.asdict(base) if base is not None else {}
     merged.update(values or {})
+    for name, value in merged.items():  # msgspec would call NaN "not >= 0": say what it is
+        for v in (value if isinstance(value, (list, tuple)) else [value]):
+            if isinstance(v, float) and not math.isfinite(v):
+                raise GainError(f"invalid {gains_type.__name__}: {name} must be a finite number, got {v}")
     try:
         gains = msgspec.convert(merged, gains_type)
     except msgspec.ValidationError as exc:
