@@ -1,0 +1,240 @@
+"""Benchmark the dynamics loop: whole-process cost vs a bare loop, real-time factors, log memory.
+
+(a) Whole process, as a user runs it: `kuka-lab run --controller pd --robot iiwa14-course
+    --dt 0.001 --hold-time 50 --json` (2 × 5 s segments + 50 s hold = 60 000 ticks, logging
+    on) against a bare Python loop in its own process (import pinocchio, load the same URDF,
+    60 000 × [g = computeGeneralizedGravity; τ = P(qd − q) + D(0 − q̇) + g; q̈ = aba;
+    semi-implicit Euler], no logging). Interleaved, repeated; medians and their ratio.
+    Issue target: ratio ≤ 1.3.
+(b) Real-time factor (sim time / wall time of `Runner.run()`) of each controller with its
+    defaults (gains and auto control period) on iiwa14. Issue target: ≥ 50×.
+(c) Memory of a 60 s log at 1 kHz: `Log.nbytes` and the process RSS growth, for 30/60/120 s
+    runs (each in a fresh process) to show it is proportional.
+
+The machine may be shared: the load average is printed with every section.
+
+    python bench/bench_sim.py [--repeats 3] [--sections whole,rtf,memory] [--profile] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+URDF = ROOT / "kuka_core" / "models" / "iiwa14-course.urdf"
+STEPS = 60_000
+CONTROLLERS = ["rrc", "impedance", "osc", "computed_torque", "pd"]
+
+KUKA_RUN = ["run", "--controller", "pd", "--robot", "iiwa14-course", "--dt", "0.001", "--hold-time", "50", "--json"]
+
+BARE_LOOP = f"""
+import time
+import numpy as np, pinocchio as pin
+model = pin.buildModelFromUrdf({str(URDF)!r})
+data = model.createData()
+q = np.zeros(7); dq = np.zeros(7)
+qd = np.array([1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0]); dqd = np.zeros(7)
+P, D, dt = 100.0, 2.0, 1e-3
+t0 = time.perf_counter()
+for _ in range({STEPS}):
+    g = pin.computeGeneralizedGravity(model, data, q)
+    tau = P * (qd - q) + D * (dqd - dq) + g
+    ddq = pin.aba(model, data, q, dq, tau)
+    dq = dq + dt * ddq
+    q = q + dt * dq
+print(time.perf_counter() - t0)
+"""
+
+# Used only while `kuka-lab run` does not exist: the same scenario through the library.
+RUNNER_FALLBACK = """
+import json
+from kuka_core.experiment import Runner, Scenario
+res = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=0.001, hold_time=50.0)).run()
+print(json.dumps(res.to_json()))
+"""
+
+MEMORY_PROBE = """
+import json, sys
+import psutil
+from kuka_core.experiment import Runner, Scenario
+proc = psutil.Process()
+rss0 = proc.memory_info().rss
+res = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=0.001, hold_time=float(sys.argv[1]) - 10.0)).run()
+rss1 = proc.memory_info().rss
+print(json.dumps({"seconds": float(sys.argv[1]), "ticks": len(res.log), "log_bytes": res.log.nbytes,
+                  "rss_delta_bytes": rss1 - rss0, "rss_bytes": rss1}))
+"""
+
+
+def load() -> list[float]:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def cli_has_run() -> bool:
+    probe = subprocess.run([sys.executable, "-m", "kuka_core.cli", "run", "--help"], cwd=ROOT,
+                           capture_output=True, text=True)
+    return probe.returncode == 0
+
+
+def timed(cmd: list[str]) -> tuple[float, str]:
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if out.returncode not in (0, 1):  # kuka-lab run exits 1 for a diverged run; that is still a timing
+        raise RuntimeError(f"{' '.join(cmd[:4])} … failed ({out.returncode}): {out.stderr.strip()[-400:]}")
+    return wall, out.stdout
+
+
+def bench_whole(repeats: int) -> dict:
+    """(a): interleaved whole-process timings, medians, ratio."""
+    use_cli = cli_has_run()
+    kuka_cmd = [sys.executable, "-m", "kuka_core.cli", *KUKA_RUN] if use_cli else [sys.executable, "-c", RUNNER_FALLBACK]
+    bare_cmd = [sys.executable, "-c", BARE_LOOP]
+    load_before = load()
+    kuka, bare, kuka_loop, bare_loop = [], [], [], []
+    timed(bare_cmd)  # warm the file cache for both (imports, URDF)
+    timed(kuka_cmd)
+    for _ in range(repeats):
+        wall, out = timed(kuka_cmd)
+        kuka.append(wall)
+        kuka_loop.append(float(json.loads(out)["sim_wall_s"]))
+        wall, out = timed(bare_cmd)
+        bare.append(wall)
+        bare_loop.append(float(out.strip().splitlines()[-1]))
+    result = {
+        "kuka_command": " ".join(["kuka-lab", *KUKA_RUN]) if use_cli else "python -c Runner(Scenario(pd, iiwa14-course, dt=1e-3, hold 50 s)).run()",
+        "steps": STEPS, "repeats": repeats,
+        "kuka_process_s": kuka, "bare_process_s": bare,
+        "kuka_median_s": statistics.median(kuka), "bare_median_s": statistics.median(bare),
+        "kuka_loop_median_s": statistics.median(kuka_loop), "bare_loop_median_s": statistics.median(bare_loop),
+        "load_before": load_before, "load_after": load(),
+    }
+    result["ratio"] = result["kuka_median_s"] / result["bare_median_s"]
+    result["loop_ratio"] = result["kuka_loop_median_s"] / result["bare_loop_median_s"]
+    result["kuka_us_per_tick"] = result["kuka_loop_median_s"] / STEPS * 1e6
+    result["bare_us_per_step"] = result["bare_loop_median_s"] / STEPS * 1e6
+    return result
+
+
+def bench_rtf(repeats: int) -> dict:
+    """(b): sim time / wall time of Runner.run() per controller (defaults, iiwa14); best of repeats."""
+    from kuka_core.experiment import Runner, Scenario
+
+    load_before = load()
+    rows = []
+    for name in CONTROLLERS:
+        walls = []
+        for _ in range(repeats):
+            runner = Runner(Scenario(controller=name))
+            result = runner.run()
+            walls.append(result.wall_s)
+        sim_s = runner.n_steps * runner.dt
+        wall = min(walls)  # the least disturbed run on a shared machine
+        rows.append({"controller": name, "dt_s": runner.dt, "sim_s": sim_s, "wall_s": wall,
+                     "rtf": sim_s / wall, "us_per_tick": wall / runner.n_steps * 1e6,
+                     "diverged": result.diverged})
+    return {"rows": rows, "load_before": load_before, "load_after": load()}
+
+
+def bench_memory() -> dict:
+    """(c): Log.nbytes and RSS growth for 30/60/120 s runs, each in a fresh process."""
+    load_before = load()
+    rows = []
+    for seconds in (30, 60, 120):
+        _, out = timed([sys.executable, "-c", MEMORY_PROBE, str(seconds)])
+        rows.append(json.loads(out))
+    for row in rows:
+        row["log_bytes_per_tick"] = row["log_bytes"] / row["ticks"]
+        row["rss_delta_bytes_per_tick"] = row["rss_delta_bytes"] / row["ticks"]
+    return {"rows": rows, "load_before": load_before, "load_after": load()}
+
+
+def profile_tick(top: int = 18) -> str:
+    """cProfile of the 60 s PD run's tick path (in this process), sorted by own time."""
+    import cProfile
+    import io
+    import pstats
+
+    from kuka_core.experiment import Runner, Scenario
+
+    runner = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=0.001, hold_time=50.0))
+    prof = cProfile.Profile()
+    prof.enable()
+    runner.run()
+    prof.disable()
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(top)
+    return buf.getvalue()
+
+
+def print_report(report: dict) -> None:
+    if "whole" in report:
+        w = report["whole"]
+        print(f"(a) whole process, {w['steps']} ticks, {w['repeats']} interleaved repeats; "
+              f"load {w['load_before']} → {w['load_after']}")
+        print(f"    kuka:  {w['kuka_command']}")
+        print(f"    bare:  python -c <pinocchio loop: gravity + PD + aba + semi-implicit Euler>")
+        print(f"    {'':22}{'median s':>10}{'runs s':>28}{'loop s':>10}{'µs/step':>10}")
+        print(f"    {'kuka-lab run':22}{w['kuka_median_s']:10.3f}{str([round(v, 2) for v in w['kuka_process_s']]):>28}"
+              f"{w['kuka_loop_median_s']:10.3f}{w['kuka_us_per_tick']:10.1f}")
+        print(f"    {'bare loop':22}{w['bare_median_s']:10.3f}{str([round(v, 2) for v in w['bare_process_s']]):>28}"
+              f"{w['bare_loop_median_s']:10.3f}{w['bare_us_per_step']:10.1f}")
+        print(f"    ratio (whole process) {w['ratio']:.2f}  (target ≤ 1.3);  loop only {w['loop_ratio']:.2f}")
+    if "rtf" in report:
+        r = report["rtf"]
+        print(f"(b) real-time factor, defaults on iiwa14; load {r['load_before']} → {r['load_after']}")
+        print(f"    {'controller':18}{'dt ms':>8}{'sim s':>8}{'wall s':>9}{'µs/tick':>9}{'RTF':>8}")
+        for row in r["rows"]:
+            flag = "  DIVERGED" if row["diverged"] else ""
+            print(f"    {row['controller']:18}{row['dt_s'] * 1e3:8.3g}{row['sim_s']:8.1f}{row['wall_s']:9.3f}"
+                  f"{row['us_per_tick']:9.1f}{row['rtf']:8.1f}{flag}")
+        print("    (target ≥ 50×)")
+    if "memory" in report:
+        m = report["memory"]
+        print(f"(c) log memory, pd on iiwa14-course at 1 kHz; load {m['load_before']} → {m['load_after']}")
+        print(f"    {'sim s':>6}{'ticks':>9}{'Log.nbytes MB':>15}{'B/tick':>8}{'RSS Δ MB':>10}{'B/tick':>8}")
+        for row in m["rows"]:
+            print(f"    {row['seconds']:6.0f}{row['ticks']:9d}{row['log_bytes'] / 1e6:15.2f}{row['log_bytes_per_tick']:8.0f}"
+                  f"{row['rss_delta_bytes'] / 1e6:10.2f}{row['rss_delta_bytes_per_tick']:8.0f}")
+    if "profile" in report:
+        print("(profile) pd, iiwa14-course, 60 s at 1 kHz, by own time:")
+        print(report["profile"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats for (a), best-of for (b)")
+    parser.add_argument("--sections", default="whole,rtf,memory", help="comma list of: whole, rtf, memory")
+    parser.add_argument("--profile", action="store_true", help="also cProfile the PD tick path")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    args = parser.parse_args(argv)
+    sections = {s.strip() for s in args.sections.split(",") if s.strip()}
+    unknown = sections - {"whole", "rtf", "memory"}
+    if unknown or args.repeats < 1:
+        parser.error(f"unknown section(s) {sorted(unknown)}" if unknown else "--repeats must be ≥ 1")
+    report: dict = {"python": sys.version.split()[0], "cpus": os.cpu_count(), "load_start": load()}
+    if "whole" in sections:
+        report["whole"] = bench_whole(args.repeats)
+    if "rtf" in sections:
+        report["rtf"] = bench_rtf(args.repeats)
+    if "memory" in sections:
+        report["memory"] = bench_memory()
+    if args.profile:
+        report["profile"] = profile_tick()
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"python {report['python']}, {report['cpus']} CPUs, load average {report['load_start']}")
+        print_report(report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

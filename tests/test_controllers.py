@@ -1,0 +1,260 @@
+"""Controllers on the course's task: they reach the goals, report (in)stability honestly,
+validate their gains, switch and re-plan without a jump, and run deterministically.
+
+Tolerances on ‖x(t_goal) − goal‖, the ee error at each goal's due time (course goals from
+home), about twice what was measured, in mm (goal 1 / goal 2; final = after the 2 s hold):
+
+  defaults on iiwa14 (1 ms)   pd 0.56 / 0.26, final 0.006    rrc 0.22 / 0.08, final 0.04
+                              impedance 0.47 / 0.22, 0.08     computed_torque 0.004 / 0.007
+                              osc 0.13 / 0.05, final 0.05
+  course gains, iiwa14-course pd (1 ms) 0.35 / 1.13   impedance (1 ms) 0.45 / 0.12
+                              rrc D = 4 (0.5 ms) 14.1 / 1.9: the joint-velocity loop lags
+
+Joint-space controllers track the IK solution of each goal, which is only within the IK
+tolerance (0.1 mm) of it; their tolerances never go below that.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kuka_core.controllers import CONTROLLERS, GainError, UnknownControllerError, make_controller, stability_margin
+from kuka_core.experiment import COURSE_GOALS, Event, Runner, Scenario
+from kuka_core.robot import load_robot
+
+IK_TOL_M = 1e-4
+GOAL_TOL_M = {"pd": 1.2e-3, "rrc": 5e-4, "impedance": 1e-3, "computed_torque": 2 * IK_TOL_M, "osc": 3e-4}
+FINAL_TOL_M = {"pd": 2 * IK_TOL_M, "rrc": 1e-4, "impedance": 2e-4, "computed_torque": 2 * IK_TOL_M, "osc": 1e-4}
+COURSE_GOAL_TOL_M = {"pd": 2.5e-3, "impedance": 1e-3, "rrc": 30e-3}
+LOG_COLUMNS = ["t", "q", "dq", "q_des", "dq_des", "tau", "x", "x_des", "dx", "dx_des", "saturated", "at_limit"]
+
+
+def run(**fields):
+    return Runner(Scenario(**fields)).run()
+
+
+@pytest.fixture(scope="module")
+def default_runs():
+    """Every controller with its defaults (gains and auto control period) on iiwa14."""
+    return {name: run(controller=name) for name in CONTROLLERS}
+
+
+def hold_velocity_rms(result, after_s: float) -> float:
+    """RMS of ‖q̇‖ [rad/s] over the log rows at t ≥ after_s (the hold after the last goal)."""
+    t, dq = result.log.column("t"), result.log.column("dq")
+    return float(np.sqrt(np.mean(np.sum(dq[t >= after_s] ** 2, axis=1))))
+
+
+# -- the course's task ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_every_controller_reaches_both_course_goals_with_its_defaults(default_runs, name):
+    result = default_runs[name]
+    assert not result.diverged, result.runner.diverged
+    assert result.runner.warnings == []
+    errors = result.metrics["error_at_goal_m"]
+    assert len(errors) == len(COURSE_GOALS)
+    assert max(errors) <= GOAL_TOL_M[name], errors
+    assert result.metrics["final_error_m"] <= FINAL_TOL_M[name]
+    assert result.metrics["max_stability_margin"] < 2.0
+
+
+def test_course_pd_and_impedance_reproduce_the_course_at_1_khz():
+    pd = run(controller="pd", robot="iiwa14-course", dt=1e-3, gains={"P": 100.0, "D": 2.0})
+    imp = run(controller="impedance", robot="iiwa14-course", dt=1e-3, gains={"D": 0.1}, gravity_comp=False)
+    for result, tol in ((pd, COURSE_GOAL_TOL_M["pd"]), (imp, COURSE_GOAL_TOL_M["impedance"])):
+        assert not result.diverged
+        assert max(result.metrics["error_at_goal_m"]) <= tol, result.metrics["error_at_goal_m"]
+        assert result.metrics["max_stability_margin"] < 2.0
+
+
+def test_course_resolved_rate_at_1_khz_is_reported_unstable_and_fine_at_2_khz():
+    course = dict(controller="rrc", robot="iiwa14-course", gains={"D": 4.0, "nullspace": True})
+    unstable = run(dt=1e-3, **course)
+    warned = [w for w in unstable.runner.warnings if "stability" in w or "λmax" in w]
+    assert unstable.diverged or warned
+    assert unstable.diverged  # measured: stopped at 2.35 s, torques chattering at their limits
+    assert "stability margin" in unstable.runner.diverged.reason
+    assert warned and "≥ 2" in warned[0]
+    assert unstable.metrics["max_stability_margin"] >= 2.0
+    assert unstable.to_json()["diverged"] is True
+    stable = run(dt=5e-4, **course)
+    assert not stable.diverged
+    assert stable.metrics["max_stability_margin"] < 2.0
+    assert max(stable.metrics["error_at_goal_m"]) <= COURSE_GOAL_TOL_M["rrc"]
+
+
+def test_course_pd_gains_at_1_khz_on_the_realistic_wrist_are_reported_unstable():
+    """ROBOT.md: on iiwa14, PD D = 2 at 1 kHz has dt·λmax(M⁻¹D) > 2 at home."""
+    result = run(controller="pd", robot="iiwa14", dt=1e-3, gains={"P": 100.0, "D": 2.0})
+    assert result.diverged
+    assert result.metrics["max_stability_margin"] > 2.0
+    assert any("unstable" in w for w in result.runner.warnings)
+
+
+@pytest.mark.parametrize("robot", ["iiwa14-course", "iiwa14"])
+def test_impedance_without_joint_damping_oscillates_more_in_the_hold(robot):
+    """Residual motion = RMS ‖q̇‖ over the 3 s hold after the last goal (t ≥ 10 s).
+
+    Measured (rad/s): course 0.017 with damping vs 6.8 without; iiwa14 0.21 vs 4.9 — the
+    undamped null space keeps swinging (the seed's "damping not allowed" case)."""
+    common = dict(controller="impedance", robot=robot, dt=1e-3, hold_time=3.0)
+    damped = run(gains={"joint_damping": True}, **common)
+    undamped = run(gains={"joint_damping": False}, **common)
+    assert not damped.diverged and not undamped.diverged
+    t_last = damped.runner.goal_times[-1]
+    assert hold_velocity_rms(undamped, t_last) > 10.0 * hold_velocity_rms(damped, t_last)
+
+
+# -- stability margin ----------------------------------------------------------------------
+
+def test_stability_margin_of_pd_is_dt_d_lambda_max_of_m_inverse():
+    robot = load_robot("iiwa14", with_visuals=False)
+    rng = np.random.default_rng(11)
+    for D in (2.0, [1.0, 2.0, 3.0, 4.0, 0.5, 0.2, 0.1]):
+        ctrl = make_controller("pd", robot, {"D": D})
+        for _ in range(5):
+            q = robot.random_q(rng)
+            ctrl.hold(0.0, q)
+            M = robot.mass_matrix(q)
+            analytic = 1e-3 * np.linalg.eigvals(np.linalg.solve(M, np.diag(ctrl.D))).real.max()
+            margin = stability_margin(ctrl, M, 0.0, q, rng.uniform(-1, 1, robot.nq), 1e-3)
+            assert margin == pytest.approx(analytic, rel=1e-7)
+    # The ROBOT.md figure: λmin(M) ≈ 0.001 at home, so D = 2 at 1 kHz is past the bound.
+    ctrl = make_controller("pd", robot, {"D": 2.0})
+    ctrl.hold(0.0, robot.home())
+    assert stability_margin(ctrl, robot.mass_matrix(robot.home()), 0.0, robot.home(), np.zeros(7), 1e-3) > 2.0
+
+
+def test_stability_margin_of_computed_torque_is_dt_kd():
+    robot = load_robot("iiwa14", with_visuals=False)
+    ctrl = make_controller("computed_torque", robot, {"Kd": 40.0})
+    rng = np.random.default_rng(12)
+    for _ in range(5):
+        q = robot.random_q(rng)
+        ctrl.hold(0.0, q)
+        M = robot.mass_matrix(q)
+        # At rest exactly dt·Kd (D_eff = M·Kd); moving, the Coriolis part adds a little.
+        assert stability_margin(ctrl, M, 0.0, q, np.zeros(7), 1e-3) == pytest.approx(0.04, rel=1e-6)
+        moving = stability_margin(ctrl, M, 0.0, q, rng.uniform(-1, 1, 7), 1e-3)
+        assert moving == pytest.approx(0.04, rel=0.15)
+
+
+def test_stability_margin_of_impedance_is_dt_lambda_max_of_m_inverse_d_jtj_plus_d():
+    robot = load_robot("iiwa14", with_visuals=False)
+    ctrl = make_controller("impedance", robot)
+    q = np.array([0.3, 0.5, -0.2, -1.0, 0.4, 0.6, 0.1])
+    ctrl.hold(0.0, q)
+    J = robot.position_jacobian(q)
+    D_eff = J.T @ np.diag(ctrl.d) @ J + np.diag(ctrl.D)
+    M = robot.mass_matrix(q)
+    analytic = 1e-3 * np.linalg.eigvals(np.linalg.solve(M, D_eff)).real.max()
+    assert stability_margin(ctrl, M, 0.0, q, np.zeros(7), 1e-3) == pytest.approx(analytic, rel=1e-6)
+
+
+# -- gains ---------------------------------------------------------------------------------
+
+BAD_GAINS = {
+    "pd": [{"P": math.nan}, {"D": -1.0}, {"p": 100.0}, {"P": [1.0, 2.0, 3.0]}, {"D": math.inf}, {"P": "high"}],
+    "rrc": [{"P": math.nan}, {"D": -4.0}, {"gain": 1.0}, {"D": [1.0] * 6}, {"k_null": -1.0}],
+    "impedance": [{"K": math.nan}, {"d": -1.0}, {"stiffness": 1.0}, {"K": [1.0, 2.0]}, {"D": [0.1] * 8}],
+    "computed_torque": [{"Kp": math.nan}, {"Kd": -1.0}, {"kp": 1.0}, {"Kp": [1.0] * 3}],
+    "osc": [{"Kp": math.nan}, {"Kd": -1.0}, {"Kv": 1.0}, {"Kp": [1.0] * 7}, {"posture": [0.0] * 6 + [math.nan]}],
+}
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_bad_gains_raise_gain_error_and_set_gains_keeps_the_old_ones(name):
+    robot = load_robot("iiwa14", with_visuals=False)
+    for bad in BAD_GAINS[name]:
+        with pytest.raises(GainError):
+            make_controller(name, robot, bad)
+    ctrl = make_controller(name, robot)
+    ctrl.hold(0.0, robot.home())
+    q, dq = np.full(7, 0.2), np.full(7, 0.1)
+    gains_before, tau_before = ctrl.gains, ctrl.compute(0.0, q, dq)
+    for bad in BAD_GAINS[name]:
+        with pytest.raises(GainError):
+            ctrl.set_gains(bad)
+        assert ctrl.gains == gains_before
+        np.testing.assert_array_equal(ctrl.compute(0.0, q, dq), tau_before)
+
+
+def test_unknown_controller_name_is_an_error_naming_the_choices():
+    robot = load_robot("iiwa14", with_visuals=False)
+    with pytest.raises(UnknownControllerError, match="pd"):
+        make_controller("pid", robot)
+    with pytest.raises(ValueError, match="unknown controller"):
+        Scenario(controller="pid").validate()
+
+
+# -- events: switching, re-planning --------------------------------------------------------
+
+SWITCHES = [("pd", "impedance"), ("impedance", "pd"), ("rrc", "osc"), ("osc", "computed_torque"),
+            ("computed_torque", "rrc")]
+
+
+@pytest.mark.parametrize("before, after", SWITCHES)
+def test_switching_controller_mid_motion_does_not_make_the_reference_jump(before, after):
+    step = 5000  # t = 2.5 s, halfway to goal 1, the arm moving
+    result = run(controller=before, robot="iiwa14-course", dt=5e-4,
+                 events=[Event(step=step, kind="controller", data={"name": after})])
+    assert not result.diverged
+    assert type(result.runner.controller) is CONTROLLERS[after]
+    x, x_des = result.log.column("x"), result.log.column("x_des")
+    assert np.linalg.norm(x[step] - x_des[step]) < 1e-3
+    assert np.linalg.norm(result.log.column("dq")[step]) > 0.05  # it really was mid-motion
+    # The new controller keeps the goals and their due times, and still gets there (its
+    # plan starts at rest while the arm moves, so it arrives later than it would alone).
+    assert result.runner.goal_times[-1] == pytest.approx(10.0)
+    assert result.metrics["final_error_m"] < 1e-2
+
+
+@pytest.mark.parametrize("name", ["pd", "impedance"])
+def test_goals_event_replans_from_the_current_state(name):
+    dt, step = 1e-3, 3000
+    new_goal = [0.5, -0.3, 0.8]
+    result = run(controller=name, robot="iiwa14-course", dt=dt, hold_time=3.0,
+                 events=[Event(step=step, kind="goals", data={"goals": [new_goal], "segment_time": 2.0})])
+    assert not result.diverged
+    x, x_des = result.log.column("x"), result.log.column("x_des")
+    assert np.linalg.norm(x[step] - x_des[step]) < 1e-3  # starts where the arm is
+    assert result.runner.goal_times == pytest.approx([5.0])
+    due = int(round(5.0 / dt))
+    np.testing.assert_allclose(x_des[due], new_goal, atol=1e-4)  # the new goal's reference arrives on time
+    assert np.linalg.norm(x[due] - new_goal) < 5e-2  # measured 32 mm (pd, a fast 2 s motion), 2.6 mm (impedance)
+    assert result.metrics["final_error_m"] < 5e-3  # after the 3 s hold
+
+
+@pytest.mark.parametrize("name", ["impedance", "computed_torque"])
+def test_unreachable_goal_warns_and_tracks_the_closest_point(name):
+    goal = np.array([2.0, 0.0, 0.5])  # 2 m out; the arm reaches 0.94 m from its shoulder
+    result = run(controller=name, robot="iiwa14-course", dt=1e-3, goals=[goal.tolist()], segment_time=3.0)
+    assert not result.diverged
+    assert any("out of reach" in w and "closest point" in w for w in result.runner.warnings)
+    plan = result.runner.plan
+    assert plan.reachable == [False]
+    closest = plan.targets[0]
+    shoulder = np.array([0.0, 0.0, 0.36])
+    assert np.linalg.norm(closest - shoulder) == pytest.approx(0.941, abs=5e-3)
+    # Within a few mm of the best possible distance |goal − shoulder| − reach.
+    assert np.linalg.norm(goal - closest) < np.linalg.norm(goal - shoulder) - 0.941 + 5e-3
+    assert np.linalg.norm(result.log.column("x")[-1] - closest) < 1e-2
+
+
+# -- determinism ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_same_scenario_gives_bit_identical_logs(name):
+    scenario = dict(controller=name, robot="iiwa14-course", dt=1e-3, segment_time=1.5, hold_time=0.5,
+                    events=[Event(step=800, kind="force", data={"force": [0.0, 5.0, 0.0]}),
+                            Event(step=1200, kind="force", data={"force": [0.0, 0.0, 0.0]})])
+    first, second = run(**scenario), run(**scenario)
+    a, b = first.log.as_dict(), second.log.as_dict()
+    assert set(LOG_COLUMNS) <= set(a)
+    for column in a:
+        assert np.array_equal(a[column], b[column]), column
+    assert first.metrics == second.metrics
