@@ -33,6 +33,9 @@ from .robot import Robot
 
 INTEGRATORS = ("semi_implicit_euler", "rk4")
 JOINT_LIMIT_MODES = ("clamp", "ignore")
+# max of a small vector without ndarray.max()'s Python-level wrapper (a tick calls it twice;
+# NaN propagates the same way).
+_vmax = np.maximum.reduce
 
 
 class Diverged(RuntimeError):
@@ -114,9 +117,12 @@ class Simulator:
 
         Sets `flags.saturated`. (Also leaves FK of the current q in `data`.)
         """
-        tau = tau_ctrl + self.robot.gravity(self.q) if self.options.gravity_comp else np.array(tau_ctrl, dtype=float)
+        if self.options.gravity_comp:  # (pin returns a new array: no copy needed)
+            tau = tau_ctrl + pin.computeGeneralizedGravity(self.model, self.data, self.q)
+        else:
+            tau = np.array(tau_ctrl, dtype=float)
         saturated = False
-        if self.options.saturate and float((np.abs(tau) * self._inv_tau_max).max()) > 1.0:
+        if self.options.saturate and _vmax(np.abs(tau) * self._inv_tau_max) > 1.0:
             saturated = True
             tau = np.minimum(np.maximum(tau, -self.robot.tau_max), self.robot.tau_max)
         self.flags.saturated = saturated
@@ -157,9 +163,9 @@ class Simulator:
                 dq = dq + h * ddq
                 q = q + h * dq
             # Cheap guard first (NaN fails every comparison); details only when it trips.
-            if not (float(dq @ dq) <= self._v2_max and float(ddq @ ddq) <= self._a2_max):
+            if not (dq @ dq <= self._v2_max and ddq @ ddq <= self._a2_max):
                 self._guard(q, dq, ddq)
-            if float((np.abs(q - self._q_mid) - self._q_half).max()) > 0.0:
+            if _vmax(np.abs(q - self._q_mid) - self._q_half) > 0.0:
                 q, dq = self._limits(q, dq)
                 at_limit = True
         self.q, self.dq, self.ddq = q, dq, ddq

@@ -21,7 +21,7 @@ from typing import Annotated, Any, ClassVar
 import msgspec
 import numpy as np
 
-from ..ik import COURSE_POSTURE, solve_ik_nullspace
+from ..ik import COURSE_POSTURE, damped_pinv, solve_ik_nullspace
 from ..robot import Robot
 from ..trajectory import Schedule
 
@@ -202,10 +202,9 @@ class Controller(ABC):
         assert self.schedule is not None, "plan() or hold() first"
         p, v, _ = self.schedule.sample(t)
         if self.space == "joint":
-            x, J = self.robot.position_and_jacobian(p)
+            # Cached on q_des: a hold (most of a long run) repeats the same q_des every tick.
+            x, J = self.kinematics(p)
             return Desired(p, v, x, J @ v)
-        from ..ik import damped_pinv
-
         _, J = self.kinematics(q)
         return Desired(q, damped_pinv(J, 0.02) @ v, p, v)
 
