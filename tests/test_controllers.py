@@ -159,10 +159,11 @@ def test_stability_margin_of_impedance_is_dt_lambda_max_of_m_inverse_d_jtj_plus_
 
 BAD_GAINS = {
     "pd": [{"P": math.nan}, {"D": -1.0}, {"p": 100.0}, {"P": [1.0, 2.0, 3.0]}, {"D": math.inf}, {"P": "high"}],
-    "rrc": [{"P": math.nan}, {"D": -4.0}, {"gain": 1.0}, {"D": [1.0] * 6}, {"k_null": -1.0}],
+    "rrc": [{"P": math.nan}, {"D": -4.0}, {"gain": 1.0}, {"D": [1.0] * 6}, {"k_null": -1.0}, {"posture": [0.0] * 6}],
     "impedance": [{"K": math.nan}, {"d": -1.0}, {"stiffness": 1.0}, {"K": [1.0, 2.0]}, {"D": [0.1] * 8}],
     "computed_torque": [{"Kp": math.nan}, {"Kd": -1.0}, {"kp": 1.0}, {"Kp": [1.0] * 3}],
-    "osc": [{"Kp": math.nan}, {"Kd": -1.0}, {"Kv": 1.0}, {"Kp": [1.0] * 7}, {"posture": [0.0] * 6 + [math.nan]}],
+    "osc": [{"Kp": math.nan}, {"Kd": -1.0}, {"Kv": 1.0}, {"Kp": [1.0] * 7}, {"posture": [0.0] * 6 + [math.nan]},
+            {"posture": [0.0] * 8}],
 }
 
 

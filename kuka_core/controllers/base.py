@@ -66,6 +66,16 @@ def per_joint(value: float | list[float], n: int, name: str) -> np.ndarray:
     return arr
 
 
+def posture_target(posture: list[float], robot: Robot) -> np.ndarray:
+    """θ0 [rad] from a `posture` gain: one value per joint, or home where the course's
+    7-value default meets an arm with another joint count; any other length is a GainError."""
+    if len(posture) == robot.nq:
+        return np.asarray(posture, dtype=float)
+    if np.array_equal(posture, COURSE_POSTURE):
+        return robot.home()
+    raise GainError(f"gain posture needs {robot.nq} values for {robot.name}, got {len(posture)}")
+
+
 @dataclass
 class GoalPlan:
     """Where the plan goes: the requested goals, what is reachable, joint solutions."""

@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..ik import _inv_sym3
-from .base import Controller, Gain, NonNegative, per_joint
+from .base import Controller, Gain, NonNegative, per_joint, posture_target
 
 
 class OSCGains(msgspec.Struct, forbid_unknown_fields=True):
@@ -39,8 +39,7 @@ class OperationalSpace(Controller):
     def _apply_gains(self) -> None:
         self.Kp = per_joint(self.gains.Kp, 3, "Kp")
         self.Kd = per_joint(self.gains.Kd, 3, "Kd")
-        self.theta0 = (np.asarray(self.gains.posture, dtype=float) if len(self.gains.posture) == self.n
-                       else self.robot.home())
+        self.theta0 = posture_target(self.gains.posture, self.robot)
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         model, data, ee = self.robot.model, self.robot.data, self.robot.ee_id

@@ -6,7 +6,7 @@ import msgspec
 import numpy as np
 
 from ..ik import damped_pinv
-from .base import Controller, Gain, NonNegative, per_joint
+from .base import Controller, Gain, NonNegative, per_joint, posture_target
 
 
 class RRCGains(msgspec.Struct, forbid_unknown_fields=True):
@@ -38,11 +38,7 @@ class ResolvedRate(Controller):
     def _apply_gains(self) -> None:
         self.P = per_joint(self.gains.P, 3, "P")
         self.D = per_joint(self.gains.D, self.n, "D")
-        if len(self.gains.posture) != self.n:
-            # Non-7-DOF arms: the course posture does not apply; use home.
-            self.theta0 = self.robot.home()
-        else:
-            self.theta0 = np.asarray(self.gains.posture, dtype=float)
+        self.theta0 = posture_target(self.gains.posture, self.robot)
         self.eye = np.eye(self.n)
         self._cmd_key: tuple[float, bytes] | None = None
 
