@@ -117,8 +117,9 @@ LOG_VECTORS = {"q": "n", "dq": "n", "q_des": "n", "dq_des": "n", "tau": "n", "x"
 class Log:
     """Per-tick arrays, preallocated (`capacity` ticks); `ring=True` keeps the newest only.
 
-    Memory: (1 + 5n + 12 + 3) float64 + 2 bools per tick: for n = 7, 408 bytes per tick,
-    24 MB for 60 s at 1 kHz.
+    Memory: (1 + 5n + 12) float64 + 2 bools per tick: for n = 7, 386 bytes per tick,
+    23.2 MB for 60 s at 1 kHz (a headless run also tabulates its reference: 3 × 7 or 3 × 3
+    float64 more per tick, 168 / 72 bytes).
     """
 
     def __init__(self, n: int, capacity: int, ring: bool = False) -> None:
