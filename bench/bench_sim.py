@@ -150,9 +150,12 @@ def bench_memory() -> dict:
     for seconds in (30, 60, 120):
         _, out = timed([sys.executable, "-c", MEMORY_PROBE, str(seconds)])
         rows.append(json.loads(out))
-    for row in rows:
+    for prev, row in zip([None, *rows], rows):
         row["log_bytes_per_tick"] = row["log_bytes"] / row["ticks"]
         row["rss_delta_bytes_per_tick"] = row["rss_delta_bytes"] / row["ticks"]
+        if prev is not None:  # proportionality: what each extra tick costs, fixed overhead removed
+            row["rss_marginal_bytes_per_tick"] = ((row["rss_delta_bytes"] - prev["rss_delta_bytes"])
+                                                  / (row["ticks"] - prev["ticks"]))
     return {"rows": rows, "load_before": load_before, "load_after": load()}
 
 
@@ -181,11 +184,10 @@ def print_report(report: dict) -> None:
               f"load {w['load_before']} → {w['load_after']}")
         print(f"    kuka:  {w['kuka_command']}")
         print(f"    bare:  python -c <pinocchio loop: gravity + PD + aba + semi-implicit Euler>")
-        print(f"    {'':22}{'median s':>10}{'runs s':>28}{'loop s':>10}{'µs/step':>10}")
-        print(f"    {'kuka-lab run':22}{w['kuka_median_s']:10.3f}{str([round(v, 2) for v in w['kuka_process_s']]):>28}"
-              f"{w['kuka_loop_median_s']:10.3f}{w['kuka_us_per_tick']:10.1f}")
-        print(f"    {'bare loop':22}{w['bare_median_s']:10.3f}{str([round(v, 2) for v in w['bare_process_s']]):>28}"
-              f"{w['bare_loop_median_s']:10.3f}{w['bare_us_per_step']:10.1f}")
+        print(f"    {'':14}{'median s':>10}{'loop s':>9}{'µs/step':>9}   each run s")
+        for label, key, per in (("kuka-lab run", "kuka", "kuka_us_per_tick"), ("bare loop", "bare", "bare_us_per_step")):
+            print(f"    {label:14}{w[key + '_median_s']:10.3f}{w[key + '_loop_median_s']:9.3f}{w[per]:9.1f}   "
+                  f"{' '.join(f'{v:.2f}' for v in w[key + '_process_s'])}")
         print(f"    ratio (whole process) {w['ratio']:.2f}  (target ≤ 1.3);  loop only {w['loop_ratio']:.2f}")
     if "rtf" in report:
         r = report["rtf"]
@@ -203,6 +205,8 @@ def print_report(report: dict) -> None:
         for row in m["rows"]:
             print(f"    {row['seconds']:6.0f}{row['ticks']:9d}{row['log_bytes'] / 1e6:15.2f}{row['log_bytes_per_tick']:8.0f}"
                   f"{row['rss_delta_bytes'] / 1e6:10.2f}{row['rss_delta_bytes_per_tick']:8.0f}")
+        steps = [f"{a['seconds']:.0f}→{b['seconds']:.0f} s: {b['rss_marginal_bytes_per_tick']:.0f}" for a, b in zip(m["rows"], m["rows"][1:])]
+        print(f"    RSS growth per extra tick (B): {', '.join(steps)}  (log 386 + tabulated reference 168)")
     if "profile" in report:
         print("(profile) pd, iiwa14-course, 60 s at 1 kHz, by own time:")
         print(report["profile"])
