@@ -217,7 +217,8 @@ class SimLoop:
         current settings as a fresh task if nothing has been run."""
         with self._lock:
             if self.task_scenario is None:
-                return self._scenario(auto_dt=True)
+                # A fresh task ends like a headless run, not after the live hold (an hour).
+                return msgspec.structs.replace(self._scenario(auto_dt=True), hold_time=Scenario().hold_time)
             return msgspec.structs.replace(self.task_scenario, events=list(self.recorded),
                                            duration=max(float(self.runner.sim.t), self.runner.dt))
 
