@@ -43,6 +43,24 @@ ROBOTS: dict[str, RobotSpec] = {
 }
 
 
+def symmetrize_upper(A: np.ndarray) -> np.ndarray:
+    """A full symmetric matrix from one whose upper triangle is filled (CRBA, Minverse).
+
+    Copies the upper triangle onto the lower one in place of a fresh np.triu sum, which
+    matters in the 1 kHz loop (osc calls it twice per tick).
+    """
+    n = A.shape[0]
+    lower = _LOWER.get(n)
+    if lower is None:
+        lower = _LOWER[n] = np.tril_indices(n, -1)
+    A = np.array(A)
+    A[lower] = A.T[lower]
+    return A
+
+
+_LOWER: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
 class RobotLoadError(ValueError):
     """A robot name, URDF file or end-effector frame could not be used."""
 
@@ -152,8 +170,7 @@ class Robot:
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia M(q) [kg·m²], symmetric (CRBA fills the upper half only)."""
-        M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        return symmetrize_upper(pin.crba(self.model, self.data, q))
 
     def nonlinear_effects(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Coriolis, centrifugal and gravity torques h(q, q̇) = C(q, q̇)q̇ + g(q) [N·m]."""

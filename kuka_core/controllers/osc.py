@@ -7,6 +7,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..ik import _inv_sym3
+from ..robot import symmetrize_upper
 from .base import Controller, Gain, NonNegative, per_joint, posture_target
 
 
@@ -53,7 +54,7 @@ class OperationalSpace(Controller):
         x = data.oMf[ee].translation
         # M⁻¹ directly (Pinocchio's O(n²) algorithm fills the upper triangle).
         Minv = pin.computeMinverse(model, data, q)
-        Minv = np.triu(Minv) + np.triu(Minv, 1).T
+        Minv = symmetrize_upper(Minv)
         Minv_JT = Minv @ J.T
         Lambda = _inv_sym3(J @ Minv_JT, self.gains.reg) if J.shape[0] == 3 else \
             np.linalg.inv(J @ Minv_JT + self.gains.reg * np.eye(J.shape[0]))
@@ -62,7 +63,7 @@ class OperationalSpace(Controller):
         if self.gains.nullspace:
             J_bar = Minv_JT @ Lambda  # dynamically consistent inverse, n×3
             M = pin.crba(model, data, q)
-            M = np.triu(M) + np.triu(M, 1).T
+            M = symmetrize_upper(M)
             tau0 = M @ (self.gains.k_null * (self.theta0 - q) - self.gains.d_null * dq)
             tau += tau0 - J.T @ (J_bar.T @ tau0)
         return tau
