@@ -248,7 +248,9 @@ class Dashboard:
                     self._update_push(snap)
                     self.stats.scene_frames += 1
                 if t0 >= next_plot:
-                    next_plot = t0 + 1.0 / PLOT_HZ
+                    # From the due time, not from now: frames come every 1/SCENE_HZ, so
+                    # "now + period" rounds every interval up and the rate drops to ~9 Hz.
+                    next_plot = max(next_plot + 1.0 / PLOT_HZ, t0)
                     st = self.loop.status()
                     self.panel.update_status(st)
                     self.plots.update(self.loop.window())
