@@ -1,0 +1,118 @@
+"""Browser tests: one dashboard (in this process, so tests read the server side) and one
+headless Debian Chromium for the whole session.
+
+Chromium renders WebGL in software here (SwiftShader), a few frames per second, so
+Playwright actions and screenshots take seconds; the timeouts are generous on purpose.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                  "--disable-sync", "--no-first-run", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+VIEWPORT = {"width": 1600, "height": 950}
+TIMEOUT_MS = 90_000
+
+
+def pytest_collection_modifyitems(config, items):
+    here = Path(__file__).parent
+    skip = pytest.mark.skip(reason=f"{CHROMIUM} is missing: install Debian's chromium package "
+                                   "(scripts/test.sh does it as root) to run the browser tests")
+    for item in items:
+        if here in Path(item.fspath).parents:
+            item.add_marker(pytest.mark.e2e)
+            if not CHROMIUM.exists():
+                item.add_marker(skip)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def dash():
+    from app.server import Dashboard
+
+    dashboard = Dashboard(host="127.0.0.1", port=free_port())
+    dashboard.start()
+    yield dashboard
+    dashboard.stop()
+
+
+@pytest.fixture(scope="session")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        chromium = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_FLAGS)
+        yield chromium
+        chromium.close()
+
+
+class PageErrors(list):
+    """Uncaught exceptions in the page (`pageerror`), in arrival order."""
+
+
+@pytest.fixture(scope="session")
+def open_page(browser, dash):
+    """Open the dashboard in a new tab and wait until the panel is there; returns (page, errors)."""
+    opened = []
+
+    def open_() :
+        page = browser.new_page(viewport=VIEWPORT)
+        page.set_default_timeout(TIMEOUT_MS)
+        errors = PageErrors()
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.goto(dash.url)
+        page.get_by_role("button", name="Run task").wait_for()
+        opened.append(page)
+        return page, errors
+
+    yield open_
+    for page in opened:
+        if not page.is_closed():
+            page.close()
+
+
+@pytest.fixture(scope="session")
+def session_page(open_page):
+    """The tab most tests share (loading a page costs seconds with software WebGL)."""
+    return open_page()
+
+
+@pytest.fixture
+def page(session_page, dash):
+    """The shared tab; after the test: no new page errors, no server-side UI/loop errors."""
+    pg, errors = session_page
+    n_errors = len(errors)
+    yield pg
+    pg.wait_for_timeout(50)  # deliver queued page events
+    assert errors[n_errors:] == [], f"page errors: {errors[n_errors:]}"
+    assert dash.stats.errors == [], "UI thread errors:\n" + "\n".join(dash.stats.errors)
+    assert list(dash.loop.errors) == [], "sim thread errors:\n" + "\n".join(dash.loop.errors)
+    assert dash.loop.alive
+
+
+@pytest.fixture(scope="session")
+def screenshot_path(tmp_path_factory) -> Path:
+    """Where the run-task test saves its full-page picture: $KUKA_LAB_SCREENSHOT if set
+    (`KUKA_LAB_SCREENSHOT=docs/screenshot.png ./scripts/test.sh tests/e2e` refreshes the
+    README's picture), else a temporary file, so a test run leaves the checkout clean."""
+    target = os.environ.get("KUKA_LAB_SCREENSHOT")
+    if target:
+        path = Path(target).resolve()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+    return tmp_path_factory.mktemp("screenshot") / "dashboard.png"
+
+
+def pytest_report_header(config):
+    return f"e2e: chromium {'found' if CHROMIUM.exists() else 'MISSING'} at {CHROMIUM}; cpus {os.cpu_count()}"

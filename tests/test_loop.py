@@ -1,0 +1,296 @@
+"""The dashboard's sim thread without a browser: the command mailbox and wall-clock pacing.
+
+Each test runs a real `SimLoop` thread for a second or two and reads it from outside, the
+way the UI does (`post`, `status`, `snapshot`, `window`).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from app.loop import Command, Mailbox, SimLoop
+from kuka_core.controllers import CONTROLLERS
+from kuka_core.experiment import Runner
+
+
+def wait_until(predicate, timeout: float = 5.0, what: str = "condition") -> None:
+    end = time.perf_counter() + timeout
+    while not predicate():
+        if time.perf_counter() > end:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.002)
+
+
+def sim_rate(loop: SimLoop, seconds: float) -> float:
+    """Sim seconds per wall second over `seconds` of wall time."""
+    w0, t0 = time.perf_counter(), loop.status().t
+    time.sleep(seconds)
+    w1, t1 = time.perf_counter(), loop.status().t
+    return (t1 - t0) / (w1 - w0)
+
+
+def assert_paced(loop: SimLoop, expected: float, seconds: float, rel: float = 0.05, tries: int = 3) -> None:
+    """Sim rate within `rel` of `expected` over one of up to `tries` windows: a starved
+    machine (CI neighbours) can deschedule the thread for >0.1 s, and the loop then drops
+    that debt by design instead of racing; a second window tells load from a pacing bug."""
+    rates = []
+    for _ in range(tries):
+        rates.append(sim_rate(loop, seconds))
+        if abs(rates[-1] - expected) <= rel * expected:
+            return
+    raise AssertionError(f"sim time per wall second {rates}, expected {expected} ± {100 * rel:g} %")
+
+
+@pytest.fixture
+def events() -> list[tuple[str, str]]:
+    return []
+
+
+@pytest.fixture
+def loop(events):
+    """A running loop holding home; the test asserts the thread is still healthy at the end."""
+    lp = SimLoop(on_event=lambda level, message: events.append((level, message)))
+    lp.start()
+    wait_until(lambda: lp.status().ticks > 0, what="the first tick")
+    yield lp
+    alive = lp.alive
+    lp.stop()
+    assert alive, "the sim thread died"
+    assert not lp.errors, "internal errors in the sim thread:\n" + "\n".join(lp.errors)
+
+
+def start_task(loop: SimLoop) -> None:
+    loop.post("run_task")
+    wait_until(lambda: loop.task_running and loop.status().ticks > 0, what="the task to start")
+
+
+# -- mailbox ---------------------------------------------------------------------------------
+
+def test_mailbox_same_key_keeps_only_the_latest_at_its_arrival_position():
+    box = Mailbox()
+    box.post(Command("gains", {"P": 1.0}, key="P"))
+    box.post(Command("pause"))
+    box.post(Command("gains", {"D": 1.0}, key="D"))
+    box.post(Command("gains", {"P": 2.0}, key="P"))
+    box.post(Command("step", {"n": 3}))
+    assert len(box) == 4
+    got = [(c.kind, c.data) for c in box.drain()]
+    assert got == [("pause", {}), ("gains", {"D": 1.0}), ("gains", {"P": 2.0}), ("step", {"n": 3})]
+    assert box.drain() == [] and len(box) == 0
+
+
+def test_mailbox_loses_no_unkeyed_command_from_many_threads_while_draining():
+    box = Mailbox()
+    n_threads, per_thread = 8, 2500
+    received: list[Command] = []
+    done = threading.Event()
+
+    def consumer() -> None:
+        while not done.is_set() or len(box):
+            received.extend(box.drain())
+            time.sleep(0)
+
+    def producer(i: int) -> None:
+        for k in range(per_thread):
+            box.post(Command("force", {"thread": i, "k": k}))
+            box.post(Command("gains", {"thread": i, "k": k}, key=f"slider{i}"))
+
+    reader = threading.Thread(target=consumer)
+    reader.start()
+    writers = [threading.Thread(target=producer, args=(i,)) for i in range(n_threads)]
+    for w in writers:
+        w.start()
+    for w in writers:
+        w.join()
+    done.set()
+    reader.join()
+    received.extend(box.drain())
+
+    unkeyed = [c.data for c in received if c.key is None]
+    assert len(unkeyed) == n_threads * per_thread
+    for i in range(n_threads):
+        ks = [d["k"] for d in unkeyed if d["thread"] == i]
+        assert ks == list(range(per_thread)), f"thread {i}: lost or reordered commands"
+        keyed = [c.data["k"] for c in received if c.key == f"slider{i}"]
+        assert keyed == sorted(keyed) and keyed[-1] == per_thread - 1, "a keyed command lost its latest value"
+
+
+# -- pacing ----------------------------------------------------------------------------------
+
+def test_speed_one_keeps_sim_time_within_5_percent_of_wall_time(loop):
+    time.sleep(0.2)  # past start-up
+    assert_paced(loop, 1.0, 2.0)
+    assert loop.real_time_factor() == pytest.approx(1.0, rel=0.05)
+
+
+def test_speed_half_runs_sim_time_at_half_wall_time(loop):
+    loop.post("speed", {"speed": 0.5}, key="speed")
+    wait_until(lambda: loop.speed == 0.5, what="the speed change")
+    time.sleep(0.2)
+    assert_paced(loop, 0.5, 1.5)
+    assert loop.status().speed == 0.5
+
+
+def test_pause_stops_sim_time_and_resume_restarts_it(loop):
+    loop.post("pause")
+    wait_until(lambda: loop.status().paused, what="pause")
+    t_paused = loop.status().t
+    time.sleep(0.3)
+    assert loop.status().t == t_paused
+    assert loop.real_time_factor() == 0.0
+    loop.post("resume")
+    wait_until(lambda: not loop.status().paused, what="resume")
+    assert_paced(loop, 1.0, 0.5, rel=0.1)
+
+
+def test_step_advances_exactly_n_ticks_and_stays_paused(loop):
+    loop.post("pause")
+    wait_until(lambda: loop.status().paused, what="pause")
+    ticks = loop.status().ticks
+    loop.post("step", {"n": 25})
+    wait_until(lambda: loop.status().ticks != ticks, what="the step")
+    time.sleep(0.1)
+    st = loop.status()
+    assert st.ticks == ticks + 25
+    assert st.paused
+    assert st.t == pytest.approx(st.ticks * st.dt)
+
+
+# -- commands --------------------------------------------------------------------------------
+
+def test_gain_change_takes_effect_at_the_next_tick(loop):
+    start_task(loop)
+    offsets = []
+    for k in range(10):
+        posted_at_tick = loop.runner.ticks
+        loop.post("gains", {"P": 100.0 + k}, key="gains:pd:P")
+        wait_until(lambda k=k: loop.runner.controller.gains.P == 100.0 + k, what="the gain change")
+        event = loop.recorded[-1]
+        assert (event.kind, event.data) == ("gains", {"P": 100.0 + k})
+        offsets.append(event.step - posted_at_tick)
+        time.sleep(0.01)
+    # Applied before the tick that was next when it was posted (the sim thread may have
+    # finished one tick between our read of the counter and the post).
+    assert all(0 <= o <= 1 for o in offsets), offsets
+    latency_s, dt = loop.latencies[-1]
+    assert latency_s <= dt + 0.003
+
+
+@pytest.mark.parametrize("bad", [{"P": float("nan")}, {"D": -1.0}, {"P": [1.0, 2.0]}, {"P": "stiff"}, {"Q": 1.0}])
+def test_invalid_gains_are_reported_and_change_nothing(loop, events, bad):
+    start_task(loop)
+    before = loop.runner.controller.gains
+    n_recorded = len(loop.recorded)
+    loop.post("gains", bad, key="gains:pd:P")
+    wait_until(lambda: events, what="a notification")
+    level, message = events[-1]
+    assert level == "error" and message
+    assert loop.runner.controller.gains == before
+    assert loop.settings.gains.get("pd", {}) == {}
+    assert len(loop.recorded) == n_recorded, "a rejected change was recorded for the replay"
+    assert_paced(loop, 1.0, 0.3, rel=0.1)
+
+
+def test_slider_spam_keeps_real_time_and_ends_on_the_last_value(loop):
+    start_task(loop)
+
+    def spam(values) -> None:  # viser calls GUI callbacks on its own threads
+        for v in values:
+            loop.post("gains", {"P": float(v)}, key="gains:pd:P")
+            time.sleep(0.0003)
+
+    rates = []
+    for attempt in range(2):  # a second try tells a loaded machine from a loop that stalls
+        values = 100.0 + 0.01 * np.arange(2000) + attempt
+        w0, t0 = time.perf_counter(), loop.status().t
+        spammer = threading.Thread(target=spam, args=(values,))
+        spammer.start()
+        spammer.join()
+        spam_s = time.perf_counter() - w0
+        time.sleep(0.1)
+        rates.append((loop.status().t - t0) / (time.perf_counter() - w0))
+        assert spam_s < 1.5, f"2000 posts took {spam_s:.2f} s"
+        if abs(rates[-1] - 1.0) <= 0.05:
+            break
+    assert abs(rates[-1] - 1.0) <= 0.05, f"sim time per wall second during the spam: {rates}"
+    wait_until(lambda: loop.runner.controller.gains.P == values[-1], what="the last posted gain")
+    assert loop.settings.gains["pd"]["P"] == values[-1]
+    assert loop.recorded[-1].data == {"P": values[-1]}
+
+
+def test_diverging_gains_pause_the_loop_and_reset_brings_it_back(loop, events):
+    loop.post("settings", {"dt": 1e-3})
+    start_task(loop)
+    assert loop.status().dt == 1e-3
+    loop.post("gains", {"D": 50.0}, key="gains:pd:D")  # dt·λmax(M⁻¹D) ≈ 55: sampled-control unstable
+    wait_until(lambda: loop.status().diverged is not None, timeout=3.0, what="the guard")
+    st = loop.status()
+    assert st.paused and math.isfinite(st.diverged_at) and st.diverged
+    assert any(level == "error" and "Reset" in m for level, m in events)
+    assert loop.alive
+    snap = loop.snapshot()
+    assert all(np.all(np.isfinite(v)) for v in snap.values())
+    assert all(np.all(np.isfinite(v)) for k, v in loop.window().items() if k != "saturated")
+    time.sleep(0.2)
+    assert loop.status().t == st.t, "a diverged run must stay stopped"
+    loop.post("resume")  # refused while diverged
+    time.sleep(0.1)
+    assert loop.status().paused
+
+    # A controller switch while diverged: no crash, still stopped.
+    for name in CONTROLLERS:
+        loop.post("controller", {"name": name}, key="controller")
+        time.sleep(0.02)
+    loop.post("controller", {"name": "pd"}, key="controller")
+    wait_until(lambda: loop.status().controller == "pd", what="the switch back to pd")
+    assert loop.alive and loop.status().diverged is not None
+
+    loop.post("gains", {"D": 2.0}, key="gains:pd:D")
+    loop.post("settings", {"dt": None}, key="dt")  # back to the stable automatic period
+    loop.post("reset")
+    wait_until(lambda: loop.status().diverged is None, what="reset")
+    st = loop.status()
+    assert not st.paused and not st.task_running
+    assert_paced(loop, 1.0, 0.3, rel=0.1)
+    assert loop.status().diverged is None
+
+
+def test_live_run_with_gain_changes_replays_bit_for_bit(loop):
+    start_task(loop)
+    time.sleep(0.4)
+    loop.post("gains", {"P": 180.0, "D": 3.0}, key="gains:pd")
+    time.sleep(0.3)
+    loop.post("switches", {"joint_damping": True}, key="switch:joint_damping")
+    time.sleep(0.2)
+    loop.post("controller", {"name": "computed_torque"}, key="controller")
+    time.sleep(0.4)
+    loop.post("goals", {"goals": [[0.5, 0.3, 0.8]], "mode": "follow", "segment_time": 1.0}, key="goals")
+    time.sleep(0.3)
+    loop.post("pause")
+    wait_until(lambda: loop.status().paused, what="pause")
+    kinds = [e.kind for e in loop.recorded]
+    assert {"gains", "switches", "controller", "goals"} <= set(kinds), kinds
+
+    live = loop.window(seconds=1e6, max_points=10**9)
+    replay = Runner(loop.session_scenario()).run()
+    head = replay.log.as_dict()
+    n = min(len(live["t"]), len(head["t"]))
+    assert n >= 0.95 * loop.status().ticks
+    np.testing.assert_array_equal(live["t"][:n], head["t"][:n])
+    np.testing.assert_array_equal(live["q"][:n], head["q"][:n])
+    np.testing.assert_array_equal(live["tau"][:n], head["tau"][:n])
+
+
+def test_session_before_any_run_is_the_plain_task_not_the_live_hold(loop):
+    scenario = loop.session_scenario()  # what Export re-runs when nothing was run (or after Reset)
+    assert scenario.events == []
+    assert scenario.total_time() == pytest.approx(2 * loop.settings.segment_time + 2.0)
+    start_task(loop)
+    loop.post("reset")
+    wait_until(lambda: not loop.task_running, what="reset")
+    assert loop.session_scenario().total_time() < 20.0
