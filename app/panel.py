@@ -16,8 +16,8 @@ import msgspec
 import numpy as np
 import viser
 
-from kuka_core.controllers import CONTROLLERS
-from kuka_core.robot import available_robots
+from kuka_core.controllers import CONTROLLERS, GainError, make_controller
+from kuka_core.robot import Robot, available_robots
 
 from .loop import SimLoop
 
@@ -79,12 +79,10 @@ class ControlPanel:
                 self.segment_time = gui.add_number("Segment time [s]", s.segment_time, min=0.2, max=60.0, step=0.1)
                 self.dt = gui.add_dropdown("Control period", tuple(DT_CHOICES), initial_value="auto (stable)")
                 self.robot = gui.add_dropdown("Robot", tuple(available_robots()), initial_value=s.robot)
-        with tabs.add_tab("Gains", viser.Icon.ADJUSTMENTS):
-            self.gain_note = gui.add_markdown("Sliders act at once. Per-joint values under *expert*.")
-            self.gain_widgets: dict[str, GainWidgets] = {}
-            for name in CONTROLLERS:
-                self.gain_widgets[name] = self._build_gains(name)
-            self._show_gains(s.controller)
+        with tabs.add_tab("Gains", viser.Icon.ADJUSTMENTS) as self.gains_tab:
+            self.gain_note = gui.add_markdown("")
+        self.gain_widgets: dict[str, GainWidgets] = {}
+        self.rebuild_gains(loop.robot())
         with tabs.add_tab("Switches", viser.Icon.TOGGLE_LEFT):
             self.gravity_comp = gui.add_checkbox("Simulator gravity compensation", True,
                                                  hint="Adds g(q) to the command (course: on for pd/rrc, off for impedance)")
@@ -105,10 +103,26 @@ class ControlPanel:
         self._wire()
 
     # -- gains ---------------------------------------------------------------------------
-    def _build_gains(self, name: str) -> GainWidgets:
+    def rebuild_gains(self, robot: Robot) -> None:
+        """(Re)build every controller's gain widgets from its defaults on `robot` (the
+        robot's own per-joint defaults included) and the user's overrides so far."""
+        for gw in self.gain_widgets.values():
+            gw.folder.remove()
+        self.gain_widgets = {}
+        self.gain_note.content = (f"Sliders act at once. On **{robot.name}** some defaults are per joint "
+                                  "(shown under *expert*); a slider sets every joint to one value.")
+        with self.gains_tab:
+            for name in CONTROLLERS:
+                self.gain_widgets[name] = self._build_gains(name, robot)
+        self._show_gains(self.controller.value)
+
+    def _build_gains(self, name: str, robot: Robot) -> GainWidgets:
         gui = self.server.gui
-        ctrl_type = CONTROLLERS[name]
-        defaults = msgspec.structs.asdict(ctrl_type.gains_type())
+        try:
+            gains = make_controller(name, robot, self.loop.settings.gains.get(name, {})).gains
+        except (GainError, ValueError):  # overrides for another arm (e.g. 7 values on a 6-DOF arm)
+            gains = make_controller(name, robot).gains
+        defaults = msgspec.structs.asdict(gains)
         folder = gui.add_folder(f"{name} gains", visible=False)
         gw = GainWidgets(folder)
         with folder:
@@ -117,18 +131,22 @@ class ControlPanel:
                 label = GAIN_LABELS.get(key, key)
                 if isinstance(value, bool):
                     gw.widgets[key] = gui.add_checkbox(label, value)
-                elif isinstance(value, (int, float)) and key in SLIDER_RANGES:
+                elif key in SLIDER_RANGES and isinstance(value, (int, float, list)):
                     lo, hi, step = _range(name, key)
-                    gw.widgets[key] = gui.add_slider(label, lo, hi, step, float(value))
+                    one = float(np.median(value)) if isinstance(value, list) else float(value)
+                    gw.widgets[key] = gui.add_slider(label, lo, hi, step, min(max(one, lo), hi))
                 elif isinstance(value, (int, float)) or isinstance(value, list):
                     expert[key] = value
             with gui.add_folder("expert", expand_by_default=False):
-                n = self.loop.runner.robot.nq
+                n = robot.nq
                 for key, value in defaults.items():
                     if key in gw.widgets and not isinstance(value, bool) and key in SLIDER_RANGES:
-                        gw.widgets[f"{key}[]"] = [gui.add_number(f"{key} joint/axis {i + 1}", float(value),
+                        size = 3 if self._task_gain(name, key) else n
+                        values = np.broadcast_to(np.asarray(value, dtype=float), (size,)) \
+                            if np.size(value) in (1, size) else np.full(size, float(np.median(value)))
+                        gw.widgets[f"{key}[]"] = [gui.add_number(f"{key} joint/axis {i + 1}", float(values[i]),
                                                                  min=0.0, step=0.01)
-                                                  for i in range(3 if self._task_gain(name, key) else n)]
+                                                  for i in range(size)]
                 for key, value in expert.items():
                     if isinstance(value, list):
                         gw.widgets[key] = [gui.add_number(f"{key} {i + 1}", float(v), step=0.01) for i, v in enumerate(value)]
@@ -155,7 +173,9 @@ class ControlPanel:
             if isinstance(w, list):
                 base = key[:-2] if key.endswith("[]") else key
 
-                def on_vec(_e, base=base, ws=w) -> None:
+                def on_vec(e, base=base, ws=w) -> None:
+                    if e.client is None:  # set from Python (the slider below), not by a user
+                        return
                     values = [float(x.value) for x in ws]
                     if not all(math.isfinite(v) for v in values):
                         self.notify("error", f"{base}: every value must be a finite number")
@@ -164,7 +184,9 @@ class ControlPanel:
                 for x in w:
                     x.on_update(on_vec)
             else:
-                def on_scalar(_e, key=key, w=w) -> None:
+                def on_scalar(e, key=key, w=w) -> None:
+                    if e.client is None:
+                        return
                     value = w.value
                     if isinstance(value, float) and not math.isfinite(value):
                         self.notify("error", f"{key}: must be a finite number")

@@ -126,7 +126,8 @@ class Dashboard:
     def stop(self) -> None:
         self._stop.set()
         self.loop.stop()
-        self._ui_thread.join(2.0)
+        if self._ui_thread.is_alive():
+            self._ui_thread.join(2.0)
         self.server.stop()
 
     @property
@@ -214,6 +215,7 @@ class Dashboard:
         self.scene.trail.clear()
         self.plot_panel.remove()
         self.plot_panel, self.plots = self._build_plot_panel(robot)
+        self.panel.rebuild_gains(robot)
 
     def _update_push(self, snap: dict[str, np.ndarray]) -> None:
         if not self.panel.push_enable.value:
