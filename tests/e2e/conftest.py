@@ -27,7 +27,7 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if here in Path(item.fspath).parents:
             item.add_marker(pytest.mark.e2e)
-            if not CHROMIUM.exists():
+            if not CHROMIUM.exists() and "browser" in getattr(item, "fixturenames", ()):
                 item.add_marker(skip)
 
 
