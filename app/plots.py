@@ -32,6 +32,7 @@ class ChartSpec:
     unit: str
     build: Callable[[dict[str, np.ndarray], np.ndarray], Series]
     default_on: bool = True
+    soft_range: tuple[float, float] = (-0.1, 0.1)  # the y axis spans at least this (uPlot soft limits)
 
 
 def _joint_pair(actual: str, desired: str):
@@ -73,11 +74,11 @@ def _torque(w: dict[str, np.ndarray], tau_max: np.ndarray) -> Series:
 
 
 CHARTS: list[ChartSpec] = [
-    ChartSpec("q", "Joint positions vs desired", "rad", _joint_pair("q", "q_des")),
-    ChartSpec("error", "End-effector error ‖x_des − x‖", "mm", _ee_error),
+    ChartSpec("q", "Joint positions vs desired", "rad", _joint_pair("q", "q_des"), soft_range=(-0.5, 0.5)),
+    ChartSpec("error", "End-effector error ‖x_des − x‖", "mm", _ee_error, soft_range=(0.0, 1.0)),
     ChartSpec("dq", "Joint velocities vs desired", "rad/s", _joint_pair("dq", "dq_des"), default_on=False),
-    ChartSpec("x", "End-effector xyz vs desired", "m", _ee_xyz, default_on=False),
-    ChartSpec("tau", "Torques (% of limit)", "%", _torque),
+    ChartSpec("x", "End-effector xyz vs desired", "m", _ee_xyz, default_on=False, soft_range=(0.0, 1.0)),
+    ChartSpec("tau", "Torques (% of limit)", "%", _torque, soft_range=(-100.0, 100.0)),
 ]
 
 
@@ -109,7 +110,12 @@ class LivePlots:
                 data=(empty["t"], *[_finite(y) for _, y, _ in series]),
                 series=(uplot.Series(label="t [s]"), *[uplot.Series(label=lab, **style) for lab, _, style in series]),
                 title=f"{spec.title} [{spec.unit}]",
-                scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
+                scales={"x": uplot.Scale(time=False, auto=True),
+                        # Soft limits (mode 2): a flat line at rest shows as flat, not as
+                        # an axis zoomed onto nothing.
+                        "y": uplot.Scale(auto=True, range={
+                            "min": {"soft": spec.soft_range[0], "mode": 2, "pad": 0.05},
+                            "max": {"soft": spec.soft_range[1], "mode": 2, "pad": 0.05}})},
                 legend=uplot.Legend(show=spec.key in ("x", "error")),
                 aspect=2.0, height=height, visible=spec.default_on,
             )

@@ -83,7 +83,7 @@ class Dashboard:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.host, self.port = host, self.server.get_port()
         apply_theme(self.server)
-        set_initial_camera(self.server, position=(2.1, 1.7, 1.35), look_at=(0.3, 0.2, 0.62), fov_deg=45.0)
+        set_initial_camera(self.server, position=(2.3, 1.8, 1.45), look_at=(0.3, 0.2, 0.6), fov_deg=50.0)
         self.stats = UiStats()
         self._ik_robot = self.loop.robot().clone()  # IK in GUI callbacks: own Data
         self.scene = RobotScene(self.server, self.loop.robot())
@@ -94,8 +94,7 @@ class Dashboard:
         self.push_handle = self.server.scene.add_transform_controls(
             "/push", scale=0.12, disable_rotations=True, visible=False, position=(0.0, 0.0, 1.301))
         self._push_dragging = False
-        self.push_handle.on_drag_start(lambda _e: setattr(self, "_push_dragging", True))
-        self.push_handle.on_drag_end(lambda _e: setattr(self, "_push_dragging", False))
+        self.push_handle.on_update(self._push_phase)
 
         self.plot_panel, self.plots = self._build_plot_panel(self.loop.robot())
 
@@ -115,7 +114,7 @@ class Dashboard:
         with panel.add_tab("Live plots", viser.Icon.CHART_LINE):
             plots = LivePlots(self.server, robot.nq, robot.tau_max)
         panel.dock_left()
-        panel.set_width(480)
+        panel.set_width(440)
         return panel, plots
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -150,6 +149,13 @@ class Dashboard:
         else:
             mode = "task"
         self.loop.post("goals", {"goals": goals, "mode": mode, "segment_time": 1.0}, key="goals")
+
+    def _push_phase(self, event) -> None:
+        phase = getattr(event, "phase", "update")
+        if phase == "start":
+            self._push_dragging = True
+        elif phase == "end":
+            self._push_dragging = False
 
     def _push_toggled(self) -> None:
         on = bool(self.panel.push_enable.value)

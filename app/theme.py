@@ -73,10 +73,11 @@ def apply_theme(server: viser.ViserServer) -> None:
         titlebar = TitlebarConfig(buttons=(TitlebarButton(text="kuka-lab", icon=None, href=None),), image=None)
     server.gui.configure_theme(
         titlebar_content=titlebar,
-        control_layout="fixed",  # a sidebar: the 3D view is never hidden under the panel
         control_width="large",
         dark_mode=False,
         show_logo=False,
         show_share_button=False,
         brand_color=KUKA_ORANGE,
     )
+    # Docked, not floating: the 3D view is never hidden under the panel.
+    server.gui.main_panel.dock_right()
