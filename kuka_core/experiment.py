@@ -260,7 +260,7 @@ class Runner:
             if "due" in d:  # moved goals of a running task: keep the schedule's due times
                 self._plan_remaining(self.controller, goals, [float(x) for x in d["due"]])
             else:  # follow: min-jerk from the current state, one segment per goal
-                self.plan = self.controller.plan(self.sim.t, self.sim.q, goals, d.get("segment_time", 2.0))
+                self.plan = self.controller.plan(self.sim.t, self.sim.q, goals, d.get("segment_time", 2.0), self.sim.dq)
                 self.goal_times = list(self.plan.times[1:])
                 self.warnings.extend(self.plan.warnings())
         elif event.kind == "controller":
@@ -284,16 +284,17 @@ class Runner:
         self.sim.options.gravity_comp = new.sim_gravity_comp
 
     def _plan_remaining(self, controller: Controller, goals: np.ndarray, due: list[float]) -> None:
-        """Plan `controller` from the current state through the goals whose due time is
-        still ahead, keeping their due times (each segment at least 0.5 s); if all are past,
-        go to the last goal in 1 s."""
+        """Plan `controller` from the current state (position and velocity) through the goals
+        whose due time is still ahead, keeping their due times (each segment at least 0.5 s);
+        if all are past, go to the last goal in 1 s."""
         t = self.sim.t
         ahead = [(np.asarray(g, dtype=float), tg) for g, tg in zip(goals, due) if tg > t + 1e-9]
         if ahead:
             seg = [ahead[0][1] - t] + [b[1] - a[1] for a, b in zip(ahead[:-1], ahead[1:])]
-            plan = controller.plan(t, self.sim.q, np.array([g for g, _ in ahead]), [max(x, 0.5) for x in seg])
+            plan = controller.plan(t, self.sim.q, np.array([g for g, _ in ahead]), [max(x, 0.5) for x in seg],
+                                   self.sim.dq)
         else:
-            plan = controller.plan(t, self.sim.q, np.asarray(goals, dtype=float)[-1:], 1.0)
+            plan = controller.plan(t, self.sim.q, np.asarray(goals, dtype=float)[-1:], 1.0, self.sim.dq)
         self.plan = plan
         self.goal_times = list(plan.times[1:])
         self.warnings.extend(plan.warnings())

@@ -45,6 +45,37 @@ def point_to_point(start: np.ndarray, end: np.ndarray, duration: float, t: float
     return start + s * delta, ds * delta, dds * delta
 
 
+# Quintic from a moving start: p(τ) = p0 + V·τ + c3τ³ + c4τ⁴ + c5τ⁵ (τ = t/T, V = v0·T),
+# with p(1) = p1 and zero velocity/acceleration at τ = 1 and zero acceleration at τ = 0:
+#   [1 1 1; 3 4 5; 6 12 20]·[c3 c4 c5]ᵀ = [Δ, −V, 0]ᵀ,  Δ = p1 − p0 − V.
+# For V = 0 this is exactly min-jerk (10Δ, −15Δ, 6Δ).
+_QUINTIC_INV = np.linalg.inv(np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]]))
+
+
+def moving_start(start: np.ndarray, velocity: np.ndarray, end: np.ndarray, duration: float,
+                 t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quintic from `start` moving at `velocity` (zero acceleration) to rest at `end` in
+    `duration` s: (position, velocity, acceleration) at t, clamped outside [0, T].
+
+    Used when a plan is replaced mid-motion (new goal, controller switch): position *and*
+    velocity stay continuous, so a moving arm is not braked to rest by the new plan.
+    """
+    if duration <= 0:
+        raise ValueError(f"segment duration must be positive, got {duration}")
+    p0, v0, p1 = (np.asarray(a, dtype=float) for a in (start, velocity, end))
+    if t >= duration:
+        return p1.copy(), np.zeros_like(p1), np.zeros_like(p1)
+    if t <= 0.0:
+        return p0.copy(), v0.copy(), np.zeros_like(p0)
+    V = v0 * duration
+    c3, c4, c5 = _QUINTIC_INV @ np.vstack([p1 - p0 - V, -V, np.zeros_like(V)])
+    r = t / duration
+    pos = p0 + V * r + c3 * r ** 3 + c4 * r ** 4 + c5 * r ** 5
+    vel = (V + 3 * c3 * r ** 2 + 4 * c4 * r ** 3 + 5 * c5 * r ** 4) / duration
+    acc = (6 * c3 * r + 12 * c4 * r ** 2 + 20 * c5 * r ** 3) / (duration * duration)
+    return pos, vel, acc
+
+
 @dataclass
 class Schedule:
     """Min-jerk segments through a sequence of waypoints: waypoint k reached at `times[k]`.
@@ -52,10 +83,12 @@ class Schedule:
     `points[0]` is the start (held until `times[0]`, usually 0), then each segment k runs
     from `points[k]` at `times[k]` to `points[k+1]` at `times[k+1]`. After the last time the
     last point is held. The course's task: points = [home, goal 1, goal 2], times = [0, 5, 10].
+    With a non-zero `start_velocity` the first segment is `moving_start`'s quintic instead.
     """
 
     points: np.ndarray  # (K+1, d)
     times: np.ndarray  # (K+1,), strictly increasing
+    start_velocity: np.ndarray | None = None  # (d,) velocity at points[0] [unit/s]
 
     def __post_init__(self) -> None:
         self._cache_t: float | None = None
@@ -70,6 +103,12 @@ class Schedule:
             raise ValueError("schedule points and times must be finite")
         if np.any(np.diff(self.times) <= 0):
             raise ValueError(f"waypoint times must increase strictly, got {self.times.tolist()}")
+        if self.start_velocity is not None:
+            v = np.asarray(self.start_velocity, dtype=float).reshape(-1)
+            if v.shape != self.points.shape[1:] or not np.all(np.isfinite(v)):
+                raise ValueError("start velocity must be finite, one value per coordinate")
+            # A start at rest is plain min-jerk (and stays tabulable, bit for bit).
+            self.start_velocity = v if np.any(v != 0.0) and self.times.size > 1 else None
 
     @classmethod
     def through(cls, start: np.ndarray, goals: list[np.ndarray] | np.ndarray, segment_time: float | list[float],
@@ -93,6 +132,8 @@ class Schedule:
         Used by headless runs, where every tick time is known in advance; values are the
         same as `sample` computes (same formula, evaluated on arrays).
         """
+        if self.start_velocity is not None:
+            return  # the quintic first segment is evaluated per call (only live re-plans use it)
         t = t0 + np.arange(n) * dt
         P = np.repeat(self.points[-1:], n, axis=0)
         V = np.zeros_like(P)
@@ -148,6 +189,9 @@ class Schedule:
         else:
             k = self.segment_index(t)
             t0, t1 = self.times[k], self.times[k + 1]
-            out = point_to_point(self.points[k], self.points[k + 1], t1 - t0, t - t0)
+            if k == 0 and self.start_velocity is not None and t >= t0:
+                out = moving_start(self.points[0], self.start_velocity, self.points[1], t1 - t0, t - t0)
+            else:
+                out = point_to_point(self.points[k], self.points[k + 1], t1 - t0, t - t0)
         self._cache_t, self._cache = t, out
         return out

@@ -153,3 +153,32 @@ def test_min_jerk_rejects_zero_or_negative_duration(T):
         min_jerk_profile(0.5, T)
     with pytest.raises(ValueError):
         point_to_point(HOME_X, GOAL_1, T, 0.5)
+
+
+def test_moving_start_keeps_position_and_velocity_continuous_and_ends_at_rest():
+    from kuka_core.trajectory import moving_start
+
+    p0, v0, p1, T = np.array([0.0, 1.0, 0.2]), np.array([0.5, -0.2, 0.0]), np.array([1.0, 0.0, 0.4]), 2.0
+    pos, vel, acc = moving_start(p0, v0, p1, T, 1e-12)
+    np.testing.assert_allclose(pos, p0, atol=1e-9)
+    np.testing.assert_allclose(vel, v0, atol=1e-9)
+    np.testing.assert_allclose(acc, 0.0, atol=1e-9)
+    pos, vel, acc = moving_start(p0, v0, p1, T, T - 1e-12)
+    np.testing.assert_allclose(pos, p1, atol=1e-9)
+    np.testing.assert_allclose(vel, 0.0, atol=1e-9)
+    np.testing.assert_allclose(acc, 0.0, atol=1e-7)
+    h = 1e-6
+    for t in (0.3, 1.1, 1.7):  # velocity and acceleration are the derivatives
+        dp = (moving_start(p0, v0, p1, T, t + h)[0] - moving_start(p0, v0, p1, T, t - h)[0]) / (2 * h)
+        dv = (moving_start(p0, v0, p1, T, t + h)[1] - moving_start(p0, v0, p1, T, t - h)[1]) / (2 * h)
+        np.testing.assert_allclose(dp, moving_start(p0, v0, p1, T, t)[1], atol=1e-6)
+        np.testing.assert_allclose(dv, moving_start(p0, v0, p1, T, t)[2], atol=1e-5)
+
+
+def test_moving_start_from_rest_is_min_jerk():
+    from kuka_core.trajectory import moving_start
+
+    p0, p1 = np.array([0.0, 1.0]), np.array([1.0, 0.0])
+    for t in (0.2, 0.9, 1.6):
+        for a, b in zip(moving_start(p0, np.zeros(2), p1, 2.0, t), point_to_point(p0, p1, 2.0, t)):
+            np.testing.assert_allclose(a, b, atol=1e-12)

@@ -173,18 +173,22 @@ class Controller(ABC):
     def _apply_gains(self) -> None:
         """Turn `self.gains` into the arrays `compute` uses (override to precompute)."""
 
-    def plan(self, t0: float, q0: np.ndarray, goals: np.ndarray, segment_times: float | list[float]) -> GoalPlan:
-        """Build the reference from the state at t0 through `goals` (min-jerk segments)."""
+    def plan(self, t0: float, q0: np.ndarray, goals: np.ndarray, segment_times: float | list[float],
+             dq0: np.ndarray | None = None) -> GoalPlan:
+        """Build the reference from the state (q0, q̇0) at t0 through `goals` (min-jerk
+        segments; the first starts at the current velocity when q̇0 ≠ 0)."""
         goals = np.atleast_2d(np.asarray(goals, dtype=float))
         seg = np.broadcast_to(np.asarray(segment_times, dtype=float), (goals.shape[0],))
         times = t0 + np.concatenate([[0.0], np.cumsum(seg)])
         posture = np.asarray(getattr(self.gains, "posture", self.posture), dtype=float) if self.n == 7 else None
         self.plan_info = plan_goals(self.robot, q0, goals, times, posture)
-        x0 = self.robot.ee_position(np.asarray(q0, dtype=float))
+        x0, J0 = self.robot.position_and_jacobian(np.asarray(q0, dtype=float))
+        v0 = None if dq0 is None else np.asarray(dq0, dtype=float)
         if self.space == "joint":
-            self.schedule = Schedule(np.vstack([q0[None, :], self.plan_info.q_goals]), times)
+            self.schedule = Schedule(np.vstack([q0[None, :], self.plan_info.q_goals]), times, v0)
         else:
-            self.schedule = Schedule(np.vstack([x0[None, :], self.plan_info.targets]), times)
+            self.schedule = Schedule(np.vstack([x0[None, :], self.plan_info.targets]), times,
+                                     None if v0 is None else J0 @ v0)
         self._replan(t0, np.asarray(q0, dtype=float))
         return self.plan_info
 
