@@ -299,8 +299,15 @@ class SimLoop:
                 self.settings.controller = name
                 self._record(Event(step=r.ticks, kind="controller", data={"name": name, "gains": gains}))
             elif k == "gains":
-                self._record(Event(step=r.ticks, kind="gains", data=dict(d)))  # GainError: nothing changes
-                self.settings.gains.setdefault(r.controller.name, {}).update(d)
+                name = r.controller.name
+                merged = {**self.settings.gains.get(name, {}), **d}
+                make_controller(name, r.robot, merged)  # validate first: a GainError changes nothing
+                if self.settings.dt is None:
+                    # "auto (stable)": a gain that would push dt·λmax(M⁻¹D) past 1.2 shortens
+                    # the control period first (and a smaller gain lengthens it again).
+                    self._auto_dt(name, merged)
+                self._record(Event(step=r.ticks, kind="gains", data=dict(d)))
+                self.settings.gains[name] = merged
             elif k == "switches":
                 for key in ("gravity_comp", "joint_damping", "saturate"):
                     if key in d:
@@ -327,9 +334,12 @@ class SimLoop:
         except (ValueError, GainError, RobotLoadError, KeyError, TypeError) as exc:
             self._notify("error", str(exc))
 
-    def _auto_dt(self, controller_name: str) -> None:
+    def _auto_dt(self, controller_name: str, gains: dict[str, Any] | None = None) -> None:
+        """Record a "dt" event if the stable control period for these gains differs."""
         r = self.runner
-        ctrl = make_controller(controller_name, r.robot, self.settings.gains.get(controller_name, {}))
+        if gains is None:
+            gains = self.settings.gains.get(controller_name, {})
+        ctrl = make_controller(controller_name, r.robot, gains)
         goals = np.asarray(self.settings.goals, dtype=float)
         dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q)
         if dt != r.dt:
