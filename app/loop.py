@@ -29,13 +29,13 @@ import msgspec
 import numpy as np
 
 from kuka_core.controllers import CONTROLLERS, GainError, make_controller
-from kuka_core.experiment import Event, Runner, Scenario, choose_control_period
+from kuka_core.experiment import Event, Runner, Scenario, choose_control_period, control_period_at
 from kuka_core.robot import Robot, RobotLoadError, load_robot
 
 MAX_LAG_S = 0.1  # wall seconds behind before re-anchoring the pacing clock
 MAX_SLEEP_S = 0.002
 FAST_BATCH_S = 0.004  # in "as fast as possible" mode, yield the GIL this often
-RECORDED_KINDS = {"gains", "switches", "goals", "controller", "force", "dt"}
+AUTO_DT_EVERY_S = 0.02  # at most this often a gain change re-checks the stable period [s]
 
 
 @dataclass
@@ -138,6 +138,8 @@ class SimLoop:
         self.errors: deque[str] = deque(maxlen=50)
         self._rtf_samples: deque[tuple[float, float]] = deque(maxlen=400)
         self._robots: dict[str, Robot] = {}
+        self._auto_dt_pending: tuple[str, dict[str, Any]] | None = None
+        self._auto_dt_last = 0.0
         self.runner = self._new_runner(task=False)
         self._thread = threading.Thread(target=self._run, name="kuka-lab-sim", daemon=True)
 
@@ -305,7 +307,10 @@ class SimLoop:
                 if self.settings.dt is None:
                     # "auto (stable)": a gain that would push dt·λmax(M⁻¹D) past 1.2 shortens
                     # the control period first (and a smaller gain lengthens it again).
-                    self._auto_dt(name, merged)
+                    # Throttled to one check per AUTO_DT_EVERY_S (slider spam would otherwise
+                    # starve the GUI threads); the trailing value is always checked.
+                    self._auto_dt_pending = (name, merged)
+                    self._auto_dt_due()
                 self._record(Event(step=r.ticks, kind="gains", data=dict(d)))
                 self.settings.gains[name] = merged
             elif k == "switches":
@@ -346,6 +351,30 @@ class SimLoop:
             self._record(Event(step=r.ticks, kind="dt", data={"dt": dt}))
             self._notify("info", f"control period set to {dt * 1e3:g} ms for {controller_name} (stability margin)")
 
+    def _auto_dt_due(self) -> None:
+        """Run a pending gains-driven period check if the throttle allows it now."""
+        if self._auto_dt_pending is None:
+            return
+        now = time.perf_counter()
+        if now - self._auto_dt_last < AUTO_DT_EVERY_S:
+            return
+        self._auto_dt_last = now
+        name, gains = self._auto_dt_pending
+        self._auto_dt_pending = None
+        if name == self.runner.controller.name:
+            self._auto_dt_for_gains(name, gains)
+
+    def _auto_dt_for_gains(self, controller_name: str, gains: dict[str, Any]) -> None:
+        """As `_auto_dt`, without IK: the margin at the current pose and at the goals' known
+        IK solutions (one evaluation per slider message must fit in a tick or two)."""
+        r = self.runner
+        ctrl = make_controller(controller_name, r.robot, gains)
+        ctrl.hold(r.sim.t, r.sim.q)
+        poses = [r.sim.q, *(r.plan.q_goals if r.plan is not None else [])]
+        dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t)
+        if dt != r.dt:
+            self._record(Event(step=r.ticks, kind="dt", data={"dt": dt}))
+
     def _record(self, event: Event, apply: bool = True) -> None:
         if apply:
             self.runner.apply_event(event)
@@ -379,6 +408,7 @@ class SimLoop:
             try:
                 for cmd in self.mailbox.drain():
                     self._apply(cmd)
+                self._auto_dt_due()
                 r = self.runner
                 now = time.perf_counter()
                 if now - last_sample > 0.005:

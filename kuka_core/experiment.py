@@ -194,10 +194,17 @@ def choose_control_period(robot: Robot, controller: Controller, goals: np.ndarra
     ctrl.plan(0.0, q0, goals, segment_times)
     poses = [q0, *ctrl.plan_info.q_goals]
     poses += [0.5 * (a + b) for a, b in zip(poses[:-1], poses[1:])]
+    return control_period_at(ctrl, robot, poses, target_margin)
+
+
+def control_period_at(controller: Controller, robot: Robot, poses: list[np.ndarray], target_margin: float = 1.2,
+                      t: float = 0.0) -> float:
+    """`choose_control_period` for given poses (at rest), for a controller already planned
+    or holding — cheap enough for a slider callback (no IK)."""
     dq0 = np.zeros(robot.nq)
     worst_per_s = 0.0
     for q in poses:
-        worst_per_s = max(worst_per_s, stability_margin(ctrl, robot.mass_matrix(q), 0.0, q, dq0, 1.0))
+        worst_per_s = max(worst_per_s, stability_margin(controller, robot.mass_matrix(q), t, q, dq0, 1.0))
     dt = 1e-3
     while dt * worst_per_s > target_margin and dt > 1e-3 / 16:
         dt /= 2

@@ -294,3 +294,19 @@ def test_session_before_any_run_is_the_plain_task_not_the_live_hold(loop):
     loop.post("reset")
     wait_until(lambda: not loop.task_running, what="reset")
     assert loop.session_scenario().total_time() < 20.0
+
+
+def test_auto_period_follows_a_gain_that_would_be_unstable_and_comes_back(loop):
+    """On auto, D = 10 on every iiwa14 joint (margin ≈ 20 at 1 ms) shortens the period
+    instead of diverging; back to the default gains, the period returns to 1 ms."""
+    start_task(loop)
+    assert loop.status().dt == 1e-3
+    loop.post("gains", {"D": 10.0})
+    wait_until(lambda: loop.status().dt < 1e-3, what="a shorter control period")
+    time.sleep(0.5)
+    st = loop.status()
+    assert st.diverged is None
+    assert st.margin <= 1.2 + 1e-6  # the margin at the new period
+    assert loop.recorded[-1].kind in ("gains", "dt")
+    loop.post("gains", {"D": [20.0, 40.0, 10.0, 20.0, 2.0, 2.0, 0.5]})
+    wait_until(lambda: loop.status().dt == 1e-3, what="the period back at 1 ms")
