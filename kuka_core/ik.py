@@ -20,11 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .robot import COURSE_POSTURE as _COURSE_POSTURE
 from .robot import Robot
 
 STALL_WINDOW = 20
-COURSE_POSTURE = np.array([1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
-"""The course's null-space posture θ0 [rad] for the 7-DOF arm."""
+COURSE_POSTURE = np.array(_COURSE_POSTURE)
+"""The course's null-space posture θ0 [rad] for the iiwa."""
 
 
 @dataclass(frozen=True)
@@ -176,7 +177,8 @@ def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None,
 
 
 def solve_ik_nullspace(robot: Robot, target: np.ndarray, posture: np.ndarray | None = None, **kwargs) -> IKResult:
-    """Null-space IK: as `solve_ik`, pulling θ toward `posture` (default the course's θ0)."""
+    """Null-space IK: as `solve_ik`, pulling θ toward `posture` (default the robot's,
+    `Robot.default_posture`: the course's θ0 on the iiwa)."""
     if posture is None:
-        posture = COURSE_POSTURE if robot.nq == 7 else robot.home()
+        posture = robot.default_posture()
     return solve_ik(robot, target, posture=posture, **kwargs)

@@ -22,6 +22,10 @@ import pinocchio as pin
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 
 
+COURSE_POSTURE = (1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0)
+"""The course's null-space posture θ0 [rad] for the iiwa."""
+
+
 @dataclass(frozen=True)
 class RobotSpec:
     """Where a robot's URDF lives and which frame is its end effector."""
@@ -31,11 +35,14 @@ class RobotSpec:
     ee_frame: str
     bundled: bool = False
     description: str = ""
+    posture: tuple[float, ...] | None = None  # null-space posture θ0; None: mid-range of the joints
 
 
 ROBOTS: dict[str, RobotSpec] = {
-    "iiwa14": RobotSpec("iiwa14", "iiwa14.urdf", "ee", True, "KUKA LBR iiwa 14 R820, published inertias"),
-    "iiwa14-course": RobotSpec("iiwa14-course", "iiwa14-course.urdf", "ee", True, "iiwa14 with the course's inertias"),
+    "iiwa14": RobotSpec("iiwa14", "iiwa14.urdf", "ee", True, "KUKA LBR iiwa 14 R820, published inertias",
+                        COURSE_POSTURE),
+    "iiwa14-course": RobotSpec("iiwa14-course", "iiwa14-course.urdf", "ee", True, "iiwa14 with the course's inertias",
+                               COURSE_POSTURE),
     "panda": RobotSpec("panda", "panda_description/urdf/panda.urdf", "panda_hand_tcp", False, "Franka Emika Panda (7 DOF)"),
     "ur5": RobotSpec("ur5", "ur_description/urdf/ur5_robot.urdf", "tool0", False, "Universal Robots UR5 (6 DOF)"),
     "xarm7": RobotSpec("xarm7", "xarm_description/urdf/xarm7.urdf", "link7", False, "UFACTORY xArm7 (7 DOF)"),
@@ -183,6 +190,14 @@ class Robot:
     def random_q(self, rng: np.random.Generator) -> np.ndarray:
         """A uniformly random joint vector inside the limits."""
         return rng.uniform(self.q_lower, self.q_upper)
+
+    def default_posture(self) -> np.ndarray:
+        """The null-space posture θ0 [rad]: the course's for the iiwa, else mid-range of
+        each joint (the course's iiwa posture breaks e.g. the panda's joint-4 limits)."""
+        spec = ROBOTS.get(self.name)
+        if spec is not None and spec.posture is not None and len(spec.posture) == self.nq:
+            return np.array(spec.posture, dtype=float)
+        return 0.5 * (self.q_lower + self.q_upper)
 
     def home(self) -> np.ndarray:
         """The home configuration q = 0 (clamped into the limits for arms where 0 is outside)."""

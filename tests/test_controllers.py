@@ -273,3 +273,21 @@ def test_a_controller_switch_mid_motion_continues_at_the_current_velocity():
     speed = np.linalg.norm(dx[step])
     assert speed > 0.05
     assert np.linalg.norm(dx_des[step] - dx[step]) < 0.02 * speed
+
+
+@pytest.mark.parametrize("robot", ["iiwa14", "iiwa14-course", "panda"])
+def test_osc_from_the_singular_home_keeps_joint_speeds_physical(robot):
+    """From home the posture is ~1 rad off on every joint; at that singular pose OSC's
+    null-space projector is only approximate, and an unsaturated posture pull whipped the
+    iiwa14-course wrist to 11 rad/s and into its limit (panda: the iiwa's posture broke
+    its joint-4 limit). Measured now: ≤ 4.8 rad/s, no limit contact."""
+    if robot == "panda":
+        pytest.importorskip("pinocchio")
+        from kuka_core.robot import available_robots
+        if "panda" not in available_robots():
+            pytest.skip("example-robot-data is not installed")
+    result = run(controller="osc", robot=robot, dt=1e-3)
+    assert not result.diverged
+    assert result.metrics["joint_limit_time_s"] == 0.0
+    assert np.abs(result.log.column("dq")).max() < 6.0
+    assert max(result.metrics["error_at_goal_m"]) < 1e-3

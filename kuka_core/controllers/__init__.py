@@ -29,6 +29,8 @@ def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None 
     if gains is not None and not isinstance(gains, dict):
         return cls(robot, gains)
     merged = default_gains(robot.name, name)
+    if "posture" in cls.gains_type.__struct_fields__:
+        merged["posture"] = robot.default_posture().tolist()
     merged.update(gains or {})
     return cls(robot, merged)
 

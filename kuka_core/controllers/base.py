@@ -72,7 +72,7 @@ def posture_target(posture: list[float], robot: Robot) -> np.ndarray:
     if len(posture) == robot.nq:
         return np.asarray(posture, dtype=float)
     if np.array_equal(posture, COURSE_POSTURE):
-        return robot.home()
+        return robot.default_posture()
     raise GainError(f"gain posture needs {robot.nq} values for {robot.name}, got {len(posture)}")
 
 
@@ -147,7 +147,7 @@ class Controller(ABC):
         self._apply_gains()
         self.plan_info: GoalPlan | None = None
         self.schedule: Schedule | None = None
-        self.posture = COURSE_POSTURE.copy() if self.n == 7 else robot.home()
+        self.posture = robot.default_posture()
 
     def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x(q), J(q)) of the ee, cached for the last q: one tick asks several times
@@ -180,7 +180,7 @@ class Controller(ABC):
         goals = np.atleast_2d(np.asarray(goals, dtype=float))
         seg = np.broadcast_to(np.asarray(segment_times, dtype=float), (goals.shape[0],))
         times = t0 + np.concatenate([[0.0], np.cumsum(seg)])
-        posture = np.asarray(getattr(self.gains, "posture", self.posture), dtype=float) if self.n == 7 else None
+        posture = posture_target(self.gains.posture, self.robot) if hasattr(self.gains, "posture") else self.posture
         self.plan_info = plan_goals(self.robot, q0, goals, times, posture)
         x0, J0 = self.robot.position_and_jacobian(np.asarray(q0, dtype=float))
         v0 = None if dq0 is None else np.asarray(dq0, dtype=float)

@@ -22,6 +22,7 @@ class OSCGains(msgspec.Struct, forbid_unknown_fields=True):
     nullspace: bool = True
     posture: list[float] = msgspec.field(default_factory=lambda: [1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
     reg: NonNegative = 1e-3
+    max_posture_error: NonNegative = 0.2  # [rad] the posture pull saturates beyond this
 
 
 class OperationalSpace(Controller):
@@ -64,6 +65,11 @@ class OperationalSpace(Controller):
             J_bar = Minv_JT @ Lambda  # dynamically consistent inverse, n×3
             M = pin.crba(model, data, q)
             M = symmetrize_upper(M)
-            tau0 = M @ (self.gains.k_null * (self.theta0 - q) - self.gains.d_null * dq)
+            # Saturated posture error: from home the posture is ~1 rad away on every joint, and
+            # a full-strength pull there (a singular pose, where the projector is only
+            # approximate) whips the light wrist roll joints to 10+ rad/s.
+            lim = self.gains.max_posture_error
+            err = np.clip(self.theta0 - q, -lim, lim)
+            tau0 = M @ (self.gains.k_null * err - self.gains.d_null * dq)
             tau += tau0 - J.T @ (J_bar.T @ tau0)
         return tau
