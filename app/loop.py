@@ -28,7 +28,7 @@ from typing import Any, Callable
 import msgspec
 import numpy as np
 
-from kuka_core.controllers import CONTROLLERS, GainError, make_controller
+from kuka_core.controllers import GainError, make_controller
 from kuka_core.experiment import Event, Runner, Scenario, choose_control_period, control_period_at
 from kuka_core.robot import Robot, RobotLoadError, load_robot
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import ipaddress
 import logging
-import math
 import socket
 import sys
 import threading

@@ -183,7 +183,7 @@ def print_report(report: dict) -> None:
         print(f"(a) whole process, {w['steps']} ticks, {w['repeats']} interleaved repeats; "
               f"load {w['load_before']} → {w['load_after']}")
         print(f"    kuka:  {w['kuka_command']}")
-        print(f"    bare:  python -c <pinocchio loop: gravity + PD + aba + semi-implicit Euler>")
+        print("    bare:  python -c <pinocchio loop: gravity + PD + aba + semi-implicit Euler>")
         print(f"    {'':14}{'median s':>10}{'loop s':>9}{'µs/step':>9}   each run s")
         for label, key, per in (("kuka-lab run", "kuka", "kuka_us_per_tick"), ("bare loop", "bare", "bare_us_per_step")):
             print(f"    {label:14}{w[key + '_median_s']:10.3f}{w[key + '_loop_median_s']:9.3f}{w[per]:9.1f}   "

@@ -7,7 +7,7 @@ import math
 import msgspec
 import numpy as np
 
-from .base import Controller, Gain, NonNegative, per_joint
+from .base import Controller, Gain, per_joint
 
 
 class ImpedanceGains(msgspec.Struct, forbid_unknown_fields=True):

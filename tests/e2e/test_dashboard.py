@@ -18,7 +18,6 @@ import time
 import zipfile
 
 import numpy as np
-import pytest
 from PIL import Image  # Pillow comes with viser (through imageio)
 
 GOAL_1 = np.array([0.7, 0.2, 0.7])
