@@ -195,7 +195,6 @@ class Dashboard:
                     for name, data in files.items():
                         zf.writestr(name, data)
                 payload = buf.getvalue()
-                self.last_export = files
                 stamp = time.strftime("%Y%m%d-%H%M%S")
                 target = client if client is not None and client.client_id in self.server.get_clients() else None
                 if target is None:
