@@ -99,6 +99,7 @@ class Status(msgspec.Struct):
     diverged_at: float | None
     warnings: list[str]
     generation: int  # bumps when the robot or run is replaced (UI rebuilds what it must)
+    task_end: float | None  # when the running task's last goal is due [s]
     ticks: int
 
 
@@ -197,7 +198,8 @@ class SimLoop:
                       margin=float(margin), saturated=bool(r.sim.flags.saturated), at_limit=bool(r.sim.flags.at_limit),
                       paused=self.paused, task_running=self.task_running,
                       diverged=None if d is None else d.reason, diverged_at=None if d is None else float(d.t),
-                      warnings=list(r.warnings[-5:]), generation=self.generation, ticks=int(r.ticks))
+                      warnings=list(r.warnings[-5:]), generation=self.generation, ticks=int(r.ticks),
+                      task_end=float(r.goal_times[-1]) if self.task_running and r.goal_times else None)
 
     def real_time_factor(self) -> float:
         """Sim seconds per wall second over the last ~2 s (0 when paused)."""
@@ -398,7 +400,12 @@ class SimLoop:
         if not ok:
             self.paused = True
             d = self.runner.diverged
-            self._notify("error", f"Stopped: {d.reason} at t = {d.t:.3f} s. Press Reset to start again.")
+            hint = ""
+            if self.runner.margin >= 2.0:
+                hint = (f" The stability margin is {self.runner.margin:.2f} ≥ 2 at dt = {self.runner.dt * 1e3:g} ms: "
+                        "lower the damping gains or shorten the control period (or set it to auto) first, "
+                        "or the next run diverges too.")
+            self._notify("error", f"Stopped: {d.reason} at t = {d.t:.3f} s. Press Reset to start again.{hint}")
         return ok
 
     def _run(self) -> None:

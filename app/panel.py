@@ -90,7 +90,8 @@ class ControlPanel:
             self.saturate = gui.add_checkbox("Torque saturation at effort limits", s.saturate)
             gui.add_markdown("Controller switches (null-space term, impedance damping term) are in *Gains*.")
         with tabs.add_tab("Push", viser.Icon.HAND_FINGER):
-            gui.add_markdown("Enable, then drag the blue handle: a spring pulls the end effector toward it "
+            gui.add_markdown("Enable, then drag the gizmo that appears at the end effector: a spring pulls "
+                             "the end effector toward it "
                              "(f = k·(handle − x), applied through Jᵀ).")
             self.push_enable = gui.add_checkbox("Push the arm", False)
             self.push_stiffness = gui.add_slider("Spring k [N/m]", 0.0, 2000.0, 10.0, 300.0)
@@ -263,7 +264,16 @@ class ControlPanel:
             return "<div style='font-family:monospace'>starting…</div>"
         m = st.margin
         color = "#1a7f37" if m < 1.0 else ("#d4a000" if m < 1.6 else "#d00000")
-        state = "DIVERGED" if st.diverged else ("paused" if st.paused else ("running task" if st.task_running else "holding"))
+        if st.diverged:
+            state = "DIVERGED"
+        elif st.paused:
+            state = "paused"
+        elif st.task_running and st.task_end is not None and st.t < st.task_end:
+            state = f"running task (last goal due at {st.task_end:g} s)"
+        elif st.task_running:
+            state = "task done, holding the last goal"
+        else:
+            state = "holding"
         speed = "max" if st.speed < 0 else f"{st.speed:g}×"
         flags = []
         if st.saturated:
