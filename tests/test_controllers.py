@@ -291,3 +291,18 @@ def test_osc_from_the_singular_home_keeps_joint_speeds_physical(robot):
     assert result.metrics["joint_limit_time_s"] == 0.0
     assert np.abs(result.log.column("dq")).max() < 6.0
     assert max(result.metrics["error_at_goal_m"]) < 1e-3
+
+
+@pytest.mark.parametrize("controller", ["pd", "rrc", "impedance"])
+@pytest.mark.parametrize("robot,goals", [("ur5", [[0.4, 0.3, 0.4], [0.3, -0.2, 0.5]]), ("panda", COURSE_GOALS)])
+def test_other_arms_settle_on_their_goals_with_inertia_scaled_defaults(robot, goals, controller):
+    """A course-style single D = 2 left the UR5 ringing at 49 mm on goal 2; gains scaled by
+    M_ii settle every arm (measured: ≤ 0.5 mm final error, ≤ 7 mm at the due times)."""
+    from kuka_core.robot import available_robots
+
+    if robot not in available_robots():
+        pytest.skip("example-robot-data is not installed")
+    result = run(controller=controller, robot=robot, goals=goals)
+    assert not result.diverged
+    assert max(result.metrics["error_at_goal_m"]) < 1.5e-2
+    assert result.metrics["final_error_m"] < 2e-3

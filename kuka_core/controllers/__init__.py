@@ -28,7 +28,7 @@ def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None 
     cls = CONTROLLERS[name]
     if gains is not None and not isinstance(gains, dict):
         return cls(robot, gains)
-    merged = default_gains(robot.name, name)
+    merged = default_gains(robot.name, name, robot)
     if "posture" in cls.gains_type.__struct_fields__:
         merged["posture"] = robot.default_posture().tolist()
     merged.update(gains or {})

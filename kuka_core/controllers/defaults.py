@@ -31,7 +31,36 @@ ROBOT_DEFAULT_GAINS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
-def default_gains(robot_name: str, controller_name: str) -> dict[str, Any]:
-    """The robot-specific default gains of a controller ({} when the generic ones apply)."""
-    return {k: (list(v) if isinstance(v, list) else v)
-            for k, v in ROBOT_DEFAULT_GAINS.get(robot_name, {}).get(controller_name, {}).items()}
+# Other arms: joint gains from the diagonal of M at the posture, M_ii [kg·m²], so every joint
+# gets the same closed-loop bandwidth (the same reasoning as the iiwa table, automated):
+#   pd:  P_i = ω²·M_ii, D_i = 2ζω·M_ii   (ω = 10 rad/s, ζ = 1)
+#   rrc: D_i = b·M_ii                      (velocity-loop pole b = 20 rad/s)
+#   impedance: joint damping D_i = c·M_ii  (c = 10 rad/s: damps the null space, which the
+#              course's D = 0.1 leaves free to drift into the limits on other arms)
+# A single course-style D = 2 leaves a UR5's shoulder (M ≈ 3 kg·m²) at ζ ≈ 0.06: it rings.
+PD_OMEGA = 10.0
+PD_ZETA = 1.0
+RRC_VELOCITY_POLE = 20.0
+IMPEDANCE_NULL_POLE = 10.0
+MIN_GAIN_INERTIA = 1e-3  # kg·m²: floor for M_ii so a near-massless joint still gets a gain
+
+
+def inertia_scaled_gains(robot, controller_name: str) -> dict[str, Any]:
+    """Per-joint PD / rrc gains from M(q)'s diagonal at the robot's default posture."""
+    if controller_name not in ("pd", "rrc", "impedance"):
+        return {}
+    m = [max(float(v), MIN_GAIN_INERTIA) for v in robot.mass_matrix(robot.clamp(robot.default_posture())).diagonal()]
+    if controller_name == "pd":
+        return {"P": [PD_OMEGA ** 2 * mi for mi in m], "D": [2 * PD_ZETA * PD_OMEGA * mi for mi in m]}
+    if controller_name == "impedance":
+        return {"D": [IMPEDANCE_NULL_POLE * mi for mi in m]}
+    return {"D": [RRC_VELOCITY_POLE * mi for mi in m]}
+
+
+def default_gains(robot_name: str, controller_name: str, robot=None) -> dict[str, Any]:
+    """The robot-specific default gains of a controller: the table above for the bundled
+    iiwa, inertia-scaled ones for other arms (given `robot`), else {} (generic defaults)."""
+    if robot_name in ROBOT_DEFAULT_GAINS or robot_name.startswith("iiwa14"):
+        return {k: (list(v) if isinstance(v, list) else v)
+                for k, v in ROBOT_DEFAULT_GAINS.get(robot_name, {}).get(controller_name, {}).items()}
+    return inertia_scaled_gains(robot, controller_name) if robot is not None else {}
