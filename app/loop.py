@@ -305,7 +305,8 @@ class SimLoop:
             elif k == "gains":
                 name = r.controller.name
                 merged = {**self.settings.gains.get(name, {}), **d}
-                make_controller(name, r.robot, merged)  # validate first: a GainError changes nothing
+                self._record(Event(step=r.ticks, kind="gains", data=dict(d)))  # GainError: nothing changes
+                self.settings.gains[name] = merged
                 if self.settings.dt is None:
                     # "auto (stable)": a gain that would push dt·λmax(M⁻¹D) past 1.2 shortens
                     # the control period first (and a smaller gain lengthens it again).
@@ -313,8 +314,6 @@ class SimLoop:
                     # starve the GUI threads); the trailing value is always checked.
                     self._auto_dt_pending = (name, merged)
                     self._auto_dt_due()
-                self._record(Event(step=r.ticks, kind="gains", data=dict(d)))
-                self.settings.gains[name] = merged
             elif k == "switches":
                 for key in ("gravity_comp", "joint_damping", "saturate"):
                     if key in d:

@@ -277,7 +277,10 @@ class Runner:
         elif event.kind == "force":
             self.force = np.asarray(d.get("force", [0, 0, 0]), dtype=float).reshape(3)
             self._has_force = bool(np.any(self.force != 0))
-        self._update_margin()
+        if event.kind in ("controller", "dt", "switches"):
+            # Gains, goals and forces wait for the periodic update (≤ MARGIN_EVERY_S of sim
+            # time): a slider sends one event per tick and the margin costs 2n torque calls.
+            self._update_margin()
 
     def switch_controller(self, name: str, gains: dict[str, Any]) -> None:
         """Swap the controller mid-motion: the new one plans from the current state toward
