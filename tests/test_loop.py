@@ -214,7 +214,9 @@ def test_slider_spam_keeps_real_time_and_ends_on_the_last_value(loop):
         spam_s = time.perf_counter() - w0
         time.sleep(0.1)
         rates.append((loop.status().t - t0) / (time.perf_counter() - w0))
-        assert spam_s < 1.5, f"2000 posts took {spam_s:.2f} s"
+        # Posting must not block on the sim thread (≈ 0.9 s here, 0.75 s of it sleeps); the
+        # bound is loose because a shared CI machine can be several times slower.
+        assert spam_s < 4.0, f"2000 posts took {spam_s:.2f} s"
         if abs(rates[-1] - 1.0) <= 0.05:
             break
     assert abs(rates[-1] - 1.0) <= 0.05, f"sim time per wall second during the spam: {rates}"
