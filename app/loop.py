@@ -222,12 +222,12 @@ class SimLoop:
         with self._lock:
             if self.task_scenario is None:
                 # A fresh task ends like a headless run, not after the live hold (an hour).
-                return msgspec.structs.replace(self._scenario(auto_dt=True), hold_time=Scenario().hold_time)
+                return msgspec.structs.replace(self._scenario(), hold_time=Scenario().hold_time)
             return msgspec.structs.replace(self.task_scenario, events=list(self.recorded),
                                            duration=max(float(self.runner.sim.t), self.runner.dt))
 
     # -- construction ----------------------------------------------------------------------
-    def _scenario(self, auto_dt: bool = False) -> Scenario:
+    def _scenario(self) -> Scenario:
         s = self.settings
         return Scenario(robot=s.robot, controller=s.controller, gains=dict(s.gains.get(s.controller, {})),
                         goals=[list(map(float, g)) for g in s.goals], segment_time=float(s.segment_time),
@@ -236,7 +236,8 @@ class SimLoop:
 
     def _new_runner(self, task: bool) -> Runner:
         scenario = self._scenario()
-        capacity = int(math.ceil(self.window_s / 1.25e-4)) + 8  # the window at the fastest auto period
+        # The full window down to dt = 0.125 ms (8 kHz); at 16 kHz the plots show the last half.
+        capacity = int(math.ceil(self.window_s / 1.25e-4)) + 8
         runner = Runner(scenario, self.robot(scenario.robot), log_capacity=capacity, ring=True)
         # Freeze the resolved dt into the recorded scenario so the replay uses the same one.
         self.task_scenario = msgspec.structs.replace(scenario, dt=runner.dt) if task else None

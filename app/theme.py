@@ -54,14 +54,6 @@ def logo_data_url() -> str | None:
     return "data:image/svg+xml;base64," + base64.b64encode(svg.encode("utf-8")).decode("ascii")
 
 
-@lru_cache(maxsize=1)
-def css_text() -> str:
-    """The palette stylesheet (``static/kuka-lab.css``), or "" if not found."""
-    folder = static_dir()
-    path = folder / "kuka-lab.css" if folder else None
-    return path.read_text(encoding="utf-8") if path and path.is_file() else ""
-
-
 def apply_theme(server: viser.ViserServer) -> None:
     """Brand the viser front end: kuka-lab logo in the titlebar, KUKA orange, light mode,
     a wide control panel, and no share button (sharing needs a network tunnel)."""
