@@ -17,8 +17,10 @@ import msgspec
 import numpy as np
 
 from .controllers import CONTROLLERS, Controller, GainError, make_controller, stability_margin
+from .controllers.base import DAMPING_FD_EPS, margin_from_damping
 from .robot import Robot, load_robot
 from .sim import Diverged, SimOptions, Simulator
+from . import native
 
 COURSE_GOALS = [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]
 SETTLE_TOL_M = 5e-3  # settling band for settling_time_s [m]
@@ -62,6 +64,10 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     joint_limits: str = "clamp"
     q0: list[float] | None = None
     events: list[Event] = []
+    # "auto": the compiled tick when it is built and supports the controller and robot,
+    # else the Python one. A session records the engine it used (re-runs are bit for bit
+    # only on the same engine; the two agree to rounding).
+    engine: Literal["auto", "native", "python"] = "auto"
 
     def segment_times(self) -> list[float]:
         seg = np.broadcast_to(np.asarray(self.segment_time, dtype=float), (len(self.goals),))
@@ -247,9 +253,28 @@ class Runner:
         self.max_margin = 0.0
         self._saturated_ticks = 0
         self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
+        self.engine = self._pick_engine(scenario.engine)
+        self._native = None
+        self._native_log_id = 0
+        if self.engine == "native":
+            self._native = native.make_engine(self.robot)
+            self._native_sync()
         self._update_margin()
         if not ring:  # headless: every tick time is known, so precompute the reference
             self.controller.schedule.tabulate(0.0, self.dt, self.n_steps + 1)
+
+    def _pick_engine(self, requested: str) -> str:
+        """"native" or "python" for `requested` ("auto" | "native" | "python")."""
+        if requested not in native.ENGINES:
+            raise ValueError(f"unknown engine {requested!r}; choose one of {', '.join(native.ENGINES)}")
+        if requested == "python":
+            return "python"
+        why = native.unsupported_reason(self.robot, self.controller)
+        if why is None:
+            return "native"
+        if requested == "native":
+            raise ValueError(f"engine 'native' is not possible here: {why}")
+        return "python"
 
     # -- events ----------------------------------------------------------------------------
     def apply_event(self, event: Event) -> None:
@@ -277,6 +302,8 @@ class Runner:
         elif event.kind == "force":
             self.force = np.asarray(d.get("force", [0, 0, 0]), dtype=float).reshape(3)
             self._has_force = bool(np.any(self.force != 0))
+        if self._native is not None:
+            self._native_sync()
         if event.kind in ("controller", "dt", "switches"):
             # Gains, goals and forces wait for the periodic update (≤ MARGIN_EVERY_S of sim
             # time): a slider sends one event per tick and the margin costs 2n torque calls.
@@ -326,7 +353,12 @@ class Runner:
     def _update_margin(self) -> None:
         try:
             M = self.sim.robot.mass_matrix(self.sim.q)
-            self.margin = stability_margin(self.controller, M, self.sim.t, self.sim.q, self.sim.dq, self.dt)
+            if self._native is None:
+                self.margin = stability_margin(self.controller, M, self.sim.t, self.sim.q, self.sim.dq, self.dt)
+            else:  # the same finite differences, of the compiled controller
+                p, v, a = self.controller.schedule.sample(self.sim.t)
+                D = self._native.damping_matrix(self.sim.q, self.sim.dq, p, v, a, DAMPING_FD_EPS)
+                self.margin = margin_from_damping(D, M, self.dt)
         except np.linalg.LinAlgError:
             self.margin = float("inf")
         if self.margin >= MARGIN_UNSTABLE and self.max_margin < MARGIN_UNSTABLE:
@@ -352,6 +384,8 @@ class Runner:
             self._next_event += 1
         if self.ticks % self._margin_every == 0:
             self._update_margin()
+        if self._native is not None:
+            return self._native_block(1)
         t, q, dq = sim.t, sim.q, sim.dq
         try:
             tau = np.asarray(self.controller.compute(t, q, dq), dtype=float)
@@ -377,11 +411,85 @@ class Runner:
         return True
 
     def run(self) -> "RunResult":
-        """Tick until the scenario's duration or divergence; returns log + metrics."""
+        """Tick until the scenario's duration or divergence; returns log + metrics.
+
+        The native engine runs blocks of ticks between the ticks where Python has work
+        (an event, a margin update): the same ticks as `tick()` one by one, bit for bit.
+        """
         t0 = time.perf_counter()
-        while not self.done:
-            self.tick()
+        if self._native is None:
+            while not self.done:
+                self.tick()
+        else:
+            while not self.done:
+                while self._next_event < len(self.events) and self.events[self._next_event].step <= self.ticks:
+                    self.apply_event(self.events[self._next_event])
+                    self._next_event += 1
+                if self.ticks % self._margin_every == 0:
+                    self._update_margin()
+                n = self._margin_every - self.ticks % self._margin_every
+                if self._next_event < len(self.events):
+                    n = min(n, self.events[self._next_event].step - self.ticks)
+                self._native_block(min(n, self._ticks_left()))
         return RunResult(self, time.perf_counter() - t0)
+
+    def _ticks_left(self) -> int:
+        """Ticks until `done` (≥ 1 while not done), from the same t formula as the simulator."""
+        sim, end = self.sim, self.n_steps * self.scenario_dt - 1e-12
+        k = max(1, int(math.ceil((end - sim.t) / self.dt)))
+        while k > 1 and sim.t0 + (sim.steps + k - 1) * self.dt >= end:
+            k -= 1
+        while sim.t0 + (sim.steps + k) * self.dt < end:
+            k += 1
+        return k
+
+    # -- the native engine -----------------------------------------------------------------
+    def _native_sync(self) -> None:
+        """Push options, controller parameters and state to the compiled engine (after
+        construction and every event; state and flags stay the engine's between events)."""
+        eng, sim, o = self._native, self.sim, self.sim.options
+        eng.set_options(o.dt, int(o.substeps), o.integrator, o.gravity_comp, o.joint_damping, o.saturate,
+                        o.joint_limits == "clamp", o.max_velocity, o.max_acceleration)
+        eng.set_controller(*native.controller_params(self.controller))
+        eng.set_state(sim.q, sim.dq, sim.t0, sim.steps)
+        eng.set_flags(sim.flags.at_limit, sim.flags.saturated, self._saturated_ticks)
+
+    def _native_block(self, n: int) -> bool:
+        """Run n ticks natively (no event or margin update due inside); like `tick`, False
+        and `diverged` set when the run is stopped."""
+        eng, sim, log = self._native, self.sim, self.log
+        if not log.ring:
+            while log.count + n > log.capacity:
+                log._grow()
+        if id(log.t) != self._native_log_id:
+            a = log.arrays
+            eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
+                           a["dx_des"], log.saturated, log.at_limit, log.ring)
+            self._native_log_id = id(log.t)
+        P, V, A = self.controller.schedule.samples(sim.t0, self.dt, sim.steps, n)
+        status, done, rows, t_stop, code, joint, value = eng.run(
+            P, V, A, n, log.count, self.force if self._has_force else None, self.margin >= MARGIN_UNSTABLE,
+            self._chatter_ticks)
+        log.count += rows
+        self.ticks += done
+        sim.q, sim.dq, sim.ddq, sim.tau_applied = eng.q, eng.dq, eng.ddq, eng.tau_applied
+        sim.steps = eng.steps
+        sim.t = sim.t0 + sim.steps * sim.options.dt
+        sim.flags.saturated, sim.flags.at_limit = eng.saturated, eng.at_limit
+        self._saturated_ticks = eng.saturated_ticks
+        if status == 0:
+            return True
+        if status == 1:  # the simulator's guard (sim.Simulator._guard's sentences)
+            reason = ("the state became non-finite (NaN/inf)" if code == 1 else
+                      f"joint {joint} velocity {value:.3g} rad/s exceeds the guard {sim.options.max_velocity:g} rad/s"
+                      if code == 2 else f"joint {joint} acceleration {value:.3g} rad/s² exceeds the guard")
+        elif status == 2:
+            reason = "the controller returned a non-finite torque"
+        else:
+            reason = (f"torques chattering at their limits for {CHATTER_S:g} s with stability margin "
+                      f"{self.margin:.2f} ≥ 2 (sampled-control instability)")
+        self.diverged = Diverged(reason, t_stop)
+        return False
 
 
 class RunResult:

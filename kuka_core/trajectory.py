@@ -158,6 +158,17 @@ class Schedule:
         self._table = (P, V, A)
         self._table_t0, self._table_dt, self._table_n = float(t0), float(dt), int(n)
 
+    def samples(self, t0: float, dt: float, k0: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(P, V, A), each (n, d): `sample` at t0 + k·dt for k0 ≤ k < k0 + n — rows of the
+        table when it was tabulated on that grid, else `sample` per time (same values)."""
+        if self._table is not None and t0 == self._table_t0 and dt == self._table_dt and k0 + n <= self._table_n:
+            P, V, A = self._table
+            return P[k0:k0 + n], V[k0:k0 + n], A[k0:k0 + n]
+        rows = [self.sample(t0 + (k0 + i) * dt) for i in range(n)]
+        if n == 1:
+            return rows[0][0][None, :], rows[0][1][None, :], rows[0][2][None, :]
+        return tuple(np.array(c) for c in zip(*rows))  # type: ignore[return-value]
+
     def segment_index(self, t: float) -> int:
         """Index k of the segment active at t (0 … K−1), clamped at both ends."""
         times = self.times

@@ -176,7 +176,7 @@ def test_absurd_gains_stop_the_run_with_reason_time_and_a_finite_partial_log(sat
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the margin's finite differences of inf
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_controller_returning_non_finite_torque_is_caught_before_it_reaches_the_log(monkeypatch, bad):
-    runner = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=1e-3))  # saturation on
+    runner = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=1e-3, engine="python"))  # saturation on
     compute = runner.controller.compute
     monkeypatch.setattr(runner.controller, "compute",
                         lambda t, q, dq: compute(t, q, dq) + (bad if t >= 0.5 else 0.0))

@@ -223,7 +223,10 @@ class Controller(ABC):
         return Desired(q, damped_pinv(J, 0.02) @ v, p, v)
 
 
-def damping_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, eps: float = 1e-4) -> np.ndarray:
+DAMPING_FD_EPS = 1e-4  # q̇ step of the central differences [rad/s]
+
+
+def damping_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, eps: float = DAMPING_FD_EPS) -> np.ndarray:
     """D_eff = −∂τ/∂q̇ by central differences of `controller.compute` [N·m·s/rad]."""
     n = q.size
     D = np.empty((n, n))
@@ -247,6 +250,11 @@ def stability_margin(controller: Controller, mass_matrix: np.ndarray, t: float, 
     D = damping_matrix(controller, t, q, dq)
     if extra_damping is not None:
         D = D + extra_damping
+    return margin_from_damping(D, mass_matrix, dt)
+
+
+def margin_from_damping(D: np.ndarray, mass_matrix: np.ndarray, dt: float) -> float:
+    """dt·λmax(M⁻¹D) (dimensionless) for D [N·m·s/rad] (symmetrised here), M [kg·m²], dt [s]."""
     D = 0.5 * (D + D.T)
     L = np.linalg.cholesky(mass_matrix)
     Linv = np.linalg.inv(L)

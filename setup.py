@@ -1,0 +1,58 @@
+"""Build of kuka-lab's optional compiled control tick (`kuka_core.native._engine`).
+
+Everything else is in pyproject.toml. The extension is header-only against Pinocchio
+(headers from the `libpinocchio` wheel, Eigen from `cmeel-eigen`, pybind11): nothing links
+against the pin wheel's libraries, so any pin at run time works with it. It is optional: if
+it does not compile, kuka-lab still installs and runs every experiment on the Python engine
+(slower; `kuka-lab info` / `kuka_core.native.available()` say which is in use).
+Set KUKA_LAB_NO_NATIVE=1 to skip it.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import sysconfig
+from pathlib import Path
+
+from setuptools import setup
+
+
+def _find_include(sub: str) -> str | None:
+    """The first `<site dir>/cmeel.prefix/include/<sub>` on this interpreter's paths."""
+    dirs = [*sys.path, sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
+    for d in dirs:
+        inc = Path(d or ".") / "cmeel.prefix" / "include"
+        if (inc / sub).is_dir():
+            return str(inc)
+    return None
+
+
+def _extensions() -> list:
+    if os.environ.get("KUKA_LAB_NO_NATIVE"):
+        return []
+    try:
+        from pybind11.setup_helpers import Pybind11Extension
+    except ImportError:
+        print("kuka-lab: pybind11 missing, building without the native engine", file=sys.stderr)
+        return []
+    pinocchio_inc = _find_include("pinocchio")
+    eigen_inc = _find_include("eigen3/Eigen")
+    if pinocchio_inc is None or eigen_inc is None:
+        print("kuka-lab: Pinocchio or Eigen headers not found, building without the native engine",
+              file=sys.stderr)
+        return []
+    ext = Pybind11Extension(
+        "kuka_core.native._engine",
+        ["kuka_core/native/engine.cpp"],
+        include_dirs=[pinocchio_inc, str(Path(eigen_inc) / "eigen3")],
+        define_macros=[("NDEBUG", "1"), ("BOOST_MPL_LIMIT_LIST_SIZE", "30"), ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
+                       ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None), ("BOOST_FUSION_INVOKE_MAX_ARITY", "12")],
+        extra_compile_args=["-O2", "-Wno-deprecated-declarations"],
+        cxx_std=17,
+    )
+    ext.optional = True  # a compile error leaves the Python engine, not a failed install
+    return [ext]
+
+
+setup(ext_modules=_extensions())
