@@ -240,7 +240,7 @@ class SimLoop:
         capacity = int(math.ceil(self.window_s / 1.25e-4)) + 8
         runner = Runner(scenario, self.robot(scenario.robot), log_capacity=capacity, ring=True)
         # Freeze the resolved dt into the recorded scenario so the replay uses the same one.
-        self.task_scenario = msgspec.structs.replace(scenario, dt=runner.dt) if task else None
+        self.task_scenario = msgspec.structs.replace(scenario, dt=runner.dt, engine=runner.engine) if task else None
         self.recorded = []
         self.task_running = task
         if not task:

@@ -2,12 +2,13 @@
 
 (a) Whole process, as a user runs it: `kuka-lab run --controller pd --robot iiwa14-course
     --dt 0.001 --hold-time 50 --json` (2 × 5 s segments + 50 s hold = 60 000 ticks, logging
-    on) against a bare Python loop in its own process (import pinocchio, load the same URDF,
-    60 000 × [g = computeGeneralizedGravity; τ = P(qd − q) + D(0 − q̇) + g; q̈ = aba;
-    semi-implicit Euler], no logging). Interleaved, repeated; medians and their ratio.
+    on; the default engine, native when built) against a bare Python loop in its own process
+    (import pinocchio, load the same URDF, 60 000 × [g = computeGeneralizedGravity;
+    τ = P(qd − q) + D(0 − q̇) + g; q̈ = aba; semi-implicit Euler], no logging), and the same
+    `kuka-lab run` with `--engine python`. Interleaved, repeated; medians and their ratio.
     Issue target: ratio ≤ 1.3.
 (b) Real-time factor (sim time / wall time of `Runner.run()`) of each controller with its
-    defaults (gains and auto control period) on iiwa14. Issue target: ≥ 50×.
+    defaults (gains and auto control period) on iiwa14, on both engines. Issue target: ≥ 50×.
 (c) Memory of a 60 s log at 1 kHz: `Log.nbytes` and the process RSS growth, for 30/60/120 s
     runs (each in a fresh process) to show it is proportional.
 
@@ -98,19 +99,27 @@ def bench_whole(repeats: int) -> dict:
     kuka_cmd = [sys.executable, "-m", "kuka_core.cli", *KUKA_RUN] if use_cli else [sys.executable, "-c", RUNNER_FALLBACK]
     bare_cmd = [sys.executable, "-c", BARE_LOOP]
     load_before = load()
-    kuka, bare, kuka_loop, bare_loop = [], [], [], []
+    python_cmd = [*kuka_cmd, "--engine", "python"] if use_cli else None
+    kuka, bare, kuka_loop, bare_loop, py, py_loop, engine = [], [], [], [], [], [], "python"
     timed(bare_cmd)  # warm the file cache for both (imports, URDF)
     timed(kuka_cmd)
     for _ in range(repeats):
         wall, out = timed(kuka_cmd)
         kuka.append(wall)
         kuka_loop.append(float(json.loads(out)["sim_wall_s"]))
+        engine = json.loads(out).get("engine", "python")
         wall, out = timed(bare_cmd)
         bare.append(wall)
         bare_loop.append(float(out.strip().splitlines()[-1]))
+        if python_cmd is not None:
+            wall, out = timed(python_cmd)
+            py.append(wall)
+            py_loop.append(float(json.loads(out)["sim_wall_s"]))
     result = {
         "kuka_command": " ".join(["kuka-lab", *KUKA_RUN]) if use_cli else "python -c Runner(Scenario(pd, iiwa14-course, dt=1e-3, hold 50 s)).run()",
-        "steps": STEPS, "repeats": repeats,
+        "steps": STEPS, "repeats": repeats, "engine": engine,
+        "python_engine_process_s": py, "python_engine_median_s": statistics.median(py) if py else None,
+        "python_engine_loop_median_s": statistics.median(py_loop) if py_loop else None,
         "kuka_process_s": kuka, "bare_process_s": bare,
         "kuka_median_s": statistics.median(kuka), "bare_median_s": statistics.median(bare),
         "kuka_loop_median_s": statistics.median(kuka_loop), "bare_loop_median_s": statistics.median(bare_loop),
@@ -124,20 +133,23 @@ def bench_whole(repeats: int) -> dict:
 
 
 def bench_rtf(repeats: int) -> dict:
-    """(b): sim time / wall time of Runner.run() per controller (defaults, iiwa14); best of repeats."""
+    """(b): sim time / wall time of Runner.run() per controller and engine (defaults, iiwa14);
+    best of repeats."""
+    from kuka_core import native
     from kuka_core.experiment import Runner, Scenario
 
     load_before = load()
+    engines = ["native", "python"] if native.available() else ["python"]
     rows = []
-    for name in CONTROLLERS:
+    for name, engine in [(c, e) for c in CONTROLLERS for e in engines]:
         walls = []
         for _ in range(repeats):
-            runner = Runner(Scenario(controller=name))
+            runner = Runner(Scenario(controller=name, engine=engine))
             result = runner.run()
             walls.append(result.wall_s)
         sim_s = runner.n_steps * runner.dt
         wall = min(walls)  # the least disturbed run on a shared machine
-        rows.append({"controller": name, "dt_s": runner.dt, "sim_s": sim_s, "wall_s": wall,
+        rows.append({"controller": name, "engine": engine, "dt_s": runner.dt, "sim_s": sim_s, "wall_s": wall,
                      "rtf": sim_s / wall, "us_per_tick": wall / runner.n_steps * 1e6,
                      "diverged": result.diverged})
     return {"rows": rows, "load_before": load_before, "load_after": load()}
@@ -188,14 +200,19 @@ def print_report(report: dict) -> None:
         for label, key, per in (("kuka-lab run", "kuka", "kuka_us_per_tick"), ("bare loop", "bare", "bare_us_per_step")):
             print(f"    {label:14}{w[key + '_median_s']:10.3f}{w[key + '_loop_median_s']:9.3f}{w[per]:9.1f}   "
                   f"{' '.join(f'{v:.2f}' for v in w[key + '_process_s'])}")
-        print(f"    ratio (whole process) {w['ratio']:.2f}  (target ≤ 1.3);  loop only {w['loop_ratio']:.2f}")
+        if w["python_engine_median_s"] is not None:
+            print(f"    {'--engine python':14}{w['python_engine_median_s']:10.3f}{w['python_engine_loop_median_s']:9.3f}"
+                  f"{w['python_engine_loop_median_s'] / w['steps'] * 1e6:9.1f}   "
+                  f"{' '.join(f'{v:.2f}' for v in w['python_engine_process_s'])}")
+        print(f"    ratio kuka-lab run ({w['engine']} engine) / bare loop, whole process: {w['ratio']:.2f}  "
+              f"(target ≤ 1.3);  loop only {w['loop_ratio']:.2f}")
     if "rtf" in report:
         r = report["rtf"]
         print(f"(b) real-time factor, defaults on iiwa14; load {r['load_before']} → {r['load_after']}")
-        print(f"    {'controller':18}{'dt ms':>8}{'sim s':>8}{'wall s':>9}{'µs/tick':>9}{'RTF':>8}")
+        print(f"    {'controller':18}{'engine':>8}{'dt ms':>8}{'sim s':>8}{'wall s':>9}{'µs/tick':>9}{'RTF':>8}")
         for row in r["rows"]:
             flag = "  DIVERGED" if row["diverged"] else ""
-            print(f"    {row['controller']:18}{row['dt_s'] * 1e3:8.3g}{row['sim_s']:8.1f}{row['wall_s']:9.3f}"
+            print(f"    {row['controller']:18}{row['engine']:>8}{row['dt_s'] * 1e3:8.3g}{row['sim_s']:8.1f}{row['wall_s']:9.3f}"
                   f"{row['us_per_tick']:9.1f}{row['rtf']:8.1f}{flag}")
         print("    (target ≥ 50×)")
     if "memory" in report:

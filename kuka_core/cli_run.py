@@ -14,6 +14,7 @@ from typing import Any
 
 import msgspec
 
+from . import native
 from .cli import UsageError
 from .controllers import CONTROLLERS
 from .experiment import Runner, RunResult, Scenario
@@ -91,6 +92,8 @@ def _add_task_args(p: argparse.ArgumentParser, out_help: str) -> None:
     p.add_argument("--integrator", choices=list(INTEGRATORS), help="default semi_implicit_euler (the course's)")
     p.add_argument("--substeps", type=int, metavar="N", help="physics steps per control tick (default 1)")
     p.add_argument("--joint-damping", action="store_true", help="model viscous joint damping on (0.5 N·m·s/rad on the iiwa)")
+    p.add_argument("--engine", choices=["auto", "native", "python"],
+                   help="control loop: compiled (native), Python, or auto (native when built; default)")
     p.add_argument("--out", metavar="DIR", help=out_help)
     p.add_argument("--json", action="store_true", help="print JSON (a run object; compare: a list)")
 
@@ -135,6 +138,10 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
             raise UsageError(str(exc)) from None
         for note in session.version_notes():
             print(f"kuka-lab: note: {note}; the log may differ in the last bits", file=sys.stderr)
+        if session.resolved.engine == "native" and not native.available() and args.engine is None:
+            print("kuka-lab: note: the session ran on the native engine, which is not built here; running it on "
+                  "the Python engine (same physics, the log differs in the last bits)", file=sys.stderr)
+            session.resolved.engine = "python"
         raw = session.scenario
         new_controller = args.controller and args.controller != raw.controller
         if new_controller or (args.robot and args.robot != raw.robot):
@@ -179,7 +186,7 @@ def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
         changes["hold_time"] = args.hold_time
     if args.duration is not None:
         changes["duration"] = args.duration
-    for name in ("dt", "integrator", "substeps"):
+    for name in ("dt", "integrator", "substeps", "engine"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
     if args.joint_damping:

@@ -510,7 +510,7 @@ class RunResult:
         """The CLI's run object (DESIGN.md): controller, metrics, diverged, sim_wall_s, …"""
         d = self.runner.diverged
         return {"controller": self.scenario.controller, "robot": self.scenario.robot,
-                "dt": self.runner.dt, "metrics": self.metrics, "diverged": d is not None,
+                "dt": self.runner.dt, "engine": self.runner.engine, "metrics": self.metrics, "diverged": d is not None,
                 "diverged_at_s": None if d is None else d.t, "diverged_reason": None if d is None else d.reason,
                 "warnings": list(self.runner.warnings) + self._flag_warnings(), "sim_wall_s": self.wall_s}
 
@@ -538,6 +538,11 @@ def compute_metrics(runner: Runner) -> dict[str, Any]:
     row_dt = np.diff(t, append=t[-1] + runner.dt) if len(t) else np.zeros(0)
     err = np.linalg.norm(x_des - x, axis=1)
     goals = np.asarray(runner.plan.requested, dtype=float)
+    if len(t) == 0:  # stopped before its first tick (a non-finite torque at t = 0): nothing to measure
+        return {"error_at_goal_m": [None] * len(goals), "final_error_m": None, "rms_error_m": None,
+                "max_error_m": None, "effort": 0.0, "settling_time_s": None, "overshoot_m": None,
+                "saturation_time_s": 0.0, "joint_limit_time_s": 0.0, "stability_margin": float(runner.margin),
+                "max_stability_margin": float(runner.max_margin)}
     times = runner.goal_times or [float(t[-1])]
     at_goal: list[float | None] = []
     for g, tg in zip(goals, times):

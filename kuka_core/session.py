@@ -46,6 +46,7 @@ class Resolved(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     dt: float
     gravity_comp: bool
     gains: dict[str, Any] = {}
+    engine: str = "python"  # the engine that ran it (files before the native one: python)
 
 
 class Session(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -64,7 +65,8 @@ class Session(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         return msgspec.structs.replace(
             s, dt=self.resolved.dt if s.dt is None else s.dt,
             gravity_comp=self.resolved.gravity_comp if s.gravity_comp is None else s.gravity_comp,
-            gains={**self.resolved.gains, **s.gains})
+            gains={**self.resolved.gains, **s.gains},
+            engine=self.resolved.engine if s.engine == "auto" else s.engine)
 
     def version_notes(self) -> list[str]:
         """Differences between the recording's package versions and this environment's
@@ -115,7 +117,7 @@ def make_session(runner: Runner) -> Session:
     period are read from the runner: its live options and dt may have been changed by events."""
     return Session(scenario=runner.scenario,
                    resolved=Resolved(dt=float(runner.scenario_dt), gravity_comp=resolved_gravity_comp(runner.scenario),
-                                     gains=initial_gains(runner.scenario, runner.robot)),
+                                     gains=initial_gains(runner.scenario, runner.robot), engine=runner.engine),
                    versions=package_versions(),
                    created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
 

@@ -238,3 +238,19 @@ def test_energy_is_kinetic_plus_potential(robot):
     # Potential: lifting the arm's mass raises it by m·g·Δz_com.
     high = Simulator(robot, SimOptions(), np.zeros(7)).energy()
     assert high > sim_rest.energy()
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_run_stopped_at_its_first_tick_has_metrics_and_exports(monkeypatch):
+    """A non-finite torque at t = 0 leaves an empty log: metrics say "nothing measured"
+    (null) instead of crashing, and the bundle (session, log, report) is still written."""
+    from kuka_core.export import export_bundle, run_object
+
+    runner = Runner(Scenario(controller="pd", duration=1.0, engine="python"))
+    monkeypatch.setattr(runner.controller, "compute", lambda t, q, dq: np.full(7, math.nan))
+    result = runner.run()
+    assert result.diverged and len(result.log) == 0
+    assert result.metrics["final_error_m"] is None and result.metrics["error_at_goal_m"] == [None, None]
+    files = export_bundle(result)
+    assert files["log.csv"].count(b"\n") == 1  # the header only
+    assert run_object(result)["diverged_at_s"] == 0.0

@@ -1,0 +1,194 @@
+"""The compiled engine against the Python one (the reference), and its own guarantees.
+
+The two engines evaluate the same formulas in a different order of floating-point
+operations, so they agree to rounding (which a closed loop keeps small), not bit for bit;
+each engine on its own is deterministic, and running a native scenario in blocks
+(`Runner.run`) gives the same log as ticking it one by one (the dashboard's way).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from kuka_core import native
+from kuka_core.controllers import CONTROLLERS, PD, make_controller
+from kuka_core.experiment import Event, Runner, Scenario, compute_metrics
+from kuka_core.robot import load_robot
+from kuka_core.session import make_session
+
+needs_native = pytest.mark.skipif(not native.available(), reason=f"native engine not built: {native.IMPORT_ERROR}")
+FIELDS = ["t", "q", "dq", "q_des", "dq_des", "tau", "x", "x_des", "dx", "dx_des", "saturated", "at_limit"]
+
+
+def test_native_engine_is_built():
+    """CI installs with a compiler: a silently skipped build (setup.py marks the extension
+    optional) must not pass unnoticed as a slow but green run."""
+    if os.environ.get("KUKA_LAB_NO_NATIVE"):
+        pytest.skip("KUKA_LAB_NO_NATIVE is set")
+    assert native.available(), native.IMPORT_ERROR
+
+
+def _max_diff(a: Runner, b: Runner) -> float:
+    return max(float(np.max(np.abs(np.asarray(a.log.column(k), float) - np.asarray(b.log.column(k), float))))
+               for k in FIELDS)
+
+
+def _pair(**kw) -> tuple[Runner, Runner]:
+    py, nat = Runner(Scenario(engine="python", **kw)), Runner(Scenario(engine="native", **kw))
+    py.run()
+    nat.run()
+    return py, nat
+
+
+@needs_native
+@pytest.mark.parametrize("robot", ["iiwa14", "ur5", "panda", "z1"])
+def test_aba_and_every_controller_torque_agree_with_python(robot):
+    r = load_robot(robot, with_visuals=False)
+    eng = native.make_engine(r)
+    rng = np.random.default_rng(3)
+    goal = np.array([[0.3, 0.1, 0.3]]) if robot == "z1" else np.array([[0.5, 0.2, 0.6]])
+    for _ in range(10):
+        q, dq, tau = rng.uniform(r.q_lower, r.q_upper), rng.normal(size=r.nq), 10 * rng.normal(size=r.nq)
+        ref = pin.aba(r.model, r.data, q, dq, tau)
+        assert np.max(np.abs(eng.aba(q, dq, tau) - ref)) <= 1e-12 * np.max(np.abs(ref))
+    for name in CONTROLLERS:
+        ctrl = make_controller(name, r)
+        ctrl.plan(0.0, r.home(), goal, 2.0)
+        eng.set_controller(*native.controller_params(ctrl))
+        for _ in range(10):
+            t = rng.uniform(0, 2.5)
+            q, dq = rng.uniform(r.q_lower, r.q_upper), rng.normal(size=r.nq)
+            expected = ctrl.compute(t, q, dq)
+            got = eng.torque(q, dq, *ctrl.schedule.sample(t))
+            assert np.max(np.abs(got - expected)) <= 1e-11 * max(1.0, np.max(np.abs(expected))), name
+
+
+@needs_native
+@pytest.mark.parametrize("controller", list(CONTROLLERS))
+def test_whole_run_matches_the_python_engine(controller):
+    py, nat = _pair(controller=controller)
+    assert len(py.log) == len(nat.log) == py.n_steps
+    assert _max_diff(py, nat) < 1e-9
+    # Every flag row identical, and the metrics the same to rounding.
+    assert np.array_equal(py.log.column("saturated"), nat.log.column("saturated"))
+    mp, mn = compute_metrics(py), compute_metrics(nat)
+    assert mp["error_at_goal_m"] == pytest.approx(mn["error_at_goal_m"], rel=1e-6, abs=1e-12)
+    assert mp["effort"] == pytest.approx(mn["effort"], rel=1e-9)
+    assert mp["max_stability_margin"] == pytest.approx(mn["max_stability_margin"], rel=1e-6)
+
+
+@needs_native
+def test_events_rk4_substeps_damping_and_push_match_python():
+    """Every event kind, RK4 with two sub-steps, model damping and a push, on both engines."""
+    events = [Event(step=300, kind="gains", data={"P": 150.0}),
+              Event(step=500, kind="force", data={"force": [0.0, 30.0, -10.0]}),
+              Event(step=900, kind="force", data={"force": [0.0, 0.0, 0.0]}),
+              Event(step=1200, kind="switches", data={"joint_damping": False}),
+              Event(step=1500, kind="goals", data={"goals": [[0.5, -0.3, 0.8]], "segment_time": 1.0}),
+              Event(step=2100, kind="dt", data={"dt": 5e-4}),
+              Event(step=2600, kind="controller", data={"name": "osc", "gains": {}}),
+              Event(step=3300, kind="controller", data={"name": "impedance", "gains": {"K": 800.0}})]
+    kw = dict(controller="pd", goals=[[0.6, 0.2, 0.7]], segment_time=1.0, duration=3.0, integrator="rk4",
+              substeps=2, joint_damping=True, events=events)
+    py, nat = _pair(**kw)
+    assert py.diverged is None and nat.diverged is None
+    assert len(py.log) == len(nat.log) > 3300
+    assert _max_diff(py, nat) < 1e-8
+    assert nat.controller.name == "impedance" and nat.dt == 5e-4
+
+
+@needs_native
+def test_blocks_equal_ticks_bit_for_bit():
+    """Runner.run's blocks (between events and margin updates) = tick() one by one."""
+    events = [Event(step=250, kind="gains", data={"D": 15.0}), Event(step=777, kind="force", data={"force": [10, 0, 0]})]
+    scenario = Scenario(controller="rrc", goals=[[0.6, 0.2, 0.7]], segment_time=0.8, duration=1.5, events=events)
+    blocks = Runner(scenario)
+    blocks.run()
+    ticks = Runner(scenario)
+    while not ticks.done:
+        ticks.tick()
+    for k in FIELDS:
+        assert np.array_equal(blocks.log.column(k), ticks.log.column(k)), k
+    assert blocks.margin == ticks.margin
+
+
+@needs_native
+def test_course_rrc_instability_is_stopped_at_the_same_time_as_python():
+    py, nat = _pair(controller="rrc", robot="iiwa14-course", dt=1e-3)
+    assert py.diverged is not None and nat.diverged is not None
+    # Past the instability the two drift apart (it amplifies rounding), so the stop times
+    # agree to within a few ticks, not exactly.
+    assert nat.diverged.t == pytest.approx(py.diverged.t, abs=0.05)
+    assert "chattering" in nat.diverged.reason and nat.diverged.reason == py.diverged.reason
+    assert np.all(np.isfinite(nat.log.column("q")))
+
+
+@needs_native
+def test_guard_trip_without_saturation_matches_python():
+    py, nat = _pair(controller="rrc", robot="iiwa14-course", dt=1e-3, saturate=False)
+    assert py.diverged is not None and nat.diverged is not None
+    assert nat.diverged.t == pytest.approx(py.diverged.t, abs=0.05)
+    assert "exceeds the guard" in nat.diverged.reason
+    assert len(nat.log) == len(py.log)
+    assert np.all(np.isfinite(nat.log.column("dq")))
+
+
+@needs_native
+def test_joint_limit_clamp_and_flags_match_python():
+    """Impedance without any damping on the realistic arm runs into joint limits."""
+    py, nat = _pair(controller="impedance", gains={"joint_damping": False}, duration=6.0)
+    assert py.log.column("at_limit").any()
+    assert np.array_equal(py.log.column("at_limit")[:3000], nat.log.column("at_limit")[:3000])
+    q = nat.log.column("q")
+    r = nat.robot
+    assert np.all(q >= r.q_lower - 1e-12) and np.all(q <= r.q_upper + 1e-12)
+
+
+@needs_native
+def test_non_finite_torque_is_stopped_before_the_log():
+    runner = Runner(Scenario(controller="pd", duration=1.0))
+    for _ in range(500):
+        runner.tick()
+    kind, params = native.controller_params(runner.controller)
+    params["P"] = np.full(7, math.nan)  # bypasses gain validation on purpose
+    runner._native.set_controller(kind, params)
+    result = runner.run()
+    assert runner.diverged is not None and runner.diverged.reason == "the controller returned a non-finite torque"
+    assert runner.diverged.t == pytest.approx(0.5)
+    assert len(runner.log) == runner.ticks == 500
+    assert result.metrics["final_error_m"] > 0
+    assert np.all(np.isfinite(runner.log.column("tau")))
+
+
+def test_engine_choice_and_its_errors():
+    class MyPD(PD):
+        pass
+
+    r = Runner(Scenario(controller="pd", engine="python"))
+    assert r.engine == "python" and r._native is None
+    assert native.unsupported_reason(r.robot, MyPD(r.robot, {})) is not None
+    with pytest.raises(ValueError, match="unknown engine"):
+        Runner(Scenario(controller="pd", engine="fast"))  # type: ignore[arg-type]
+    if native.available():
+        assert Runner(Scenario(controller="pd")).engine == "native"
+    else:
+        with pytest.raises(ValueError, match="engine 'native' is not possible here"):
+            Runner(Scenario(controller="pd", engine="native"))
+
+
+@needs_native
+def test_session_records_the_engine_and_replays_on_it():
+    runner = Runner(Scenario(controller="impedance", duration=0.5))
+    runner.run()
+    session = make_session(runner)
+    assert session.resolved.engine == "native"
+    again = Runner(session.replay_scenario())
+    again.run()
+    assert again.engine == "native"
+    for k in FIELDS:
+        assert np.array_equal(runner.log.column(k), again.log.column(k)), k
