@@ -244,7 +244,8 @@ def _scenario_rows(result: RunResult) -> list[tuple[str, str]]:
             ("gravity comp. by simulator", _on(resolved_gravity_comp(sc))),
             ("model joint damping", _on(sc.joint_damping)),
             ("torque saturation", _on(sc.saturate)),
-            ("joint limits", sc.joint_limits)]
+            ("joint limits", sc.joint_limits),
+            ("engine", f"{runner.engine}" + (" (compiled tick)" if runner.engine == "native" else " (reference Python tick)"))]
     rows += [(f"goal {k + 1}", f"{_short(g)} m, due at {goal_times[k + 1]:g} s") for k, g in enumerate(sc.goals)]
     rows += [("hold after last goal", f"{sc.hold_time:g} s"),
              ("start q0", "home (zeros)" if sc.q0 is None else _short(sc.q0))]

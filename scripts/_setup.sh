@@ -13,7 +13,11 @@ kuka_setup_venv() {
         spec=".[${extra}]"
         stamp="${stamp}-${extra}"
     fi
-    if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+    # setup.py and the C++ source too: an editable install does not rebuild the native
+    # engine by itself, and a stale one would run old code.
+    if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ setup.py -nt "$stamp" ] \
+        || [ kuka_core/native/engine.cpp -nt "$stamp" ]; then
+        echo "kuka-lab: installing into .venv (pip install -e $spec; the first time takes a few minutes: it compiles the native engine)" >&2
         .venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$spec"
         touch "$stamp"
     fi

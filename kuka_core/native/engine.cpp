@@ -27,6 +27,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <optional>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -463,7 +464,11 @@ class Engine {
     long done = 0, rows = 0;
     double t_stop = t0_ + steps_ * dt_;
     {
-      py::gil_scoped_release release;  // the dashboard's GUI threads run meanwhile
+      // Long blocks (headless runs) let other Python threads run meanwhile. A single tick
+      // (the dashboard, 1000 calls/s) keeps the GIL: releasing it per call hands it to the
+      // GUI threads and the sim thread then waits up to a switch interval to get it back.
+      std::optional<py::gil_scoped_release> release;
+      if (n >= 64) release.emplace();
       for (long i = 0; i < n; ++i) {
         const double t = t0_ + steps_ * dt_;  // as Simulator.t: from the step count
         const double *p = P + i * d, *v = V + i * d, *a = A + i * d;
