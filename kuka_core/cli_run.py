@@ -18,7 +18,14 @@ from . import native
 from .cli import UsageError
 from .controllers import CONTROLLERS
 from .experiment import Runner, RunResult, Scenario
-from .export import ExportError, check_out_dir, export_bundle, json_safe, run_object, write_files
+from .export import (
+    ExportError,
+    check_out_dir,
+    export_bundle,
+    json_safe,
+    run_object,
+    write_files,
+)
 from .report import compare_report, metric_rows, summary_cells, summary_columns
 from .session import SessionError, check_scenario, read_session
 from .sim import INTEGRATORS

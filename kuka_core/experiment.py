@@ -16,11 +16,17 @@ from typing import Any, Literal
 import msgspec
 import numpy as np
 
-from .controllers import CONTROLLERS, Controller, GainError, make_controller, stability_margin
+from . import native
+from .controllers import (
+    CONTROLLERS,
+    Controller,
+    GainError,
+    make_controller,
+    stability_margin,
+)
 from .controllers.base import DAMPING_FD_EPS, margin_from_damping
 from .robot import Robot, load_robot
 from .sim import Diverged, SimOptions, Simulator
-from . import native
 
 COURSE_GOALS = [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]
 SETTLE_TOL_M = 5e-3  # settling band for settling_time_s [m]

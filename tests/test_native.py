@@ -192,3 +192,56 @@ def test_session_records_the_engine_and_replays_on_it():
     assert again.engine == "native"
     for k in FIELDS:
         assert np.array_equal(runner.log.column(k), again.log.column(k)), k
+
+
+# -- physics of the native integrators (the same checks as test_physics, on this engine) ---
+
+def _free_native_log(robot, q0, dq0, integrator: str, seconds: float, dt: float = 1e-3, gravity_comp: bool = False):
+    """The bare arm on the native engine (zero command, no damping/saturation/limit stops)."""
+    from kuka_core.experiment import Log
+
+    eng = native.make_engine(robot)
+    eng.set_options(dt, 1, integrator, gravity_comp, False, False, False, 100.0, 1e6)
+    n = robot.nq
+    eng.set_controller(native._engine.KINDS["pd"], {"P": np.zeros(n), "D": np.zeros(n)})
+    eng.set_state(np.asarray(q0, float), np.asarray(dq0, float), 0.0, 0)
+    ticks = int(round(seconds / dt))
+    log = Log(n, ticks + 1)
+    a = log.arrays
+    eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
+                   a["dx_des"], log.saturated, log.at_limit, False)
+    ref = np.zeros((ticks + 1, n))
+    status, done, rows, *_ = eng.run(ref, ref, ref, ticks + 1, 0, None, False, 10**9)
+    assert status == 0 and rows == ticks + 1
+    return log
+
+
+def _energies(robot, log) -> np.ndarray:
+    m, d = robot.model, robot.data
+    return np.array([pin.computeKineticEnergy(m, d, q, v) + pin.computePotentialEnergy(m, d, q)
+                     for q, v in zip(log.arrays["q"], log.arrays["dq"])])
+
+
+@needs_native
+@pytest.mark.parametrize("robot_name", ["iiwa14", "iiwa14-course"])
+def test_native_energy_error_per_integrator_is_bounded(robot_name):
+    from test_physics import EULER_ENERGY_BOUND_J, Q_HANGING, RK4_ENERGY_BOUND_J
+
+    robot = load_robot(robot_name, with_visuals=False)
+    q0, dq0 = Q_HANGING, np.full(7, 0.3)
+    E_euler = _energies(robot, _free_native_log(robot, q0, dq0, "semi_implicit_euler", 5.0))
+    E_rk4 = _energies(robot, _free_native_log(robot, q0, dq0, "rk4", 5.0))
+    err_euler, err_rk4 = np.abs(E_euler - E_euler[0]).max(), np.abs(E_rk4 - E_rk4[0]).max()
+    assert 0 < err_euler < EULER_ENERGY_BOUND_J[(robot_name, "hanging")], err_euler
+    assert err_rk4 < RK4_ENERGY_BOUND_J, err_rk4
+
+
+@needs_native
+@pytest.mark.parametrize("robot_name", ["iiwa14", "iiwa14-course"])
+def test_native_gravity_compensation_holds_the_arm_still_for_10_s(robot_name):
+    from kuka_core.ik import COURSE_POSTURE
+
+    robot = load_robot(robot_name, with_visuals=False)
+    log = _free_native_log(robot, COURSE_POSTURE, np.zeros(7), "semi_implicit_euler", 10.0, gravity_comp=True)
+    assert np.abs(log.arrays["q"] - COURSE_POSTURE).max() < 1e-6
+    assert np.abs(log.arrays["dq"]).max() < 1e-6
