@@ -172,7 +172,7 @@ class SimLoop:
             out["t"] = np.array(log.t[i])
             return out
 
-    def window(self, seconds: float | None = None, max_points: int = 600) -> dict[str, np.ndarray]:
+    def window(self, seconds: float | None = None, max_points: int = 400) -> dict[str, np.ndarray]:
         """The last `seconds` of the log in time order, decimated to ≤ `max_points` rows."""
         with self._lock:
             log = self.runner.log
