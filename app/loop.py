@@ -172,8 +172,10 @@ class SimLoop:
             out["t"] = np.array(log.t[i])
             return out
 
-    def window(self, seconds: float | None = None, max_points: int = 400) -> dict[str, np.ndarray]:
-        """The last `seconds` of the log in time order, decimated to ≤ `max_points` rows."""
+    def window(self, seconds: float | None = None, max_points: int = 300) -> dict[str, np.ndarray]:
+        """The last `seconds` of the log in time order, decimated to ≤ `max_points` rows
+        (300: about one per pixel of a docked chart; the plots' websocket traffic is
+        proportional to it, and a slow browser falls behind when it is too much)."""
         with self._lock:
             log = self.runner.log
             n = len(log)

@@ -84,16 +84,9 @@ CHARTS: list[ChartSpec] = [
 
 def _finite(y: np.ndarray, decimals: int = 7) -> np.ndarray:
     """Finite values only, rounded: 1e-17 noise must not autoscale a chart into a zoom on
-    round-off."""
+    round-off. (Sent as float64 whatever the input: viser casts uPlot data to its hint.)"""
     y = np.asarray(y, dtype=float)
     return np.round(np.where(np.isfinite(y), y, 0.0), decimals)
-
-
-def _wire(y: np.ndarray) -> np.ndarray:
-    """`_finite` as float32 for the websocket: viser sends arrays as binary buffers with
-    their dtype, so this halves the plot traffic (7 significant digits is far below a
-    chart's pixel; t stays exact to 0.1 ms for an hour)."""
-    return _finite(y).astype(np.float32)
 
 
 class LivePlots:
@@ -134,14 +127,14 @@ class LivePlots:
         """Push new data to the visible charts; returns how many were updated."""
         if not window or window["t"].size < 2:
             return 0
-        t = _wire(window["t"])
+        t = _finite(window["t"])
         updated = 0
         for spec in CHARTS:
             handle = self.handles[spec.key]
             if not handle.visible:
                 continue
             series = spec.build(window, self.tau_max)
-            handle.data = (t, *[_wire(y) for _, y, _ in series])
+            handle.data = (t, *[_finite(y) for _, y, _ in series])
             updated += 1
         return updated
 
