@@ -35,6 +35,34 @@
 namespace py = pybind11;
 namespace pin = pinocchio;
 
+// Only the joint types the engine accepts. Every algorithm is instantiated over this
+// variant, so 4 types (+ mimic, which Pinocchio's model code names) instead of the default
+// collection's ~25: the build takes ~1 min instead of ~3½ on 2 cores, and ticks are ~4 %
+// faster.
+template <typename _Scalar, int _Options>
+struct JointCollectionRevoluteTpl {
+  typedef _Scalar Scalar;
+  static constexpr int Options = _Options;
+  typedef pin::JointModelRevoluteTpl<Scalar, Options, 0> JointModelRX;
+  typedef pin::JointModelRevoluteTpl<Scalar, Options, 1> JointModelRY;
+  typedef pin::JointModelRevoluteTpl<Scalar, Options, 2> JointModelRZ;
+  typedef pin::JointModelRevoluteUnalignedTpl<Scalar, Options> JointModelRevoluteUnaligned;
+  typedef pin::JointModelMimicTpl<Scalar, Options, JointCollectionRevoluteTpl> JointModelMimic;
+  typedef boost::variant<JointModelRX, JointModelRY, JointModelRZ, JointModelRevoluteUnaligned,
+                         boost::recursive_wrapper<JointModelMimic>>
+      JointModelVariant;
+  typedef pin::JointDataRevoluteTpl<Scalar, Options, 0> JointDataRX;
+  typedef pin::JointDataRevoluteTpl<Scalar, Options, 1> JointDataRY;
+  typedef pin::JointDataRevoluteTpl<Scalar, Options, 2> JointDataRZ;
+  typedef pin::JointDataRevoluteUnalignedTpl<Scalar, Options> JointDataRevoluteUnaligned;
+  typedef pin::JointDataMimicTpl<Scalar, Options, JointCollectionRevoluteTpl> JointDataMimic;
+  typedef boost::variant<JointDataRX, JointDataRY, JointDataRZ, JointDataRevoluteUnaligned,
+                         boost::recursive_wrapper<JointDataMimic>>
+      JointDataVariant;
+};
+using Model = pin::ModelTpl<double, 0, JointCollectionRevoluteTpl>;
+using Data = pin::DataTpl<double, 0, JointCollectionRevoluteTpl>;
+
 using Vec = Eigen::VectorXd;
 using Mat = Eigen::MatrixXd;
 using Vec3 = Eigen::Vector3d;
@@ -119,17 +147,17 @@ class Engine {
       else
         throw std::invalid_argument("joint type " + type + " is not supported by the native engine");
       // Assigned, not appended: appendBodyToJoint would re-express it through an SE3 action.
-      model_.inertias[id] = pin::Inertia(masses[i], Vec3(levers.row(i).transpose()), Mat3(inertias[i]));
+      model_.inertias[id] = Model::Inertia(masses[i], Vec3(levers.row(i).transpose()), Mat3(inertias[i]));
     }
     if (model_.nq != static_cast<int>(n) || model_.nv != static_cast<int>(n))
       throw std::invalid_argument("the native engine needs one revolute DOF per joint");
     model_.armature = armature;
     model_.gravity.linear(Vec3(gravity));
-    ee_ = model_.addFrame(pin::Frame("ee", ee_parent, pin::SE3(Mat3(ee_rotation), Vec3(ee_translation)), pin::OP_FRAME));
+    ee_ = model_.addFrame(Model::Frame("ee", ee_parent, pin::SE3(Mat3(ee_rotation), Vec3(ee_translation)), pin::OP_FRAME));
     n_ = static_cast<int>(n);
-    ds_ = pin::Data(model_);
-    dc_ = pin::Data(model_);
-    dd_ = pin::Data(model_);
+    ds_ = Data(model_);
+    dc_ = Data(model_);
+    dd_ = Data(model_);
     tau_max_ = tau_max;
     inv_tau_max_ = tau_max.cwiseInverse();
     q_lower_ = q_lower;
@@ -251,7 +279,7 @@ class Engine {
 
   // -- the controllers (controllers/*.py `compute`) ------------------------------------
   // Task kinematics at q in data d: x and the 3×n world-aligned Jacobian.
-  void kinematics(pin::Data &d, const Vec &q, Vec3 &x, Mat3X &J) {
+  void kinematics(Data &d, const Vec &q, Vec3 &x, Mat3X &J) {
     Mat J6 = Mat::Zero(6, n_);
     pin::computeFrameJacobian(model_, d, q, ee_, pin::LOCAL_WORLD_ALIGNED, J6);
     x = pin::updateFramePlacement(model_, d, ee_).translation();
@@ -555,8 +583,8 @@ class Engine {
   int nq() const { return n_; }
 
  private:
-  pin::Model model_;
-  pin::Data ds_, dc_, dd_;  // simulator, controller, desired-FK workspaces
+  Model model_;
+  Data ds_, dc_, dd_;  // simulator, controller, desired-FK workspaces
   pin::FrameIndex ee_ = 0;
   int n_ = 0;
   Vec tau_max_, inv_tau_max_, q_lower_, q_upper_, q_mid_, q_half_, damping_;
