@@ -101,6 +101,7 @@ class Status(msgspec.Struct):
     generation: int  # bumps when the robot or run is replaced (UI rebuilds what it must)
     task_end: float | None  # when the running task's last goal is due [s]
     ticks: int
+    engine: str = "python"  # "native" (compiled tick) or "python"
 
 
 @dataclass
@@ -196,6 +197,7 @@ class SimLoop:
         d = r.diverged
         margin = r.margin if math.isfinite(r.margin) else 99.0
         return Status(robot=self.settings.robot, controller=r.controller.name, t=float(r.sim.t), dt=float(r.dt),
+                      engine=r.engine,
                       rtf=self.real_time_factor(), speed=self.speed if math.isfinite(self.speed) else -1.0,
                       margin=float(margin), saturated=bool(r.sim.flags.saturated), at_limit=bool(r.sim.flags.at_limit),
                       paused=self.paused, task_running=self.task_running,

@@ -282,7 +282,8 @@ class ControlPanel:
             flags.append("<span style='color:#d00000'>joint limit</span>")
         rows = [
             f"<b>t</b> {st.t:7.3f} s &nbsp; <b>RTF</b> {st.rtf:4.2f} ({speed}) &nbsp; <b>{state}</b>",
-            f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}",
+            f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}"
+            f" <small>· {st.engine} engine</small>",
             f"<b>stability margin</b> dt·λmax(M⁻¹D) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
             f" <small>(unstable ≥ 2)</small>",
         ]

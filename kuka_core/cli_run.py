@@ -245,7 +245,7 @@ def _write(files: dict[str, bytes], out: str) -> list:
 def _print_run(obj: dict[str, Any], result: RunResult) -> None:
     sim_s = len(result.log) * result.runner.dt
     print(f"{obj['label']} on {obj['robot']} · dt {obj['dt'] * 1e3:g} ms · {sim_s:g} s simulated in "
-          f"{obj['sim_wall_s']:.2f} s")
+          f"{obj['sim_wall_s']:.2f} s ({obj['engine']} engine)")
     rows = metric_rows(obj["metrics"])
     width = max(len(k) for k, _ in rows)
     for name, value in rows:
