@@ -162,6 +162,11 @@ class Log:
         self.at_limit[i] = at_limit
         self.count += 1
 
+    def reserve(self, n: int) -> None:
+        """Make room for n more rows (no-op for a ring, which overwrites its oldest)."""
+        while not self.ring and self.count + n > self.capacity:
+            self._grow()
+
     def _grow(self) -> None:
         extra = max(self.capacity, 1)
         self.t = np.concatenate([self.t, np.zeros(extra)])
@@ -379,7 +384,8 @@ class Runner:
         return self.diverged is not None or self.sim.t >= self.n_steps * self.scenario_dt - 1e-12
 
     def tick(self) -> bool:
-        """One control period: events due, τ = controller(t, q, q̇), integrate, log.
+        """One control period: events due, τ = controller(t, q, q̇), integrate, log
+        (on the native engine, one tick of it; the same steps in C++).
 
         Returns False (and sets `diverged`) when the guard stops the run; the log keeps
         every state up to the last finite one.
@@ -464,9 +470,8 @@ class Runner:
         """Run n ticks natively (no event or margin update due inside); like `tick`, False
         and `diverged` set when the run is stopped."""
         eng, sim, log = self._native, self.sim, self.log
-        if not log.ring:
-            while log.count + n > log.capacity:
-                log._grow()
+        log.reserve(n)
+        # The engine writes rows straight into the log's arrays; re-attach after a growth.
         if id(log.t) != self._native_log_id:
             a = log.arrays
             eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
