@@ -35,6 +35,7 @@ from kuka_core.robot import Robot, RobotLoadError, load_robot
 MAX_LAG_S = 0.1  # wall seconds behind before re-anchoring the pacing clock
 MAX_SLEEP_S = 0.002
 FAST_BATCH_S = 0.004  # in "as fast as possible" mode, yield the GIL this often
+FAST_BLOCK_TICKS = 100  # most ticks per Runner.advance call (~0.5 ms natively; the mailbox is read between)
 AUTO_DT_EVERY_S = 0.02  # at most this often a gain change re-checks the stable period [s]
 
 
@@ -277,9 +278,7 @@ class SimLoop:
             elif k == "step":
                 if r.diverged is None:
                     self.paused = True
-                    for _ in range(max(1, int(d.get("n", 1)))):
-                        if not self._tick():
-                            break
+                    self._advance(max(1, int(d.get("n", 1))))
             elif k == "speed":
                 self.speed = float(d["speed"])
             elif k in ("run_task", "reset"):
@@ -398,9 +397,10 @@ class SimLoop:
         self._anchor_wall = time.perf_counter()
         self._anchor_sim = self.runner.sim.t
 
-    def _tick(self) -> bool:
+    def _advance(self, ticks: int) -> bool:
+        """`ticks` control ticks under the lock (the native engine runs them as one block)."""
         with self._lock:
-            ok = self.runner.tick()
+            ok = self.runner.advance(ticks)
         if not ok:
             self.paused = True
             d = self.runner.diverged
@@ -433,7 +433,7 @@ class SimLoop:
                 if math.isinf(self.speed):
                     end = now + FAST_BATCH_S
                     while time.perf_counter() < end and not len(self.mailbox):
-                        if not self._tick():
+                        if not self._advance(FAST_BLOCK_TICKS):
                             break
                     time.sleep(0)  # let the UI threads have the GIL
                     self._anchor()
@@ -443,7 +443,10 @@ class SimLoop:
                     self._anchor()  # too far behind: drop the debt rather than race
                     due = r.sim.t + r.dt
                 while r.sim.t + 0.5 * r.dt <= due and not len(self.mailbox):
-                    if not self._tick():
+                    # The ticks whose start t satisfies t + dt/2 ≤ due, as one block (capped so a
+                    # command waits at most a block's wall time, ≤ 0.5 ms natively).
+                    k = min(FAST_BLOCK_TICKS, max(1, int(math.floor((due - r.sim.t) / r.dt + 0.5))))
+                    if not self._advance(k):
                         break
                 if len(self.mailbox):
                     continue

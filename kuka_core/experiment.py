@@ -423,27 +423,37 @@ class Runner:
         return True
 
     def run(self) -> "RunResult":
-        """Tick until the scenario's duration or divergence; returns log + metrics.
-
-        The native engine runs blocks of ticks between the ticks where Python has work
-        (an event, a margin update): the same ticks as `tick()` one by one, bit for bit.
-        """
+        """Tick until the scenario's duration or divergence; returns log + metrics."""
         t0 = time.perf_counter()
-        if self._native is None:
-            while not self.done:
-                self.tick()
-        else:
-            while not self.done:
-                while self._next_event < len(self.events) and self.events[self._next_event].step <= self.ticks:
-                    self.apply_event(self.events[self._next_event])
-                    self._next_event += 1
-                if self.ticks % self._margin_every == 0:
-                    self._update_margin()
-                n = self._margin_every - self.ticks % self._margin_every
-                if self._next_event < len(self.events):
-                    n = min(n, self.events[self._next_event].step - self.ticks)
-                self._native_block(min(n, self._ticks_left()))
+        while not self.done:
+            self.advance(1 << 30)
         return RunResult(self, time.perf_counter() - t0)
+
+    def advance(self, max_ticks: int) -> bool:
+        """Up to `max_ticks` ticks (fewer at the end of the run); False when it is stopped.
+
+        The native engine runs them in blocks between the ticks where Python has work (an
+        event, a margin update): the same ticks as `tick()` one by one, bit for bit.
+        """
+        if self._native is None:
+            for _ in range(max_ticks):
+                if self.done or not self.tick():
+                    break
+            return self.diverged is None
+        left = max_ticks
+        while left > 0 and not self.done:
+            while self._next_event < len(self.events) and self.events[self._next_event].step <= self.ticks:
+                self.apply_event(self.events[self._next_event])
+                self._next_event += 1
+            if self.ticks % self._margin_every == 0:
+                self._update_margin()
+            n = min(left, self._margin_every - self.ticks % self._margin_every, self._ticks_left())
+            if self._next_event < len(self.events):
+                n = min(n, self.events[self._next_event].step - self.ticks)
+            if not self._native_block(n):
+                return False
+            left -= n
+        return self.diverged is None
 
     def _ticks_left(self) -> int:
         """Ticks until `done` (≥ 1 while not done), from the same t formula as the simulator."""

@@ -134,8 +134,13 @@ class Schedule:
         """
         if self.start_velocity is not None:
             return  # the quintic first segment is evaluated per call (only live re-plans use it)
-        t = t0 + np.arange(n) * dt
-        P = np.repeat(self.points[-1:], n, axis=0)
+        self._table = self._evaluate(t0 + np.arange(n) * dt)
+        self._table_t0, self._table_dt, self._table_n = float(t0), float(dt), int(n)
+
+    def _evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(P, V, A) at the times t, vectorised; the same expressions, in the same order, as
+        `point_to_point` (so the same bits as `sample`). Not for a moving start."""
+        P = np.repeat(self.points[-1:], t.size, axis=0)
         V = np.zeros_like(P)
         A = np.zeros_like(P)
         P[t < self.times[0]] = self.points[0]
@@ -155,15 +160,16 @@ class Schedule:
             P[sel] = self.points[k] + s * delta
             V[sel] = ds * delta
             A[sel] = dds * delta
-        self._table = (P, V, A)
-        self._table_t0, self._table_dt, self._table_n = float(t0), float(dt), int(n)
+        return P, V, A
 
     def samples(self, t0: float, dt: float, k0: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(P, V, A), each (n, d): `sample` at t0 + k·dt for k0 ≤ k < k0 + n — rows of the
-        table when it was tabulated on that grid, else `sample` per time (same values)."""
+        table when it was tabulated on that grid, else evaluated (the same values)."""
         if self._table is not None and t0 == self._table_t0 and dt == self._table_dt and k0 + n <= self._table_n:
             P, V, A = self._table
             return P[k0:k0 + n], V[k0:k0 + n], A[k0:k0 + n]
+        if n > 1 and self.start_velocity is None:
+            return self._evaluate(t0 + np.arange(k0, k0 + n) * dt)
         rows = [self.sample(t0 + (k0 + i) * dt) for i in range(n)]
         if n == 1:
             return rows[0][0][None, :], rows[0][1][None, :], rows[0][2][None, :]

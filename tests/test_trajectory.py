@@ -182,3 +182,19 @@ def test_moving_start_from_rest_is_min_jerk():
     for t in (0.2, 0.9, 1.6):
         for a, b in zip(moving_start(p0, np.zeros(2), p1, 2.0, t), point_to_point(p0, p1, 2.0, t)):
             np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+def test_block_samples_are_bitwise_the_per_call_samples():
+    """`Schedule.samples` (vectorised, the native engine's reference blocks) gives the same
+    bits as `sample` at each tick time t0 + k·dt: a live run and its replay must agree."""
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        k = int(rng.integers(1, 4))
+        points = rng.normal(size=(k + 1, 3))
+        times = np.concatenate([[rng.uniform(0, 1)], rng.uniform(0.3, 2, k)]).cumsum()
+        dt, t0, k0, n = float(rng.choice([1e-3, 5e-4, 2.5e-4])), rng.uniform(0, 2), int(rng.integers(0, 5000)), 200
+        P, V, A = Schedule(points, times).samples(t0, dt, k0, n)
+        reference = Schedule(points, times)
+        for i in range(n):
+            p, v, a = reference.sample(t0 + (k0 + i) * dt)
+            assert np.array_equal(p, P[i]) and np.array_equal(v, V[i]) and np.array_equal(a, A[i])
