@@ -56,8 +56,15 @@ def test_aba_and_every_controller_torque_agree_with_python(robot):
         q, dq, tau = rng.uniform(r.q_lower, r.q_upper), rng.normal(size=r.nq), 10 * rng.normal(size=r.nq)
         ref = pin.aba(r.model, r.data, q, dq, tau)
         assert np.max(np.abs(eng.aba(q, dq, tau) - ref)) <= 1e-12 * np.max(np.abs(ref))
-    for name in CONTROLLERS:
-        ctrl = make_controller(name, r)
+    # Defaults, and every switch and per-axis gain the C++ reads.
+    variants = [(name, {}) for name in CONTROLLERS] + [
+        ("rrc", {"nullspace": False, "damping": 0.05, "P": [5.0, 10.0, 20.0]}),
+        ("osc", {"nullspace": False, "reg": 1e-2, "Kd": [30.0, 40.0, 50.0]}),
+        ("osc", {"max_posture_error": 1.0, "k_null": 20.0, "d_null": 3.0}),
+        ("impedance", {"joint_damping": False, "K": [500.0, 800.0, 1200.0], "d": 30.0}),
+        ("computed_torque", {"Kp": 100.0, "Kd": 20.0})]
+    for name, gains in variants:
+        ctrl = make_controller(name, r, gains)
         ctrl.plan(0.0, r.home(), goal, 2.0)
         eng.set_controller(*native.controller_params(ctrl))
         for _ in range(10):
@@ -65,7 +72,7 @@ def test_aba_and_every_controller_torque_agree_with_python(robot):
             q, dq = rng.uniform(r.q_lower, r.q_upper), rng.normal(size=r.nq)
             expected = ctrl.compute(t, q, dq)
             got = eng.torque(q, dq, *ctrl.schedule.sample(t))
-            assert np.max(np.abs(got - expected)) <= 1e-11 * max(1.0, np.max(np.abs(expected))), name
+            assert np.max(np.abs(got - expected)) <= 1e-11 * max(1.0, np.max(np.abs(expected))), (name, gains)
 
 
 @needs_native
