@@ -117,6 +117,9 @@ class LivePlots:
                             "min": {"soft": spec.soft_range[0], "mode": 2, "pad": 0.05},
                             "max": {"soft": spec.soft_range[1], "mode": 2, "pad": 0.05}})},
                 legend=uplot.Legend(show=spec.key in ("x", "error")),
+                # Top padding: uPlot centres a tick label on its tick, so the top one was
+                # cut in half at the plotting area's edge.
+                padding=(10, 12, 0, 0),
                 aspect=2.0, height=height, visible=spec.default_on,
             )
             self.handles[spec.key] = handle
