@@ -88,6 +88,10 @@ def load_targets(path: str) -> np.ndarray:
         raise UsageError(f"{path}: targets must be 3×N or N×3, got shape {arr.shape}")
     if arr.shape[1] != 3:
         arr = arr.T
+    elif arr.shape == (3, 3) and p.suffix.lower() == ".npy":
+        # 3×N and N×3 cannot be told apart here: say which reading was taken.
+        print(f"kuka-lab: note: {path} is 3×3; read as 3 targets, one per row (save its transpose "
+              "for one target per column)", file=sys.stderr)
     if arr.shape[0] == 0:
         raise UsageError(f"{path}: no targets in file")
     bad = np.where(~np.all(np.isfinite(arr), axis=1))[0]

@@ -125,6 +125,16 @@ def test_ik_targets_npy_both_layouts_in_file_order(cli, tmp_path, layout):
     check_batch(json.loads(out))
 
 
+def test_ik_targets_npy_3x3_is_read_by_rows_and_says_so(cli, tmp_path):
+    rows = np.array([[0.5, 0.1, 0.6], [0.4, 0.2, 0.7], [0.3, 0.3, 0.8]])
+    path = tmp_path / "square.npy"
+    np.save(path, rows)
+    code, out, err = cli("ik", "--targets", str(path), "--json")
+    assert code == 0, err
+    assert [r["target"] for r in json.loads(out)] == rows.tolist()
+    assert "3×3" in err and "one per row" in err
+
+
 def test_ik_targets_csv_with_header_row(cli, tmp_path):
     path = tmp_path / "targets.csv"
     path.write_text("x,y,z\n" + "\n".join(",".join(str(v) for v in t) for t in TARGETS) + "\n")
