@@ -20,6 +20,8 @@ import zipfile
 import numpy as np
 from PIL import Image  # Pillow comes with viser (through imageio)
 
+from kuka_core import native
+
 GOAL_1 = np.array([0.7, 0.2, 0.7])
 
 
@@ -84,6 +86,7 @@ def test_page_loads_with_the_panel_status_and_plots(page, dash):
     status = page.locator("[data-testid=kuka-status]")
     status.wait_for()
     assert "pd" in status.inner_text() and "iiwa14" in status.inner_text()
+    assert f"{'native' if native.available() else 'python'} engine" in status.inner_text()
     assert page.locator(".u-title", has_text="Joint positions vs desired").is_visible()  # a uPlot chart
     assert len(dash.server.get_clients()) >= 1
 
