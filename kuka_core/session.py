@@ -1,8 +1,8 @@
 """Session files: a run's `Scenario` plus what was resolved at run time, as JSON.
 
-    {"format": "kuka-lab-session", "version": 1,
+    {"format": "kuka-lab-session", "version": 2,
      "scenario": {…Scenario…},
-     "resolved": {"dt": …, "gravity_comp": …, "gains": {…all gains…}},
+     "resolved": {"dt": …, "gravity_comp": …, "gains": {…all gains…}, "engine": "native"},
      "versions": {"kuka_lab": …, "pinocchio": …, "numpy": …, "python": …},
      "created": "2026-05-09T07:35:25+00:00"}
 
@@ -12,6 +12,9 @@ of this version"), so `load_session` gives a scenario that reproduces the log bi
 even if a later kuka-lab changes those defaults. A value written explicitly in `scenario`
 wins over `resolved` (a hand edit of the scenario takes effect). `created` and `versions`
 are metadata only; nothing reads them back into the physics.
+
+Version 2 added the engine (`resolved.engine`, `scenario.engine`); a version-1 file has
+none and was recorded on the Python engine, so it replays there, bit for bit.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from .robot import ROBOTS, Robot
 from .sim import SimOptions
 
 FORMAT = "kuka-lab-session"
-VERSION = 1
+VERSION = 2  # 2: the engine that ran it (version-1 files are read as Python-engine runs)
 SWITCH_KEYS = ("gravity_comp", "joint_damping", "saturate")
 
 

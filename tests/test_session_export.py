@@ -44,7 +44,8 @@ def session_dict(result) -> dict:
 # -- session -----------------------------------------------------------------------------------
 def test_session_pins_the_automatic_dt_gravity_comp_and_default_gains(result):
     raw = session_dict(result)
-    assert raw["format"] == FORMAT and raw["version"] == 1
+    assert raw["format"] == FORMAT and raw["version"] == 2
+    assert raw["resolved"]["engine"] == result.runner.engine
     assert raw["scenario"]["dt"] is None and raw["resolved"]["dt"] == result.runner.dt
     assert raw["resolved"]["gravity_comp"] is False  # impedance compensates gravity itself
     assert raw["resolved"]["gains"] == msgspec.to_builtins(result.runner.controller.gains)  # incl. robot defaults
@@ -65,6 +66,18 @@ def test_replayed_session_reproduces_the_log_bit_for_bit(result, tmp_path):
     (tmp_path / "session.json").write_bytes(session_bytes(result.runner))
     again = run_scenario(load_session(tmp_path))  # a folder means its session.json
     assert log_csv(again.log) == log_csv(result.log)
+
+
+def test_version_1_session_without_an_engine_replays_on_the_python_engine(result):
+    """Files from before the native engine were recorded on the Python one."""
+    raw = session_dict(result)
+    raw["version"] = 1
+    del raw["resolved"]["engine"]
+    del raw["scenario"]["engine"]
+    replay = parse_session(raw).replay_scenario()
+    assert replay.engine == "python"
+    old = run_scenario(msgspec.structs.replace(result.scenario, engine="python", dt=result.runner.dt))
+    assert log_csv(run_scenario(replay).log) == log_csv(old.log)
 
 
 @pytest.mark.parametrize("mutate, expected", [
