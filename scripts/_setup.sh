@@ -1,6 +1,15 @@
 # Sourced by scripts/serve.sh and scripts/test.sh: make .venv with kuka-lab installed.
-# Idempotent and quick once done; reinstalls when pyproject.toml changes.
+# Idempotent and quick once done; reinstalls when pyproject.toml, setup.py or the native
+# engine's source changes (an editable install does not rebuild the engine by itself, and a
+# stale one would run old code).
 #   $1: the pip extra to install ("" for the app, "test" for the test suite)
+
+# True if stamp file $1 exists and is newer than everything the install depends on.
+_kuka_fresh() {
+    [ -f "$1" ] && ! [ pyproject.toml -nt "$1" ] && ! [ setup.py -nt "$1" ] \
+        && ! [ kuka_core/native/engine.cpp -nt "$1" ]
+}
+
 kuka_setup_venv() {
     local extra="${1:-}"
     if [ ! -x .venv/bin/python ]; then
@@ -8,17 +17,26 @@ kuka_setup_venv() {
         python=$(command -v python3.11 || command -v python3)
         "$python" -m venv .venv
     fi
-    local spec="." stamp=.venv/.kuka-lab-installed
+    local base=.venv/.kuka-lab-installed stamp=.venv/.kuka-lab-installed spec="."
     if [ -n "$extra" ]; then
         spec=".[${extra}]"
-        stamp="${stamp}-${extra}"
+        stamp="${base}-${extra}"
     fi
-    # setup.py and the C++ source too: an editable install does not rebuild the native
-    # engine by itself, and a stale one would run old code.
-    if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ setup.py -nt "$stamp" ] \
-        || [ kuka_core/native/engine.cpp -nt "$stamp" ]; then
+    _kuka_fresh "$stamp" && return 0
+    if [ -n "$extra" ] && _kuka_fresh "$base"; then
+        # kuka-lab and its compiled engine are installed and current: add the extra's
+        # packages only, rather than reinstalling (and recompiling) kuka-lab itself.
+        echo "kuka-lab: adding the '${extra}' packages to .venv" >&2
+        .venv/bin/python - "$extra" <<'PY' || .venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$spec"
+import subprocess, sys, tomllib
+with open("pyproject.toml", "rb") as f:
+    reqs = tomllib.load(f)["project"]["optional-dependencies"][sys.argv[1]]
+subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", *reqs], check=True)
+PY
+    else
         echo "kuka-lab: installing into .venv (pip install -e $spec; the first time takes a few minutes: it compiles the native engine)" >&2
         .venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$spec"
-        touch "$stamp"
+        touch "$base"  # an install with an extra is also the plain install
     fi
+    touch "$stamp"
 }
