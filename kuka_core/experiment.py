@@ -2,9 +2,10 @@
 
 A `Scenario` (a msgspec Struct, so it is also the session file's schema) fully determines a
 run: same scenario ⇒ same log, bit for bit. A `Runner` advances it one control tick at a
-time (`tick`), applying timed `Event`s (gain changes, switches, new goals, a push force, a
-controller switch) at the tick they were recorded on, so a live dashboard session replays
-exactly.
+time (`tick`) or several (`advance`), applying timed `Event`s (gain changes, switches, new
+goals, a push force, a controller switch) at the tick they were recorded on, so a live
+dashboard session replays exactly. The per-tick work runs on the compiled engine
+(`kuka_core.native`) when it is built, else on `sim.py` + `controllers/` (the reference).
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@ The Python engine (`sim.py`, `controllers/*.py`) is the reference and stays in u
 native one cannot run: a controller it does not know (a user's own subclass), a joint type
 other than revolute, or an install where the extension did not compile. `Runner` picks the
 engine (``engine="auto"``) and records it in the session, so a re-run uses the same one and
-reproduces its log bit for bit (the two engines agree to rounding, ~1e-12, not bit for bit).
+reproduces its log bit for bit (across engines the logs agree to rounding, not bit for bit:
+2e-16 … 4e-12 over whole runs of the five controllers, see tests/test_native.py).
 """
 
 from __future__ import annotations
