@@ -392,11 +392,7 @@ class Runner:
         every state up to the last finite one.
         """
         sim = self.sim
-        while self._next_event < len(self.events) and self.events[self._next_event].step <= self.ticks:
-            self.apply_event(self.events[self._next_event])
-            self._next_event += 1
-        if self.ticks % self._margin_every == 0:
-            self._update_margin()
+        self._before_tick()
         if self._native is not None:
             return self._native_block(1)
         t, q, dq = sim.t, sim.q, sim.dq
@@ -443,11 +439,7 @@ class Runner:
             return self.diverged is None
         left = max_ticks
         while left > 0 and not self.done:
-            while self._next_event < len(self.events) and self.events[self._next_event].step <= self.ticks:
-                self.apply_event(self.events[self._next_event])
-                self._next_event += 1
-            if self.ticks % self._margin_every == 0:
-                self._update_margin()
+            self._before_tick()
             n = min(left, self._margin_every - self.ticks % self._margin_every, self._ticks_left())
             if self._next_event < len(self.events):
                 n = min(n, self.events[self._next_event].step - self.ticks)
@@ -455,6 +447,14 @@ class Runner:
                 return False
             left -= n
         return self.diverged is None
+
+    def _before_tick(self) -> None:
+        """Python's work at the start of a tick: the events due now, the periodic margin."""
+        while self._next_event < len(self.events) and self.events[self._next_event].step <= self.ticks:
+            self.apply_event(self.events[self._next_event])
+            self._next_event += 1
+        if self.ticks % self._margin_every == 0:
+            self._update_margin()
 
     def _ticks_left(self) -> int:
         """Ticks until `done` (≥ 1 while not done), from the same t formula as the simulator."""
