@@ -99,6 +99,15 @@ def _add_task_args(p: argparse.ArgumentParser, out_help: str) -> None:
     p.add_argument("--integrator", choices=list(INTEGRATORS), help="default semi_implicit_euler (the course's)")
     p.add_argument("--substeps", type=int, metavar="N", help="physics steps per control tick (default 1)")
     p.add_argument("--joint-damping", action="store_true", help="model viscous joint damping on (0.5 N·m·s/rad on the iiwa)")
+    rotor = p.add_mutually_exclusive_group()
+    rotor.add_argument("--rotor-inertia", dest="rotor_inertia", action="store_const", const=True,
+                       help="the motors' reflected rotor inertia in the plant (Drake's iiwa14 figures; default on "
+                            "for iiwa14, off for iiwa14-course; other arms have no rotor data)")
+    rotor.add_argument("--no-rotor-inertia", dest="rotor_inertia", action="store_const", const=False,
+                       help="links only: no rotor inertia in the plant")
+    p.add_argument("--controller-model", choices=["plant", "links_only", "course"],
+                   help="the model the controller computes with (M, g): the plant as simulated (default), "
+                        "the plant links only, or the course's iiwa14 inertias (a model-mismatch experiment)")
     p.add_argument("--engine", choices=["auto", "native", "python"],
                    help="control loop: compiled (native), Python, or auto (native when built; default)")
     p.add_argument("--out", metavar="DIR", help=out_help)
@@ -193,7 +202,7 @@ def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
         changes["hold_time"] = args.hold_time
     if args.duration is not None:
         changes["duration"] = args.duration
-    for name in ("dt", "integrator", "substeps", "engine"):
+    for name in ("dt", "integrator", "substeps", "engine", "rotor_inertia", "controller_model"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
     if args.joint_damping:
@@ -246,6 +255,7 @@ def _print_run(obj: dict[str, Any], result: RunResult) -> None:
     sim_s = len(result.log) * result.runner.dt
     print(f"{obj['label']} on {obj['robot']} · dt {obj['dt'] * 1e3:g} ms · {sim_s:g} s simulated in "
           f"{obj['sim_wall_s']:.2f} s ({obj['engine']} engine)")
+    print(f"  model: {result.runner.model_label}")
     rows = metric_rows(obj["metrics"])
     width = max(len(k) for k, _ in rows)
     for name, value in rows:

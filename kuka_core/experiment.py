@@ -26,7 +26,7 @@ from .controllers import (
     stability_margin,
 )
 from .controllers.base import DAMPING_FD_EPS, margin_from_damping
-from .robot import Robot, load_robot
+from .robot import ROBOTS, Robot, RotorInertiaError, load_robot
 from .sim import Diverged, SimOptions, Simulator
 
 COURSE_GOALS = [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]
@@ -41,7 +41,7 @@ class Event(msgspec.Struct, forbid_unknown_fields=True):
     """A change applied at the start of control tick `step` (t = step·dt).
 
     kind: "gains" (data = gain changes), "switches" (data = gravity_comp / joint_damping /
-    saturate booleans), "goals" (data = {"goals": [[x,y,z],…], "segment_time": s} to go there
+    saturate / rotor_inertia booleans), "goals" (data = {"goals": [[x,y,z],…], "segment_time": s} to go there
     from the current state, or {"goals": …, "due": [t1, …]} to keep a task's due times),
     "controller" (data = {"name": …, "gains": {…}}), "force" (data = {"force": [fx,fy,fz]} N),
     "dt" (data = {"dt": s}, a new control period from this tick on).
@@ -75,6 +75,17 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # else the Python one. A session records the engine it used (re-runs are bit for bit
     # only on the same engine; the two agree to rounding).
     engine: Literal["auto", "native", "python"] = "auto"
+    # The motors' reflected rotor inertia in the plant (Pinocchio's model.armature). None: the
+    # robot's default (on for iiwa14, off for iiwa14-course and arms without rotor data).
+    rotor_inertia: bool | None = None
+    # The armature applied when the rotor inertia is on [kg·m², one per joint]; None: the
+    # robot's data (Drake's figures for the iiwa). Sessions record it, so a re-run does not
+    # depend on a later version's figures.
+    armature: list[float] | None = None
+    # The model the controller computes with (computed torque's M, osc's M⁻¹, impedance's g):
+    # "plant" = the simulated arm as it is now (follows the rotor switch), "links_only" = the
+    # plant without rotor inertia, "course" = the iiwa14-course inertias (iiwa arms only).
+    controller_model: Literal["plant", "links_only", "course"] = "plant"
 
     def segment_times(self) -> list[float]:
         seg = np.broadcast_to(np.asarray(self.segment_time, dtype=float), (len(self.goals),))
@@ -104,6 +115,12 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             raise ValueError(f"duration must be a positive number of seconds, got {self.duration}")
         if self.dt is not None:
             SimOptions(dt=self.dt).validate()
+        if self.armature is not None and not all(isinstance(a, (int, float)) and math.isfinite(a) and a >= 0
+                                                 for a in self.armature):
+            raise ValueError(f"armature must be finite values ≥ 0 [kg·m²], got {self.armature}")
+        if self.controller_model == "course" and not self.robot.startswith("iiwa14"):
+            raise ValueError(f"controller_model 'course' needs an iiwa14 arm (the course's inertias are the "
+                             f"iiwa's), got robot {self.robot!r}")
         SimOptions(substeps=self.substeps, integrator=self.integrator, joint_limits=self.joint_limits).validate()
 
 
@@ -208,7 +225,7 @@ def choose_control_period(robot: Robot, controller: Controller, goals: np.ndarra
     The margin is evaluated at rest at the start and at each goal's IK solution (the poses
     the arm passes through); target 1.2 leaves a factor 1.7 to the instability bound.
     """
-    ctrl = make_controller(controller.name, robot, controller.gains)
+    ctrl = make_controller(controller.name, controller.robot, controller.gains)
     ctrl.plan(0.0, q0, goals, segment_times)
     poses = [q0, *ctrl.plan_info.q_goals]
     poses += [0.5 * (a + b) for a, b in zip(poses[:-1], poses[1:])]
@@ -236,9 +253,12 @@ class Runner:
                  ring: bool = False) -> None:
         scenario.validate()
         self.scenario = scenario
-        self.robot = robot if robot is not None and robot.name == scenario.robot else load_robot(scenario.robot, with_visuals=False)
+        self.robot = self._make_plant(robot)
+        self.controller_robot = self._make_controller_model()
         self.q_start = self.robot.home() if scenario.q0 is None else self.robot.check_q(scenario.q0, "q0")
-        self.controller = make_controller(scenario.controller, self.robot, scenario.gains)
+        self.controller = make_controller(scenario.controller, self.controller_robot, scenario.gains, plant=self.robot)
+        self.initial_gains = self.controller.gains  # (immutable: set_gains makes a new Struct)
+        self.initial_rotor_inertia = self.rotor_inertia
         goals = np.asarray(scenario.goals, dtype=float)
         self.dt = scenario.dt if scenario.dt is not None else choose_control_period(
             self.robot, self.controller, goals, scenario.segment_times(), self.q_start)
@@ -270,10 +290,66 @@ class Runner:
         self._native_log_id = 0
         if self.engine == "native":
             self._native = native.make_engine(self.robot)
+            if self.scenario.controller_model != "plant":
+                native.set_controller_model(self._native, self.controller_robot)
             self._native_sync()
         self._update_margin()
         if not ring:  # headless: every tick time is known, so precompute the reference
             self.controller.schedule.tabulate(0.0, self.dt, self.n_steps + 1)
+
+    # -- the models ------------------------------------------------------------------------
+    def _make_plant(self, robot: Robot | None) -> Robot:
+        """The simulated arm: this Runner's own copy (a switch never leaks into the caller's
+        robot or a cache), with the rotor inertia as the scenario says."""
+        sc = self.scenario
+        plant = robot.clone() if robot is not None and robot.name == sc.robot else load_robot(
+            sc.robot, with_visuals=False, rotor_inertia=False)
+        data = plant.rotor_data
+        self.rotor_armature: np.ndarray | None = (np.asarray(sc.armature, dtype=float) if sc.armature is not None
+                                                  else data)
+        if self.rotor_armature is not None and self.rotor_armature.shape != (plant.nq,):
+            raise ValueError(f"armature needs {plant.nq} values for {plant.name}, got {self.rotor_armature.size}")
+        spec = ROBOTS.get(sc.robot)
+        on = (spec is not None and spec.rotor_inertia) if sc.rotor_inertia is None else sc.rotor_inertia
+        self._set_plant_rotor(plant, on)
+        return plant
+
+    def _set_plant_rotor(self, plant: Robot, on: bool) -> None:
+        if on and self.rotor_armature is None:
+            raise RotorInertiaError(f"robot {plant.name!r} has no rotor inertia data (only the iiwa14 arms do); "
+                                    f"run it without rotor inertia")
+        plant.set_armature(self.rotor_armature if on else np.zeros(plant.nq))
+        self.rotor_inertia = bool(on)
+
+    def _make_controller_model(self) -> Robot:
+        """The model the controller computes with (`Scenario.controller_model`)."""
+        kind = self.scenario.controller_model
+        if kind == "course":
+            return load_robot("iiwa14-course", with_visuals=False, rotor_inertia=False)
+        model = self.robot.clone()
+        if kind == "links_only":
+            model.set_armature(np.zeros(model.nq))
+        return model
+
+    def set_rotor_inertia(self, on: bool) -> None:
+        """Switch the plant's rotor inertia now (the state is kept); a controller on the
+        "plant" model follows it, the other controller models do not."""
+        self._set_plant_rotor(self.robot, on)
+        self.sim.set_armature(self.robot.armature)
+        if self.scenario.controller_model == "plant":
+            self.controller_robot.set_armature(self.robot.armature)
+            self.controller.robot.set_armature(self.robot.armature)
+            self.controller._kin_key = None
+        if self._native is not None:
+            self._native.set_plant_armature(self.robot.armature)
+            if self.scenario.controller_model == "plant":
+                native.set_controller_model(self._native, self.controller_robot)
+
+    @property
+    def model_label(self) -> str:
+        """The model in use, for status lines and reports: "rotor inertia on · controller: plant"."""
+        return (f"rotor inertia {'on' if self.rotor_inertia else 'off'} · controller model: "
+                f"{self.scenario.controller_model.replace('_', ' ')}")
 
     def _pick_engine(self, requested: str) -> str:
         """"native" or "python" for `requested` ("auto" | "native" | "python")."""
@@ -295,6 +371,8 @@ class Runner:
         if event.kind == "gains":
             self.controller.set_gains(d)
         elif event.kind == "switches":
+            if "rotor_inertia" in d and bool(d["rotor_inertia"]) != self.rotor_inertia:
+                self.set_rotor_inertia(bool(d["rotor_inertia"]))  # first: it can refuse (no rotor data)
             for key in ("gravity_comp", "joint_damping", "saturate"):
                 if key in d:
                     setattr(self.sim.options, key, bool(d[key]))
@@ -324,7 +402,7 @@ class Runner:
     def switch_controller(self, name: str, gains: dict[str, Any]) -> None:
         """Swap the controller mid-motion: the new one plans from the current state toward
         the goals not yet due, so the reference starts where the arm is (no jump)."""
-        new = make_controller(name, self.robot, gains)
+        new = make_controller(name, self.controller_robot, gains, plant=self.robot)
         if self.holding:
             new.hold(self.sim.t, self.sim.q)
         else:
@@ -532,7 +610,9 @@ class RunResult:
         """The CLI's run object (DESIGN.md): controller, metrics, diverged, sim_wall_s, …"""
         d = self.runner.diverged
         return {"controller": self.scenario.controller, "robot": self.scenario.robot,
-                "dt": self.runner.dt, "engine": self.runner.engine, "metrics": self.metrics, "diverged": d is not None,
+                "dt": self.runner.dt, "engine": self.runner.engine,
+                "model": {"rotor_inertia": self.runner.rotor_inertia, "armature": self.runner.robot.armature.tolist(),
+                          "controller_model": self.scenario.controller_model}, "metrics": self.metrics, "diverged": d is not None,
                 "diverged_at_s": None if d is None else d.t, "diverged_reason": None if d is None else d.reason,
                 "warnings": list(self.runner.warnings) + self._flag_warnings(), "sim_wall_s": self.wall_s}
 

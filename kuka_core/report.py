@@ -15,12 +15,13 @@ import html
 import math
 from typing import Any, Sequence
 
+import msgspec
 import numpy as np
 
 from .controllers import CONTROLLERS
 from .experiment import SETTLE_TOL_M, RunResult
 from .robot import ROBOTS
-from .session import initial_gains, package_versions, resolved_gravity_comp
+from .session import package_versions, resolved_gravity_comp
 
 MAX_POINTS = 5000
 BRAND = "rgb(255,108,10)"  # KUKA orange
@@ -234,7 +235,7 @@ def _banner(run: dict[str, Any]) -> str:
 
 def _scenario_rows(result: RunResult) -> list[tuple[str, str]]:
     sc, runner = result.scenario, result.runner
-    gains = initial_gains(sc, runner.robot)
+    gains = msgspec.to_builtins(runner.initial_gains)
     goal_times = [0.0, *np.cumsum(sc.segment_times()).tolist()]
     rows = [("robot", f"{sc.robot} ({ROBOTS[sc.robot].description})" if sc.robot in ROBOTS else sc.robot),
             ("controller", f"{sc.controller}: {CONTROLLERS[sc.controller].description}"),
@@ -245,7 +246,10 @@ def _scenario_rows(result: RunResult) -> list[tuple[str, str]]:
             ("model joint damping", _on(sc.joint_damping)),
             ("torque saturation", _on(sc.saturate)),
             ("joint limits", sc.joint_limits),
-            ("engine", f"{runner.engine}" + (" (compiled tick)" if runner.engine == "native" else " (reference Python tick)"))]
+            ("engine", f"{runner.engine}" + (" (compiled tick)" if runner.engine == "native" else " (reference Python tick)")),
+            ("motor rotor inertia", ("on: armature " + _short(runner.robot.armature.tolist()) + " kg·m² (Drake's estimate)")
+             if runner.initial_rotor_inertia else "off (links only)"),
+            ("controller's model", sc.controller_model.replace("_", " "))]
     rows += [(f"goal {k + 1}", f"{_short(g)} m, due at {goal_times[k + 1]:g} s") for k, g in enumerate(sc.goals)]
     rows += [("hold after last goal", f"{sc.hold_time:g} s"),
              ("start q0", "home (zeros)" if sc.q0 is None else _short(sc.q0))]

@@ -1,13 +1,20 @@
 """The robot model: a Pinocchio model + data, the end-effector frame and the limits.
 
-`load_robot("iiwa14")` gives the bundled KUKA LBR iiwa 14 (published inertias);
-`"iiwa14-course"` the same kinematics with the course's inertias; other names load an arm
+`load_robot("iiwa14")` gives the bundled KUKA LBR iiwa 14 (Drake's current inertias and, by
+default, its motors' rotor inertia); `"iiwa14-course"` the same kinematics with the course's
+inertias and no rotor inertia; other names load an arm
 from example-robot-data's URDF files (data only, no network), with extra joints such as
 gripper fingers locked at their neutral position so every robot is a plain serial arm.
 
 A `Robot` owns one `pinocchio.Data`, so it is **not thread-safe**: a thread that evaluates
 kinematics or dynamics (the sim thread, a GUI callback) takes its own `robot.clone()`,
-which shares the immutable model and gets fresh data.
+which gets its own copy of the model and fresh data.
+
+Rotor inertia: a joint's motor rotor, seen through a gear of ratio N, adds
+I_rotor·N² [kg·m²] to that joint's diagonal of M(q) (a joint "armature"). Pinocchio's
+`model.armature` is exactly this term, and its ABA, CRBA, RNEA and computeMinverse include
+it (Pinocchio ≥ 3). The iiwa's figures are Drake's (`IIWA14_ROTOR_INERTIA`); other arms have
+no published rotor data, so they run links only.
 """
 
 from __future__ import annotations
@@ -25,6 +32,17 @@ MODELS_DIR = Path(__file__).resolve().parent / "models"
 COURSE_POSTURE = (1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0)
 """The course's null-space posture θ0 [rad] for the iiwa."""
 
+IIWA14_GEAR_RATIO = (160.0, 160.0, 160.0, 160.0, 100.0, 160.0, 160.0)
+"""Gear ratio N of joints 1–7 (Drake's iiwa14, PR #19344)."""
+IIWA14_ROTOR_INERTIA = (1.321e-4, 1.321e-4, 1.321e-4, 1.321e-4, 1.321e-4, 4.54e-5, 4.54e-5)
+"""Motor rotor inertia I_rotor of joints 1–7 [kg·m²] (Drake's iiwa14, estimated from hardware)."""
+IIWA14_ARMATURE = tuple(round(i * n * n, 9) for i, n in zip(IIWA14_ROTOR_INERTIA, IIWA14_GEAR_RATIO))
+"""Reflected rotor inertia I_rotor·N² [kg·m²]: 3.38176 on joints 1–4, 1.321 on 5, 1.16224 on 6–7."""
+
+
+class RotorInertiaError(ValueError):
+    """Rotor inertia asked for on an arm that has no rotor data."""
+
 
 @dataclass(frozen=True)
 class RobotSpec:
@@ -36,13 +54,17 @@ class RobotSpec:
     bundled: bool = False
     description: str = ""
     posture: tuple[float, ...] | None = None  # null-space posture θ0; None: mid-range of the joints
+    armature: tuple[float, ...] | None = None  # reflected rotor inertia per joint [kg·m²]; None: no data
+    rotor_inertia: bool = False  # whether `load_robot` applies `armature` by default
 
 
 ROBOTS: dict[str, RobotSpec] = {
-    "iiwa14": RobotSpec("iiwa14", "iiwa14.urdf", "ee", True, "KUKA LBR iiwa 14 R820, published inertias",
-                        COURSE_POSTURE),
+    "iiwa14": RobotSpec("iiwa14", "iiwa14.urdf", "ee", True,
+                        "KUKA LBR iiwa 14 R820, Drake's inertias and motor rotor inertia", COURSE_POSTURE,
+                        IIWA14_ARMATURE, True),
+    # The same arm: its motors are Drake's iiwa14's, so `rotor_inertia=True` applies those figures.
     "iiwa14-course": RobotSpec("iiwa14-course", "iiwa14-course.urdf", "ee", True, "iiwa14 with the course's inertias",
-                               COURSE_POSTURE),
+                               COURSE_POSTURE, IIWA14_ARMATURE, False),
     "panda": RobotSpec("panda", "panda_description/urdf/panda.urdf", "panda_hand_tcp", False, "Franka Emika Panda (7 DOF)"),
     "ur5": RobotSpec("ur5", "ur_description/urdf/ur5_robot.urdf", "tool0", False, "Universal Robots UR5 (6 DOF)"),
     "xarm7": RobotSpec("xarm7", "xarm_description/urdf/xarm7.urdf", "link7", False, "UFACTORY xArm7 (7 DOF)"),
@@ -116,6 +138,7 @@ class Robot:
     ee_id: int = field(init=False)
 
     def __post_init__(self) -> None:
+        self.model = self.model.copy()  # this Robot's own: the rotor switch must not leak into others
         if not self.model.existFrame(self.ee_frame):
             raise RobotLoadError(f"robot {self.name!r} has no frame {self.ee_frame!r}")
         self.data = self.model.createData()
@@ -133,8 +156,55 @@ class Robot:
         return int(self.model.nq)
 
     def clone(self) -> "Robot":
-        """A Robot sharing this model with its own `Data` (one per thread)."""
-        other = dataclasses.replace(self)
+        """An independent Robot: a copy of this model (armature included) and its own `Data`
+        (one per thread, and a switch on one never changes another)."""
+        return dataclasses.replace(self)
+
+    # -- rotor inertia (joint armature) ----------------------------------------------------
+    @property
+    def rotor_data(self) -> np.ndarray | None:
+        """The arm's reflected rotor inertia per joint [kg·m²] when it is known, else None."""
+        spec = ROBOTS.get(self.name)
+        if spec is None or spec.armature is None or len(spec.armature) != self.nq:
+            return None
+        return np.array(spec.armature, dtype=float)
+
+    @property
+    def armature(self) -> np.ndarray:
+        """The armature in the model now [kg·m²] (zeros: links only)."""
+        return np.array(self.model.armature, dtype=float)
+
+    @property
+    def rotor_inertia(self) -> bool:
+        """Whether the model includes the motors' rotor inertia (any non-zero armature)."""
+        return bool(np.any(self.armature != 0.0))
+
+    def set_rotor_inertia(self, on: bool) -> None:
+        """Put the reflected rotor inertia I_rotor·N² on M's diagonal (on) or remove it (off).
+
+        Raises RotorInertiaError if `on` and this arm has no rotor data.
+        """
+        if on:
+            data = self.rotor_data
+            if data is None:
+                raise RotorInertiaError(f"robot {self.name!r} has no rotor inertia data (only the iiwa14 arms do); "
+                                        f"run it without --rotor-inertia")
+            self.set_armature(data)
+        else:
+            self.set_armature(np.zeros(self.nq))
+
+    def set_armature(self, armature: np.ndarray) -> None:
+        """Set the joint armature [kg·m²] (n finite values ≥ 0), e.g. a session's recorded values."""
+        arr = np.asarray(armature, dtype=float).reshape(-1)
+        if arr.shape != (self.nq,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise ValueError(f"armature must be {self.nq} finite values ≥ 0 [kg·m²], got {arr.tolist()}")
+        self.model.armature = arr
+        self.data = self.model.createData()
+
+    def with_rotor_inertia(self, on: bool) -> "Robot":
+        """A clone with the rotor inertia switched on or off (this Robot is unchanged)."""
+        other = self.clone()
+        other.set_rotor_inertia(on)
         return other
 
     def check_q(self, q: np.ndarray, what: str = "q") -> np.ndarray:
@@ -237,11 +307,28 @@ def load_urdf(path: str | Path, ee_frame: str, name: str | None = None, package_
 _ARM_JOINTS = {"panda": 7, "ur5": 6, "xarm7": 7, "z1": 6}
 
 
-def load_robot(name: str = "iiwa14", with_visuals: bool = True) -> Robot:
-    """Load a robot by name (see `ROBOTS`); raises RobotLoadError with a usable sentence."""
+def load_robot(name: str = "iiwa14", with_visuals: bool = True, rotor_inertia: bool | None = None) -> Robot:
+    """Load a robot by name (see `ROBOTS`); raises RobotLoadError with a usable sentence.
+
+    `rotor_inertia`: None takes the arm's default (on for iiwa14, off for iiwa14-course and
+    the arms without rotor data); True on an arm without rotor data raises RotorInertiaError.
+    """
     if name not in ROBOTS:
         raise RobotLoadError(f"unknown robot {name!r}; choose one of: {', '.join(ROBOTS)}")
     spec = ROBOTS[name]
+    if rotor_inertia and spec.armature is None:
+        raise RotorInertiaError(f"robot {name!r} has no rotor inertia data (only the iiwa14 arms do); "
+                                f"run it without --rotor-inertia")
+    on = spec.rotor_inertia if rotor_inertia is None else bool(rotor_inertia)
+    robot = _load_robot_links(spec, with_visuals)
+    if on:
+        robot.set_rotor_inertia(True)
+    return robot
+
+
+def _load_robot_links(spec: RobotSpec, with_visuals: bool) -> Robot:
+    """The arm of `spec` as its URDF gives it (no armature)."""
+    name = spec.name
     if spec.bundled:
         return load_urdf(MODELS_DIR / spec.urdf, spec.ee_frame, name, [str(MODELS_DIR)], None, with_visuals)
     erd = example_robot_data_dir()

@@ -1,8 +1,9 @@
 """Session files: a run's `Scenario` plus what was resolved at run time, as JSON.
 
-    {"format": "kuka-lab-session", "version": 2,
+    {"format": "kuka-lab-session", "version": 3,
      "scenario": {…Scenario…},
-     "resolved": {"dt": …, "gravity_comp": …, "gains": {…all gains…}, "engine": "native"},
+     "resolved": {"dt": …, "gravity_comp": …, "gains": {…all gains…}, "engine": "native",
+                  "rotor_inertia": true, "armature": [3.38176, …]},
      "versions": {"kuka_lab": …, "pinocchio": …, "numpy": …, "python": …},
      "created": "2026-05-09T07:35:25+00:00"}
 
@@ -15,6 +16,12 @@ are metadata only; nothing reads them back into the physics.
 
 Version 2 added the engine (`resolved.engine`, `scenario.engine`); a version-1 file has
 none and was recorded on the Python engine, so it replays there, bit for bit.
+Version 3 added the model: whether the plant had the motors' rotor inertia
+(`resolved.rotor_inertia`), the armature values that "on" means (`resolved.armature`), and
+the controller's model (`scenario.controller_model`). Files of versions 1 and 2 were made
+before the rotor inertia existed and replay links only (rotor inertia off). Their iiwa14
+runs also predate the July 2023 link 2/4 inertia correction, so an iiwa14 (not
+iiwa14-course) run of a version-1/2 file differs from its recording; `version_notes` says so.
 """
 
 from __future__ import annotations
@@ -34,8 +41,8 @@ from .robot import ROBOTS, Robot
 from .sim import SimOptions
 
 FORMAT = "kuka-lab-session"
-VERSION = 2  # 2: the engine that ran it (version-1 files are read as Python-engine runs)
-SWITCH_KEYS = ("gravity_comp", "joint_damping", "saturate")
+VERSION = 3  # 2: the engine that ran it; 3: the model (rotor inertia, armature, controller model)
+SWITCH_KEYS = ("gravity_comp", "joint_damping", "saturate", "rotor_inertia")
 
 
 class SessionError(ValueError):
@@ -50,6 +57,8 @@ class Resolved(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     gravity_comp: bool
     gains: dict[str, Any] = {}
     engine: str = "python"  # the engine that ran it (files before the native one: python)
+    rotor_inertia: bool = False  # the plant's rotor inertia at t = 0 (files before version 3: off)
+    armature: list[float] | None = None  # what rotor inertia "on" means [kg·m²] (None: no rotor data)
 
 
 class Session(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -69,14 +78,20 @@ class Session(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             s, dt=self.resolved.dt if s.dt is None else s.dt,
             gravity_comp=self.resolved.gravity_comp if s.gravity_comp is None else s.gravity_comp,
             gains={**self.resolved.gains, **s.gains},
-            engine=self.resolved.engine if s.engine == "auto" else s.engine)
+            engine=self.resolved.engine if s.engine == "auto" else s.engine,
+            rotor_inertia=self.resolved.rotor_inertia if s.rotor_inertia is None else s.rotor_inertia,
+            armature=self.resolved.armature if s.armature is None else s.armature)
 
     def version_notes(self) -> list[str]:
         """Differences between the recording's package versions and this environment's
         (bit-for-bit reproduction is only promised with the same versions)."""
         now = package_versions()
-        return [f"session recorded with {k} {v}, running {now[k]}" for k, v in self.versions.items()
-                if k in now and now[k] != v]
+        notes = [f"session recorded with {k} {v}, running {now[k]}" for k, v in self.versions.items()
+                 if k in now and now[k] != v]
+        if self.version < 3 and self.scenario.robot == "iiwa14":
+            notes.append("session version < 3: recorded on the iiwa14 before its link 2/4 inertia correction; "
+                         "the re-run uses the corrected inertias (links only) and differs from the recording")
+        return notes
 
 
 def package_versions() -> dict[str, str]:
@@ -120,7 +135,9 @@ def make_session(runner: Runner) -> Session:
     period are read from the runner: its live options and dt may have been changed by events."""
     return Session(scenario=runner.scenario,
                    resolved=Resolved(dt=float(runner.scenario_dt), gravity_comp=resolved_gravity_comp(runner.scenario),
-                                     gains=initial_gains(runner.scenario, runner.robot), engine=runner.engine),
+                                     gains=msgspec.to_builtins(runner.initial_gains), engine=runner.engine,
+                                     rotor_inertia=runner.initial_rotor_inertia,
+                                     armature=None if runner.rotor_armature is None else runner.rotor_armature.tolist()),
                    versions=package_versions(),
                    created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
 
@@ -199,11 +216,15 @@ def check_scenario(scenario: Scenario) -> None:
         gains = validate_gains(gains_type, scenario.gains, gains_type())
     except GainError as exc:
         raise GainError(f"{scenario.controller} gains: {exc}") from None
+    spec = ROBOTS[scenario.robot]
+    if scenario.rotor_inertia and spec.armature is None and scenario.armature is None:
+        raise ValueError(f"robot {scenario.robot!r} has no rotor inertia data (only the iiwa14 arms do); "
+                         f"run it without rotor inertia")
     for event in scenario.events:
-        gains_type, gains = _check_event(event, gains_type, gains)
+        gains_type, gains = _check_event(event, gains_type, gains, scenario.robot)
 
 
-def _check_event(event, gains_type, gains):
+def _check_event(event, gains_type, gains, scenario_robot: str = ""):
     """Check one event's data; returns the (gains type, gains) in force after it."""
     d, where = event.data, f"event at step {event.step} ({event.kind})"
     if event.step < 0:
@@ -214,6 +235,9 @@ def _check_event(event, gains_type, gains):
         bad = [k for k, v in d.items() if k not in SWITCH_KEYS or not isinstance(v, bool)]
         if bad:
             raise ValueError(f"{where}: switches are {', '.join(SWITCH_KEYS)} with true/false values, got {bad[0]!r}")
+        spec = ROBOTS.get(scenario_robot)
+        if d.get("rotor_inertia") and (spec is None or spec.armature is None):
+            raise ValueError(f"{where}: robot {scenario_robot!r} has no rotor inertia data")
     elif event.kind == "goals":
         goals = d.get("goals")
         if not isinstance(goals, list) or not goals or not all(_finite_vector(g, 3) for g in goals):

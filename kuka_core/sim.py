@@ -100,6 +100,12 @@ class Simulator:
         self._a2_max = self.options.max_acceleration ** 2
         self.reset(q0, dq0)
 
+    def set_armature(self, armature: np.ndarray) -> None:
+        """Change the plant's joint armature (reflected rotor inertia) [kg·m²] from the next
+        step on; the state is kept (a mid-run rotor-inertia switch)."""
+        self.robot.set_armature(armature)
+        self.model, self.data = self.robot.model, self.robot.data
+
     def reset(self, q0: np.ndarray | None = None, dq0: np.ndarray | None = None, t0: float = 0.0) -> None:
         """Back to (q0, dq0) at t0 (default: home at rest)."""
         self.q = self.robot.home() if q0 is None else self.robot.check_q(q0, "q0").copy()

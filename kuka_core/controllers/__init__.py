@@ -20,15 +20,21 @@ class UnknownControllerError(ValueError):
     """A controller name that is not registered."""
 
 
-def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None = None) -> Controller:
+def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None = None,
+                    plant: Robot | None = None) -> Controller:
     """Instantiate a controller by registry name: generic defaults, then the robot's own
-    defaults (`defaults.py`), then `gains` (a dict of overrides or a full gains Struct)."""
+    defaults (`defaults.py`), then `gains` (a dict of overrides or a full gains Struct).
+
+    `robot` is the controller's model (what its M, g and J come from); `plant` (default:
+    the same) is the simulated arm, whose inertia decides which default gains are stable.
+    """
     if name not in CONTROLLERS:
         raise UnknownControllerError(f"unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
     cls = CONTROLLERS[name]
     if gains is not None and not isinstance(gains, dict):
         return cls(robot, gains)
-    merged = default_gains(robot.name, name, robot)
+    plant = robot if plant is None else plant
+    merged = default_gains(plant.name, name, plant)
     if "posture" in cls.gains_type.__struct_fields__:
         merged["posture"] = robot.default_posture().tolist()
     merged.update(gains or {})

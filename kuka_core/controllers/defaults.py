@@ -1,6 +1,28 @@
 """Default gains per robot, where a controller's generic defaults do not suit the arm.
 
-Why the iiwa14 needs its own: the sampled-control bound dt·λmax(M⁻¹D_eff) < 2 is set by
+The iiwa14 has two tables, one per plant: with the motors' rotor inertia (the default, the
+real arm) and links only (`rotor_inertia=False`).
+
+**With rotor inertia** (`IIWA14_ROTOR_GAINS`): the reflected rotor inertia I_rotor·N²
+(3.38 kg·m² on joints 1–4, 1.32 on 5, 1.16 on 6–7) dominates M's diagonal, so the joints are
+far heavier than the links alone make them and the sampled-control bound is far away
+(course D = 2 at 1 kHz: margin 0.0017). The links-only gains are then far too soft (PD's
+wrist P = 5 on 1.16 kg·m² is ω = 2 rad/s). The table is inertia-scaled from M(q)'s diagonal
+at the course posture, M_ii = [6.96, 7.05, 4.03, 4.21, 1.34, 1.18, 1.16] kg·m², rounded to
+two significant figures:
+
+    pd:   P_i = ω²·M_ii, D_i = 2ζω·M_ii   (ω = 20 rad/s, ζ = 1)
+    rrc:  D_i = b·M_ii (velocity-loop pole b = 60 rad/s), task gain P = 20 1/s
+    impedance: K = 150 000 N/m, d = 4000 N·s/m, joint damping D_i = 2·M_ii [N·m·s/rad]
+          (the heavy joints make the task-space inertia Λ large: the course's K = 1000 lags
+          16 mm at goal 1; stiffer than this saturates the torques leaving the singular home)
+    osc:  Λ regularisation reg = 2e-5 m²/kg (the links-only 1e-3 is large next to the
+          smaller JM⁻¹Jᵀ of the heavier arm and makes Λ too small: 1.2 mm rms instead of 0.16)
+
+Measured on the course's task at 1 kHz (`kuka-lab compare`; figures in the README): every
+controller reaches both goals within 0.1 mm, stability margin ≤ 0.6.
+
+**Links only** — why the iiwa14 needs its own: the sampled-control bound dt·λmax(M⁻¹D_eff) < 2 is set by
 the smallest joint inertia, and the iiwa's wrist (joint 7: M77 ≈ 0.001 kg·m²) is ~1000×
 lighter than its shoulder (M22 ≈ 4–5 kg·m²). One D for all joints must then be tiny (slow,
 sagging shoulder) or it goes unstable at the wrist: the course's D = 2 at 1 kHz gives a
@@ -24,10 +46,18 @@ from typing import Any
 IIWA14_D = [20.0, 40.0, 10.0, 20.0, 2.0, 2.0, 0.5]
 
 ROBOT_DEFAULT_GAINS: dict[str, dict[str, dict[str, Any]]] = {
-    "iiwa14": {
+    "iiwa14": {  # links only (rotor inertia off)
         "pd": {"P": [200.0, 400.0, 100.0, 200.0, 20.0, 20.0, 5.0], "D": IIWA14_D},
         "rrc": {"P": 20.0, "D": IIWA14_D},
     },
+}
+
+IIWA14_ROTOR_GAINS: dict[str, dict[str, Any]] = {
+    "pd": {"P": [2800.0, 2800.0, 1600.0, 1700.0, 540.0, 470.0, 470.0],
+           "D": [280.0, 280.0, 160.0, 170.0, 54.0, 47.0, 47.0]},
+    "rrc": {"P": 20.0, "D": [420.0, 420.0, 240.0, 250.0, 80.0, 71.0, 70.0]},
+    "impedance": {"K": 150000.0, "d": 4000.0, "D": [14.0, 14.0, 8.1, 8.4, 2.7, 2.4, 2.3]},
+    "osc": {"reg": 2e-5},
 }
 
 
@@ -58,8 +88,12 @@ def inertia_scaled_gains(robot, controller_name: str) -> dict[str, Any]:
 
 
 def default_gains(robot_name: str, controller_name: str, robot=None) -> dict[str, Any]:
-    """The robot-specific default gains of a controller: the table above for the bundled
-    iiwa, inertia-scaled ones for other arms (given `robot`), else {} (generic defaults)."""
+    """The robot-specific default gains of a controller: the tables above for the bundled
+    iiwa (`robot`'s rotor inertia picks the table), inertia-scaled ones for other arms
+    (given `robot`), else {} (generic defaults)."""
+    if robot_name.startswith("iiwa14") and robot is not None and robot.rotor_inertia:
+        return {k: (list(v) if isinstance(v, list) else v)
+                for k, v in IIWA14_ROTOR_GAINS.get(controller_name, {}).items()}
     if robot_name in ROBOT_DEFAULT_GAINS or robot_name.startswith("iiwa14"):
         return {k: (list(v) if isinstance(v, list) else v)
                 for k, v in ROBOT_DEFAULT_GAINS.get(robot_name, {}).get(controller_name, {}).items()}

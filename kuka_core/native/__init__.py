@@ -71,6 +71,15 @@ def make_engine(robot: Robot) -> Any:
         np.array(m.gravity.linear), robot.tau_max, robot.q_lower, robot.q_upper, robot.damping)
 
 
+def set_controller_model(engine: Any, robot: Robot) -> None:
+    """Give the engine's controller `robot`'s link inertias and armature (same kinematics as
+    the plant it was built from: a model mismatch experiment)."""
+    m = robot.model
+    inertias = [m.inertias[i + 1] for i in range(robot.nq)]
+    engine.set_controller_model(np.array([Y.mass for Y in inertias]), np.array([Y.lever for Y in inertias]),
+                                [np.array(Y.inertia) for Y in inertias], np.array(m.armature, dtype=float))
+
+
 def controller_params(controller: Controller) -> tuple[int, dict[str, Any]]:
     """(kind, parameters) of a built-in controller, from the arrays its `_apply_gains` made."""
     assert _engine is not None
@@ -95,4 +104,4 @@ def controller_params(controller: Controller) -> tuple[int, dict[str, Any]]:
                                       for k, v in params.items()}
 
 
-__all__ = ["ENGINES", "IMPORT_ERROR", "available", "controller_params", "make_engine", "unsupported_reason"]
+__all__ = ["ENGINES", "IMPORT_ERROR", "available", "controller_params", "make_engine", "set_controller_model", "unsupported_reason"]

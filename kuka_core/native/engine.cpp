@@ -156,7 +156,8 @@ class Engine {
     ee_ = model_.addFrame(Model::Frame("ee", ee_parent, pin::SE3(Mat3(ee_rotation), Vec3(ee_translation)), pin::OP_FRAME));
     n_ = static_cast<int>(n);
     ds_ = Data(model_);
-    dc_ = Data(model_);
+    cmodel_ = model_;  // the controller's model: the plant's until set_controller_model
+    dc_ = Data(cmodel_);
     dd_ = Data(model_);
     tau_max_ = tau_max;
     inv_tau_max_ = tau_max.cwiseInverse();
@@ -172,6 +173,29 @@ class Engine {
   }
 
   // -- configuration -----------------------------------------------------------------
+  // The plant's joint armature (reflected rotor inertia, kg·m²): ABA adds it to M's diagonal.
+  // Takes effect at the next step; Data holds nothing that depends on it.
+  void set_plant_armature(const Vec &armature) {
+    if (armature.size() != n_ || !armature.allFinite() || (armature.array() < 0).any())
+      throw std::invalid_argument("armature must be one finite value >= 0 per joint");
+    model_.armature = armature;
+  }
+
+  // The controller's model (computed torque's M and h, osc's M⁻¹ and h, impedance's g): the
+  // same kinematics as the plant with other link inertias and armature (a model mismatch).
+  void set_controller_model(const Vec &masses, const Mat &levers, const std::vector<Mat> &inertias,
+                            const Vec &armature) {
+    if (masses.size() != n_ || levers.rows() != n_ || levers.cols() != 3 || static_cast<int>(inertias.size()) != n_ ||
+        armature.size() != n_)
+      throw std::invalid_argument("controller model arrays must have one entry per joint");
+    if (!armature.allFinite() || (armature.array() < 0).any())
+      throw std::invalid_argument("armature must be one finite value >= 0 per joint");
+    for (int i = 0; i < n_; ++i)
+      cmodel_.inertias[i + 1] = Model::Inertia(masses[i], Vec3(levers.row(i).transpose()), Mat3(inertias[i]));
+    cmodel_.armature = armature;
+    des_cache_valid_ = false;
+  }
+
   void set_options(double dt, int substeps, const std::string &integrator, bool gravity_comp, bool joint_damping,
                    bool saturate, bool clamp, double max_velocity, double max_acceleration) {
     if (!(dt > 0) || substeps < 1) throw std::invalid_argument("dt must be > 0 and substeps ≥ 1");
@@ -279,6 +303,7 @@ class Engine {
 
   // -- the controllers (controllers/*.py `compute`) ------------------------------------
   // Task kinematics at q in data d: x and the 3×n world-aligned Jacobian.
+  // (Kinematics only: model_ and cmodel_ share joints and frames, so either Data works.)
   void kinematics(Data &d, const Vec &q, Vec3 &x, Mat3X &J) {
     Mat J6 = Mat::Zero(6, n_);
     pin::computeFrameJacobian(model_, d, q, ee_, pin::LOCAL_WORLD_ALIGNED, J6);
@@ -296,7 +321,7 @@ class Engine {
       case COMPUTED_TORQUE: {
         Eigen::Map<const Vec> qd(p, n), dqd(v, n), ddqd(acc, n);
         const Vec ddq_ref = ddqd + a_.cwiseProduct(qd - q) + b_.cwiseProduct(dqd - dq);
-        return pin::rnea(model_, dc_, q, dq, ddq_ref);
+        return pin::rnea(cmodel_, dc_, q, dq, ddq_ref);
       }
       case RRC: {
         return b_.cwiseProduct(rrc_command(q, p, v) - dq);
@@ -307,29 +332,29 @@ class Engine {
         Mat3X J;
         kinematics(dc_, q, x, J);
         const Vec3 force = a3_.cwiseProduct(xd - x) + b3_.cwiseProduct(dxd - J * dq);
-        Vec tau = J.transpose() * force + pin::computeGeneralizedGravity(model_, dc_, q);
+        Vec tau = J.transpose() * force + pin::computeGeneralizedGravity(cmodel_, dc_, q);
         if (joint_damping_term_) tau -= b_.cwiseProduct(dq);
         return tau;
       }
       case OSC: {
         Eigen::Map<const Vec3> xd(p), dxd(v), ddxd(acc);
-        pin::forwardKinematics(model_, dc_, q, dq, Vec::Zero(n));
-        pin::computeJointJacobians(model_, dc_, q);
-        pin::updateFramePlacements(model_, dc_);
+        pin::forwardKinematics(cmodel_, dc_, q, dq, Vec::Zero(n));
+        pin::computeJointJacobians(cmodel_, dc_, q);
+        pin::updateFramePlacements(cmodel_, dc_);
         Mat J6 = Mat::Zero(6, n);
-        pin::getFrameJacobian(model_, dc_, ee_, pin::LOCAL_WORLD_ALIGNED, J6);
+        pin::getFrameJacobian(cmodel_, dc_, ee_, pin::LOCAL_WORLD_ALIGNED, J6);
         const Mat3X J = J6.topRows<3>();
-        const Vec3 dJdq = pin::getFrameClassicalAcceleration(model_, dc_, ee_, pin::LOCAL_WORLD_ALIGNED).linear();
+        const Vec3 dJdq = pin::getFrameClassicalAcceleration(cmodel_, dc_, ee_, pin::LOCAL_WORLD_ALIGNED).linear();
         const Vec3 x = dc_.oMf[ee_].translation();
-        Mat Minv = pin::computeMinverse(model_, dc_, q);
+        Mat Minv = pin::computeMinverse(cmodel_, dc_, q);
         symmetrize_upper(Minv);
         const Eigen::Matrix<double, Eigen::Dynamic, 3> Minv_JT = Minv * J.transpose();
         const Mat3 Lambda = inv_sym3(J * Minv_JT, reg_);
         const Vec3 accel = ddxd + a3_.cwiseProduct(xd - x) + b3_.cwiseProduct(dxd - J * dq) - dJdq;
-        Vec tau = J.transpose() * (Lambda * accel) + pin::nonLinearEffects(model_, dc_, q, dq);
+        Vec tau = J.transpose() * (Lambda * accel) + pin::nonLinearEffects(cmodel_, dc_, q, dq);
         if (nullspace_) {
           const Eigen::Matrix<double, Eigen::Dynamic, 3> J_bar = Minv_JT * Lambda;
-          Mat M = pin::crba(model_, dc_, q);
+          Mat M = pin::crba(cmodel_, dc_, q);
           symmetrize_upper(M);
           const Vec err = (theta0_ - q).cwiseMax(-max_posture_error_).cwiseMin(max_posture_error_);
           const Vec tau0 = M * (k_null_ * err - d_null_ * dq);
@@ -583,7 +608,8 @@ class Engine {
   int nq() const { return n_; }
 
  private:
-  Model model_;
+  Model model_;   // the simulated plant
+  Model cmodel_;  // the controller's model (same joints and frames; inertias may differ)
   Data ds_, dc_, dd_;  // simulator, controller, desired-FK workspaces
   pin::FrameIndex ee_ = 0;
   int n_ = 0;
@@ -620,6 +646,12 @@ PYBIND11_MODULE(_engine, m) {
       .def(py::init<const std::vector<int> &, const std::vector<std::string> &, const Mat &, const std::vector<Mat> &,
                     const Mat &, const Vec &, const Mat &, const std::vector<Mat> &, const Vec &, int, const Mat &,
                     const Vec &, const Vec &, const Vec &, const Vec &, const Vec &, const Vec &>())
+      .def("set_plant_armature", &Engine::set_plant_armature, py::arg("armature"),
+           "Set the plant's joint armature (reflected rotor inertia) [kg m^2], from the next step on.")
+      .def("set_controller_model", &Engine::set_controller_model, py::arg("masses"), py::arg("levers"),
+           py::arg("inertias"), py::arg("armature"),
+           "Set the controller's model: link masses [kg], CoM levers (n x 3) [m], rotational inertias about "
+           "the CoM (n 3x3) [kg m^2] and armature [kg m^2]; kinematics stay the plant's.")
       .def("set_options", &Engine::set_options)
       .def("set_controller", &Engine::set_controller)
       .def("set_state", &Engine::set_state)
