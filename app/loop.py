@@ -29,7 +29,14 @@ import msgspec
 import numpy as np
 
 from kuka_core.controllers import GainError, make_controller
-from kuka_core.experiment import Event, Runner, Scenario, choose_control_period, control_period_at
+from kuka_core.experiment import (
+    MARGIN_UNSTABLE,
+    Event,
+    Runner,
+    Scenario,
+    choose_control_period,
+    control_period_at,
+)
 from kuka_core.robot import Robot, RobotLoadError, load_robot
 
 MAX_LAG_S = 0.1  # wall seconds behind before re-anchoring the pacing clock
@@ -103,6 +110,8 @@ class Status(msgspec.Struct):
     task_end: float | None  # when the running task's last goal is due [s]
     ticks: int
     engine: str = "python"  # "native" (compiled tick) or "python"
+    model: str = ""  # the model in use: "rotor inertia on · controller model: plant"
+    rotor_inertia: bool = False
 
 
 @dataclass
@@ -118,6 +127,8 @@ class Settings:
     gravity_comp: bool | None = None
     joint_damping: bool = False
     saturate: bool = True
+    rotor_inertia: bool | None = None  # None: the robot's default (on for iiwa14)
+    controller_model: str = "plant"
 
 
 class SimLoop:
@@ -198,7 +209,7 @@ class SimLoop:
         d = r.diverged
         margin = r.margin if math.isfinite(r.margin) else 99.0
         return Status(robot=self.settings.robot, controller=r.controller.name, t=float(r.sim.t), dt=float(r.dt),
-                      engine=r.engine,
+                      engine=r.engine, model=r.model_label, rotor_inertia=r.rotor_inertia,
                       rtf=self.real_time_factor(), speed=self.speed if math.isfinite(self.speed) else -1.0,
                       margin=float(margin), saturated=bool(r.sim.flags.saturated), at_limit=bool(r.sim.flags.at_limit),
                       paused=self.paused, task_running=self.task_running,
@@ -237,6 +248,7 @@ class SimLoop:
         return Scenario(robot=s.robot, controller=s.controller, gains=dict(s.gains.get(s.controller, {})),
                         goals=[list(map(float, g)) for g in s.goals], segment_time=float(s.segment_time),
                         dt=s.dt, gravity_comp=s.gravity_comp, joint_damping=s.joint_damping, saturate=s.saturate,
+                        rotor_inertia=s.rotor_inertia, controller_model=s.controller_model,  # type: ignore[arg-type]
                         hold_time=3600.0)
 
     def _new_runner(self, task: bool) -> Runner:
@@ -301,7 +313,7 @@ class SimLoop:
             elif k == "controller":
                 name = str(d["name"])
                 gains = self.settings.gains.get(name, {})
-                make_controller(name, r.robot, gains)  # validate before recording
+                make_controller(name, r.controller_robot, gains, plant=r.robot)  # validate before recording
                 if self.settings.dt is None:  # new period first: the margin is never shown over 2 by mistake
                     self._auto_dt(name)
                 self.settings.controller = name
@@ -319,10 +331,12 @@ class SimLoop:
                     self._auto_dt_pending = (name, merged)
                     self._auto_dt_due()
             elif k == "switches":
-                for key in ("gravity_comp", "joint_damping", "saturate"):
+                self._record(Event(step=r.ticks, kind="switches", data=dict(d)))  # RotorInertiaError: nothing changes
+                for key in ("gravity_comp", "joint_damping", "saturate", "rotor_inertia"):
                     if key in d:
                         setattr(self.settings, key, bool(d[key]))
-                self._record(Event(step=r.ticks, kind="switches", data=dict(d)))
+                if "rotor_inertia" in d:
+                    self._rotor_switched(r)
             elif k == "goals":
                 # mode "settings": only remembered for the next Run; "task": a running task's
                 # goals moved (keep due times); "follow": go there now from the current state.
@@ -339,17 +353,41 @@ class SimLoop:
                                        data={"goals": goals[-1:], "segment_time": float(d.get("segment_time", 1.0))}))
             elif k == "force":
                 self._record(Event(step=r.ticks, kind="force", data={"force": [float(v) for v in d["force"]]}))
+            elif k == "defaults":  # "Restore defaults": the defaults for the plant as it is now
+                self._record(self._defaults_event(r))
+                self.settings.gains[r.controller.name] = {}
+                if self.settings.dt is None:
+                    self._auto_dt(r.controller.name)
             else:
                 raise ValueError(f"unknown command {k!r}")
         except (ValueError, GainError, RobotLoadError, KeyError, TypeError) as exc:
             self._notify("error", str(exc))
+
+    def _rotor_switched(self, r: Runner) -> None:
+        """Say at once what a rotor-inertia switch does to stability (the margin was just
+        re-evaluated by the event): gains tuned for the motor-loaded arm are unstable links
+        only (dt·D/M in the hundreds on the 0.001 kg·m² wrist)."""
+        if self.settings.dt is None:
+            self._auto_dt(r.controller.name)
+        state = "on" if r.rotor_inertia else "off (links only)"
+        if r.margin >= MARGIN_UNSTABLE:
+            self._notify("warning", f"Motor rotor inertia {state}: with the current gains the stability margin is "
+                                    f"{r.margin:.3g} ≥ 2, so this run is unstable. Press 'Restore defaults' (Gains) "
+                                    f"for gains tuned for this arm.")
+        else:
+            self._notify("info", f"Motor rotor inertia {state}; stability margin {r.margin:.3g}.")
+
+    def _defaults_event(self, r: Runner) -> Event:
+        """A gains event that restores the controller's defaults for the plant as it is now."""
+        gains = make_controller(r.controller.name, r.controller_robot, {}, plant=r.robot).gains
+        return Event(step=r.ticks, kind="gains", data=msgspec.to_builtins(gains))
 
     def _auto_dt(self, controller_name: str, gains: dict[str, Any] | None = None) -> None:
         """Record a "dt" event if the stable control period for these gains differs."""
         r = self.runner
         if gains is None:
             gains = self.settings.gains.get(controller_name, {})
-        ctrl = make_controller(controller_name, r.robot, gains)
+        ctrl = make_controller(controller_name, r.controller_robot, gains, plant=r.robot)
         goals = np.asarray(self.settings.goals, dtype=float)
         dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q)
         if dt != r.dt:
@@ -373,7 +411,7 @@ class SimLoop:
         """As `_auto_dt`, without IK: the margin at the current pose and at the goals' known
         IK solutions (one evaluation per slider message must fit in a tick or two)."""
         r = self.runner
-        ctrl = make_controller(controller_name, r.robot, gains)
+        ctrl = make_controller(controller_name, r.controller_robot, gains, plant=r.robot)
         ctrl.hold(r.sim.t, r.sim.q)
         poses = [r.sim.q, *(r.plan.q_goals if r.plan is not None else [])]
         dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t)

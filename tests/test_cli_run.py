@@ -143,7 +143,7 @@ def test_bad_input_exits_2_with_one_line(capsys, args):
 
 def test_diverging_run_exits_3_and_keeps_a_finite_partial_log(tmp_path, capsys):
     code, out, err = run(capsys, "run", "--controller", "pd", "--gains", '{"D": 50}', "--dt", "0.001", *SHORT,
-                         "--out", str(tmp_path / "D"), "--json")
+                         "--no-rotor-inertia", "--out", str(tmp_path / "D"), "--json")
     assert code == 3
     obj = json.loads(out)
     assert obj["diverged"] is True and obj["diverged_at_s"] > 0 and obj["diverged_reason"]

@@ -87,12 +87,19 @@ def test_course_resolved_rate_at_1_khz_is_reported_unstable_and_fine_at_2_khz():
     assert max(stable.metrics["error_at_goal_m"]) <= COURSE_GOAL_TOL_M["rrc"]
 
 
-def test_course_pd_gains_at_1_khz_on_the_realistic_wrist_are_reported_unstable():
-    """ROBOT.md: on iiwa14, PD D = 2 at 1 kHz has dt·λmax(M⁻¹D) > 2 at home."""
-    result = run(controller="pd", robot="iiwa14", dt=1e-3, gains={"P": 100.0, "D": 2.0})
+def test_course_pd_gains_at_1_khz_on_the_links_only_wrist_are_reported_unstable():
+    """docs/robot.md: on iiwa14 links only, PD D = 2 at 1 kHz has dt·λmax(M⁻¹D) > 2 at home."""
+    result = run(controller="pd", robot="iiwa14", dt=1e-3, gains={"P": 100.0, "D": 2.0}, rotor_inertia=False)
     assert result.diverged
     assert result.metrics["max_stability_margin"] > 2.0
     assert any("unstable" in w for w in result.runner.warnings)
+
+
+def test_course_pd_gains_at_1_khz_are_far_from_the_bound_with_rotor_inertia():
+    """With the motors' 1.16–3.38 kg·m² on M's diagonal the same D = 2 has margin ≈ 0.0017."""
+    result = run(controller="pd", robot="iiwa14", dt=1e-3, gains={"P": 100.0, "D": 2.0})
+    assert not result.diverged
+    assert result.metrics["max_stability_margin"] == pytest.approx(0.0017, abs=2e-4)
 
 
 @pytest.mark.parametrize("robot", ["iiwa14-course", "iiwa14"])
@@ -112,7 +119,7 @@ def test_impedance_without_joint_damping_oscillates_more_in_the_hold(robot):
 # -- stability margin ----------------------------------------------------------------------
 
 def test_stability_margin_of_pd_is_dt_d_lambda_max_of_m_inverse():
-    robot = load_robot("iiwa14", with_visuals=False)
+    robot = load_robot("iiwa14", with_visuals=False, rotor_inertia=False)
     rng = np.random.default_rng(11)
     for D in (2.0, [1.0, 2.0, 3.0, 4.0, 0.5, 0.2, 0.1]):
         ctrl = make_controller("pd", robot, {"D": D})

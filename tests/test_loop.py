@@ -164,21 +164,26 @@ def test_step_advances_exactly_n_ticks_and_stays_paused(loop):
 # -- commands --------------------------------------------------------------------------------
 
 def test_gain_change_takes_effect_at_the_next_tick(loop):
+    """Deterministic: a paused loop stepped one tick at a time. A gain posted between ticks
+    k−1 and k is recorded at step k and used by tick k. (How long "between ticks" lasts on a
+    running loop — the latency — is machine load, measured by bench/bench_latency.py.)"""
     start_task(loop)
-    offsets = []
+    loop.post("pause")
+    wait_until(lambda: loop.status().paused, what="pause")
     for k in range(10):
-        posted_at_tick = loop.runner.ticks
+        ticks = loop.status().ticks
         loop.post("gains", {"P": 100.0 + k}, key="gains:pd:P")
-        wait_until(lambda k=k: loop.runner.controller.gains.P == 100.0 + k, what="the gain change")
+        loop.post("step", {"n": 1})
+        wait_until(lambda: loop.status().ticks == ticks + 1, what="one tick")
         event = loop.recorded[-1]
-        assert (event.kind, event.data) == ("gains", {"P": 100.0 + k})
-        offsets.append(event.step - posted_at_tick)
-        time.sleep(0.01)
-    # Applied before the tick that was next when it was posted (the sim thread may have
-    # finished one tick between our read of the counter and the post).
-    assert all(0 <= o <= 1 for o in offsets), offsets
-    latency_s, dt = loop.latencies[-1]
-    assert latency_s <= dt + 0.003
+        assert (event.kind, event.data, event.step) == ("gains", {"P": 100.0 + k}, ticks)
+        assert loop.runner.controller.gains.P == 100.0 + k
+        # The torque logged for tick `ticks` used the new P: τ = P(θd − θ) + D(θ̇d − θ̇).
+        row = loop.window(seconds=1e6, max_points=10**9)
+        i = int(np.searchsorted(row["t"], ticks * loop.status().dt - 1e-12))
+        c = loop.runner.controller
+        expected = c.P * (row["q_des"][i] - row["q"][i]) + c.D * (row["dq_des"][i] - row["dq"][i])
+        np.testing.assert_allclose(row["tau"][i] - loop.runner.robot.gravity(row["q"][i]), expected, atol=1e-9)
 
 
 @pytest.mark.parametrize("bad", [{"P": float("nan")}, {"D": -1.0}, {"P": [1.0, 2.0]}, {"P": "stiff"}, {"Q": 1.0}])
@@ -196,36 +201,37 @@ def test_invalid_gains_are_reported_and_change_nothing(loop, events, bad):
     assert_paced(loop, 1.0, 0.3, rel=0.1)
 
 
-def test_slider_spam_keeps_real_time_and_ends_on_the_last_value(loop):
+def test_slider_spam_collapses_to_the_last_value_and_posting_never_blocks(loop):
+    """2000 posts from another thread (viser calls GUI callbacks on its own threads) while
+    paused: the keyed mailbox coalesces them (the sim thread drains whatever is pending when
+    it wakes), the last value wins and is what the next tick uses. Real time under spam is
+    machine load: bench/bench_latency.py measures it."""
     start_task(loop)
+    loop.post("pause")
+    wait_until(lambda: loop.status().paused, what="pause")
+    n_recorded = len(loop.recorded)
+    values = 100.0 + 0.01 * np.arange(2000)
 
-    def spam(values) -> None:  # viser calls GUI callbacks on its own threads
+    def spam() -> None:
         for v in values:
             loop.post("gains", {"P": float(v)}, key="gains:pd:P")
-            time.sleep(0.0003)
 
-    rates = []
-    for attempt in range(2):  # a second try tells a loaded machine from a loop that stalls
-        values = 100.0 + 0.01 * np.arange(2000) + attempt
-        w0, t0 = time.perf_counter(), loop.status().t
-        spammer = threading.Thread(target=spam, args=(values,))
-        spammer.start()
-        spammer.join()
-        spam_s = time.perf_counter() - w0
-        time.sleep(0.1)
-        rates.append((loop.status().t - t0) / (time.perf_counter() - w0))
-        # Posting must not block on the sim thread (≈ 0.9 s here, 0.75 s of it sleeps); the
-        # bound is loose because a shared CI machine can be several times slower.
-        assert spam_s < 4.0, f"2000 posts took {spam_s:.2f} s"
-        if abs(rates[-1] - 1.0) <= 0.05:
-            break
-    assert abs(rates[-1] - 1.0) <= 0.05, f"sim time per wall second during the spam: {rates}"
-    wait_until(lambda: loop.runner.controller.gains.P == values[-1], what="the last posted gain")
+    spammer = threading.Thread(target=spam)
+    spammer.start()
+    spammer.join(timeout=30.0)
+    assert not spammer.is_alive(), "posting blocked on the sim thread"
+    ticks = loop.status().ticks
+    loop.post("step", {"n": 1})
+    wait_until(lambda: loop.status().ticks == ticks + 1, what="one tick")
+    assert loop.runner.controller.gains.P == values[-1]
     assert loop.settings.gains["pd"]["P"] == values[-1]
-    assert loop.recorded[-1].data == {"P": values[-1]}
+    gains_events = [e for e in loop.recorded[n_recorded:] if e.kind == "gains"]
+    assert gains_events[-1].data == {"P": values[-1]}
+    assert len(gains_events) < len(values)  # coalesced, not one event per post
 
 
 def test_diverging_gains_pause_the_loop_and_reset_brings_it_back(loop, events):
+    loop.settings.rotor_inertia = False  # links only: the light wrist makes D = 50 unstable at 1 ms
     loop.post("settings", {"dt": 1e-3})
     start_task(loop)
     assert loop.status().dt == 1e-3
@@ -300,7 +306,8 @@ def test_session_before_any_run_is_the_plain_task_not_the_live_hold(loop):
 
 def test_auto_period_follows_a_gain_that_would_be_unstable_and_comes_back(loop):
     """On auto, D = 10 on every iiwa14 joint (margin ≈ 20 at 1 ms) shortens the period
-    instead of diverging; back to the default gains, the period returns to 1 ms."""
+    instead of diverging; back to the default gains, the period returns to 1 ms (links only)."""
+    loop.settings.rotor_inertia = False
     start_task(loop)
     assert loop.status().dt == 1e-3
     loop.post("gains", {"D": 10.0})

@@ -27,6 +27,8 @@ from kuka_core.robot import MODELS_DIR, ROBOTS, Robot, load_robot
 from kuka_core.sim import SimOptions, Simulator
 
 ROBOT_NAMES = ["iiwa14", "iiwa14-course"]
+# (robot, rotor inertia): the iiwa14 as shipped (rotor inertia on), links only, the course's arm.
+MODEL_CASES = [("iiwa14", True), ("iiwa14", False), ("iiwa14-course", False)]
 # MuJoCo's URDF importer: keep every link as its own body and the inertias as written.
 MUJOCO_COMPILER = '<mujoco><compiler discardvisual="true" balanceinertia="false" fusestatic="false"/></mujoco>'
 
@@ -40,8 +42,9 @@ def robot(request) -> Robot:
     return load_robot(request.param, with_visuals=False)
 
 
-def mujoco_model(name: str):
-    """The same URDF in MuJoCo, with nothing MuJoCo adds that Pinocchio's ABA lacks."""
+def mujoco_model(name: str, armature: np.ndarray | None = None):
+    """The same URDF in MuJoCo, with nothing MuJoCo adds that Pinocchio's ABA lacks, and
+    `armature` (MuJoCo's dof_armature: the same I_rotor·N² on M's diagonal) when given."""
     mujoco = pytest.importorskip("mujoco")
     text = (MODELS_DIR / ROBOTS[name].urdf).read_text()
     head = text.index(">", text.index("<robot")) + 1
@@ -49,7 +52,7 @@ def mujoco_model(name: str):
     # The URDF's <dynamics damping="0.5"/> becomes dof_damping; the simulator applies it
     # only when asked (joint_damping), ABA never.
     model.dof_damping[:] = 0.0
-    model.dof_armature[:] = 0.0
+    model.dof_armature[:] = 0.0 if armature is None else armature
     model.dof_frictionloss[:] = 0.0
     # Joint-limit constraints (and contacts; there are no collision geoms) off: ABA has none.
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
@@ -66,11 +69,14 @@ class Engines:
     data: Any  # mujoco.MjData
 
 
-@pytest.fixture(params=ROBOT_NAMES)
+@pytest.fixture(params=MODEL_CASES, ids=[f"{n}-{'rotor' if r else 'links'}" for n, r in MODEL_CASES])
 def engines(request) -> Engines:
     mujoco = pytest.importorskip("mujoco")
-    model = mujoco_model(request.param)
-    return Engines(mujoco, load_robot(request.param, with_visuals=False), model, mujoco.MjData(model))
+    name, rotor = request.param
+    robot = load_robot(name, with_visuals=False, rotor_inertia=rotor)
+    assert robot.rotor_inertia == rotor
+    model = mujoco_model(name, robot.armature)
+    return Engines(mujoco, robot, model, mujoco.MjData(model))
 
 
 def zero_gravity(robot: Robot) -> Robot:
@@ -143,9 +149,9 @@ def test_aba_mass_matrix_and_bias_match_mujoco_on_random_states(engines):
         worst["ddq"] = max(worst["ddq"], np.linalg.norm(data.qacc - ddq) / np.linalg.norm(ddq))
         worst["M"] = max(worst["M"], np.linalg.norm(M_mj - M) / np.linalg.norm(M))
         worst["bias"] = max(worst["bias"], np.linalg.norm(data.qfrc_bias - h) / np.linalg.norm(h))
-    assert worst["ddq"] < 1e-6, worst
-    assert worst["M"] < 1e-9, worst
-    assert worst["bias"] < 1e-9, worst
+    assert worst["ddq"] < 1e-12, worst  # the model issue's bound, with the rotor switch on and off
+    assert worst["M"] < 1e-12, worst
+    assert worst["bias"] < 1e-12, worst
 
 
 @pytest.mark.parametrize("integrator, mj_integrator", [("semi_implicit_euler", "mjINT_EULER"), ("rk4", "mjINT_RK4")])
@@ -160,7 +166,7 @@ def test_free_fall_trajectory_matches_mujoco_integrator(engines, integrator, mj_
     for _ in range(300):
         mujoco.mj_step(model, data)
         sim.step(np.zeros(robot.nq))
-    assert np.abs(sim.dq).max() > 3.0  # a real motion, not a test at rest
+    assert np.abs(sim.dq).max() > 2.0  # a real motion, not a test at rest (2.2 rad/s with rotor inertia)
     np.testing.assert_allclose(sim.q, data.qpos, atol=1e-9)
     np.testing.assert_allclose(sim.dq, data.qvel, atol=1e-8)
 
@@ -245,7 +251,7 @@ def test_work_of_a_constant_torque_is_the_energy_gained(robot):
     for _ in range(1000):
         sim.step(tau)
     work = tau @ (sim.q - q0)
-    assert abs(work) > 1.0
+    assert abs(work) > 0.3  # a real motion (0.43 J on the rotor-loaded iiwa14, more links only)
     assert sim.energy() - E0 == pytest.approx(work, rel=1e-5)  # measured 1e-7
 
 

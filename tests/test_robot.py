@@ -280,9 +280,10 @@ def test_unknown_robot_name_raises_value_error():
 
 # --- data ownership and input checks ------------------------------------------------------
 
-def test_clone_shares_model_but_has_independent_data(iiwa):
+def test_clone_has_its_own_model_copy_and_independent_data(iiwa):
     twin = iiwa.clone()
-    assert twin.model is iiwa.model
+    assert twin.model is not iiwa.model  # a rotor switch on one must not reach the other
+    assert twin.model == iiwa.model
     assert twin.data is not iiwa.data
     q_a = np.zeros(7)
     q_b = random_qs(iiwa, 1, seed=13)[0]

@@ -24,12 +24,13 @@ SHORT = dict(segment_time=0.5, hold_time=0.1)
 
 @pytest.fixture(scope="module")
 def result():
-    return run_scenario(Scenario(controller="impedance", **SHORT))
+    # Links only: the course's impedance gains (K = 1000, D = 0.1) are this arm's defaults.
+    return run_scenario(Scenario(controller="impedance", rotor_inertia=False, **SHORT))
 
 
 @pytest.fixture(scope="module")
 def diverged():
-    return run_scenario(Scenario(controller="pd", gains={"D": 50.0}, dt=1e-3, **SHORT))
+    return run_scenario(Scenario(controller="pd", gains={"D": 50.0}, dt=1e-3, rotor_inertia=False, **SHORT))
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +45,8 @@ def session_dict(result) -> dict:
 # -- session -----------------------------------------------------------------------------------
 def test_session_pins_the_automatic_dt_gravity_comp_and_default_gains(result):
     raw = session_dict(result)
-    assert raw["format"] == FORMAT and raw["version"] == 2
+    assert raw["format"] == FORMAT and raw["version"] == 3
+    assert raw["resolved"]["rotor_inertia"] is False and len(raw["resolved"]["armature"]) == 7
     assert raw["resolved"]["engine"] == result.runner.engine
     assert raw["scenario"]["dt"] is None and raw["resolved"]["dt"] == result.runner.dt
     assert raw["resolved"]["gravity_comp"] is False  # impedance compensates gravity itself
