@@ -389,7 +389,8 @@ class SimLoop:
             gains = self.settings.gains.get(controller_name, {})
         ctrl = make_controller(controller_name, r.controller_robot, gains, plant=r.robot)
         goals = np.asarray(self.settings.goals, dtype=float)
-        dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q)
+        dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q,
+                                   gravity_comp=r.sim.options.gravity_comp)
         if dt != r.dt:
             self._record(Event(step=r.ticks, kind="dt", data={"dt": dt}))
             self._notify("info", f"control period set to {dt * 1e3:g} ms for {controller_name} (stability margin)")
@@ -414,7 +415,7 @@ class SimLoop:
         ctrl = make_controller(controller_name, r.controller_robot, gains, plant=r.robot)
         ctrl.hold(r.sim.t, r.sim.q)
         poses = [r.sim.q, *(r.plan.q_goals if r.plan is not None else [])]
-        dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t)
+        dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t, gravity_comp=r.sim.options.gravity_comp)
         if dt != r.dt:
             self._record(Event(step=r.ticks, kind="dt", data={"dt": dt}))
 

@@ -29,6 +29,7 @@ from .export import (
 from .report import compare_report, metric_rows, summary_cells, summary_columns
 from .session import SessionError, check_scenario, read_session
 from .sim import INTEGRATORS
+from .user_controller import UserCode, UserCodeError
 
 EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
 
@@ -67,7 +68,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     run = sub.add_parser("run", help="simulate one controller on a task (the course's by default)",
                          description="Simulate one controller from home through the goals and print metrics.",
                          epilog=RUN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    run.add_argument("--controller", metavar="NAME", help=f"one of: {', '.join(CONTROLLERS)} (required unless --session)")
+    run.add_argument("--controller", metavar="NAME|FILE.py[:fn]",
+                     help=f"one of: {', '.join(CONTROLLERS)}, or your own controller file (function `controller`, "
+                          f"or FILE.py:NAME); required unless --session")
+    run.add_argument("--allow-code", action="store_true",
+                     help="run a session that embeds a user's controller source (that is executing its code)")
     run.add_argument("--gains", metavar="JSON", help='gain overrides as a JSON object, e.g. \'{"P": 100, "D": [2, 2, 2, 2, 2, 2, 2]}\'')
     run.add_argument("--no-damping", action="store_true", help="no joint damping: impedance without -D*dq (see below)")
     run.add_argument("--no-gravity-comp", action="store_true", help="the simulator adds no g(q) (default: on for pd/rrc/computed_torque)")
@@ -80,6 +85,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     cmp = sub.add_parser("compare", help="run every controller on the same task and tabulate the metrics",
                          description="Run every controller on the same task and print one row per run.",
                          epilog=COMPARE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    cmp.add_argument("--controller", metavar="FILE.py[:fn]", action="append", default=[],
+                     help="add your own controller file as a row (repeatable)")
     _add_task_args(cmp, "write a folder per run and compare.html there")
     cmp.set_defaults(func=cmd_compare)
 
@@ -145,8 +152,31 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_DIVERGED if result.diverged else EXIT_OK
 
 
+def user_code_arg(value: str) -> UserCode | None:
+    """A --controller value that names a file (`x.py`, `x.py:fn`), read now; None for a name."""
+    if not (value.endswith(".py") or ".py:" in value):
+        return None
+    try:
+        return UserCode.from_file(value)
+    except UserCodeError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _allow_embedded_code(session_codes: list[UserCode], given: UserCode | None, allow: bool, where: str) -> None:
+    """Refuse to execute a session's embedded source unless --allow-code, or the user named
+    the same file (same SHA-256) with --controller."""
+    for code in session_codes:
+        if allow or (given is not None and given.sha256 == code.sha256):
+            continue
+        raise UsageError(f"{where} embeds the source of {code.label} (sha256 {code.sha256[:12]}…); running it executes "
+                         f"that code: pass --allow-code if you trust it, or --controller with the same file")
+
+
 def _run_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario from --session (if any) with the explicit flags applied over it."""
+    given = user_code_arg(args.controller) if args.controller else None
+    if given is not None:
+        args.controller = given.label
     if args.session:
         try:
             session = read_session(args.session)
@@ -159,6 +189,7 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
                   "the Python engine (same physics, the log differs in the last bits)", file=sys.stderr)
             session.resolved.engine = "python"
         raw = session.scenario
+        _allow_embedded_code(raw.user_code, given, args.allow_code, f"session {args.session}")
         new_controller = args.controller and args.controller != raw.controller
         if new_controller or (args.robot and args.robot != raw.robot):
             # Only what the session set itself carries over; defaults and dt are the new choice's.
@@ -167,7 +198,7 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
         else:
             base = session.replay_scenario()
     elif args.controller:
-        base = Scenario(controller=args.controller)
+        base = Scenario(controller=args.controller, user_code=[given] if given is not None else [])
     else:
         raise UsageError("give --controller NAME (one of: " + ", ".join(CONTROLLERS) + ") or --session FILE")
     changes = _task_changes(args)
@@ -269,14 +300,20 @@ def _print_run(obj: dict[str, Any], result: RunResult) -> None:
 
 
 # -- compare ----------------------------------------------------------------------------------
-def compare_scenarios(changes: dict[str, Any]) -> list[Scenario]:
-    """One scenario per compare row, all with the same task `changes`."""
-    return [_checked(Scenario(controller=name, gains=dict(gains), **changes)) for name, gains in COMPARE_RUNS]
+def compare_scenarios(changes: dict[str, Any], user_code: list[UserCode] | None = None) -> list[Scenario]:
+    """One scenario per compare row, all with the same task `changes` (then one per user file)."""
+    rows = [_checked(Scenario(controller=name, gains=dict(gains), **changes)) for name, gains in COMPARE_RUNS]
+    return rows + [_checked(Scenario(controller=c.label, user_code=[c], **changes)) for c in user_code or []]
 
 
 @_one_line_errors
 def cmd_compare(args: argparse.Namespace) -> int:
-    scenarios = compare_scenarios(_task_changes(args))
+    codes = [user_code_arg(v) for v in args.controller]
+    bad = [v for v, c in zip(args.controller, codes) if c is None]
+    if bad:
+        raise UsageError(f"compare --controller takes a controller file (FILE.py or FILE.py:fn), got {bad[0]!r}; "
+                         f"the built-in controllers are always in the table")
+    scenarios = compare_scenarios(_task_changes(args), [c for c in codes if c is not None])
     _check_out(args.out)
     results = [_simulate(s) for s in scenarios]
     objs = [run_object(r) for r in results]

@@ -22,12 +22,15 @@ from .controllers import (
     CONTROLLERS,
     Controller,
     GainError,
+    damping_matrix,
     make_controller,
     stability_margin,
+    stiffness_matrix,
 )
-from .controllers.base import DAMPING_FD_EPS, margin_from_damping
+from .controllers.base import DAMPING_FD_EPS, STIFFNESS_FD_EPS, feedback_margin
 from .robot import ROBOTS, Robot, RotorInertiaError, load_robot
 from .sim import Diverged, SimOptions, Simulator
+from .user_controller import UserCode, UserCodeError, UserController
 
 COURSE_GOALS = [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]
 SETTLE_TOL_M = 5e-3  # settling band for settling_time_s [m]
@@ -50,6 +53,41 @@ class Event(msgspec.Struct, forbid_unknown_fields=True):
     step: int
     kind: Literal["gains", "switches", "goals", "controller", "force", "dt"]
     data: dict[str, Any] = {}
+
+
+class ScenarioError(ValueError):
+    """A scenario (from Python, the CLI or a session file) that cannot run; one sentence."""
+
+
+_FIELD_HINTS = {
+    "goals": "a list of [x, y, z] goals in metres, e.g. [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]",
+    "events": "a list of events {\"step\": tick, \"kind\": ..., \"data\": {...}}",
+    "q0": "one joint angle per joint [rad], or null for home",
+}
+
+
+def schema_sentence(exc: msgspec.ValidationError, raw: Any) -> str:
+    """msgspec's "Expected `float | null`, got `str` - at `$.dt`" as a user's sentence:
+    "dt: expected a number or null, got 'fast'"."""
+    text = str(exc)
+    expected, _, where = text.partition(" - at `")
+    path = where.rstrip("`") or "$"
+    field = path[2:] if path.startswith("$.") else path
+    value: Any = raw
+    for part in field.replace("[", ".[").split("."):
+        try:
+            value = value[int(part[1:-1])] if part.startswith("[") else (value[part] if part else value)
+        except (KeyError, IndexError, TypeError, ValueError):
+            value = None
+            break
+    top = field.split(".")[0].split("[")[0]
+    expected = expected.split(", got `")[0]
+    words = (expected.replace("Expected `", "expected ").replace("`", "").replace("float", "a number")
+             .replace("int", "an integer").replace("null", "null").replace("array", "a list")
+             .replace("str", "text").replace("object", "an object").replace(" | ", " or "))
+    hint = f" ({top} is {_FIELD_HINTS[top]})" if top in _FIELD_HINTS else ""
+    got = "" if value is None else f", got {value!r}"
+    return f"{field}: {words}{got}{hint}" if field != "$" else f"scenario: {words}"
 
 
 class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -86,6 +124,14 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # "plant" = the simulated arm as it is now (follows the rotor switch), "links_only" = the
     # plant without rotor inertia, "course" = the iiwa14-course inertias (iiwa arms only).
     controller_model: Literal["plant", "links_only", "course"] = "plant"
+    # Users' own controllers available in this run (`controller` may name one by its label,
+    # e.g. "my_pd.py"). The source travels in the session: running it is code execution,
+    # so `kuka-lab run --session` asks for --allow-code (see user_controller.py).
+    user_code: list[UserCode] = []
+
+    def user_controller(self, label: str) -> UserCode | None:
+        """The embedded user controller named `label`, if any."""
+        return next((c for c in self.user_code if c.label == label), None)
 
     def segment_times(self) -> list[float]:
         seg = np.broadcast_to(np.asarray(self.segment_time, dtype=float), (len(self.goals),))
@@ -97,10 +143,24 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             return float(self.duration)
         return float(sum(self.segment_times()) + self.hold_time)
 
+    def typed(self) -> Scenario:
+        """This scenario decoded through its own schema: types checked (a `Scenario(dt="fast")`
+        or `goals=[0.7, 0.2, 0.7]` made in Python is refused here with a sentence, as the same
+        in a session file is), events given as dicts become `Event`s. ScenarioError if not."""
+        raw = msgspec.to_builtins(self)
+        try:
+            return msgspec.convert(raw, type(self))
+        except msgspec.ValidationError as exc:
+            raise ScenarioError(schema_sentence(exc, raw)) from None
+
     def validate(self) -> None:
         """Raise ValueError with a sentence naming the first bad field."""
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)}")
+        self.typed()
+        if self.controller not in CONTROLLERS and self.user_controller(self.controller) is None:
+            raise ValueError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)} "
+                             f"or a file path/to/controller.py")
+        for code in self.user_code:
+            code.check_hash()
         if not self.goals:
             raise ValueError("at least one goal is needed")
         for k, g in enumerate(self.goals):
@@ -218,32 +278,48 @@ class Log:
         return int(self.t.nbytes + sum(a.nbytes for a in self.arrays.values()) + self.saturated.nbytes + self.at_limit.nbytes)
 
 
+CONTROL_PERIODS = tuple(1e-3 / 2 ** k for k in range(5))  # 1, 1/2, 1/4, 1/8, 1/16 ms
+
+
 def choose_control_period(robot: Robot, controller: Controller, goals: np.ndarray, segment_times: list[float],
-                          q0: np.ndarray, target_margin: float = 1.2) -> float:
-    """The longest dt in {1, 1/2, 1/4, 1/8, 1/16} ms with dt·λmax(M⁻¹D_eff) ≤ `target_margin`.
+                          q0: np.ndarray, target_margin: float = 1.2, gravity_comp: bool | None = None) -> float:
+    """The longest dt in {1, 1/2, 1/4, 1/8, 1/16} ms whose margin
+    dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) is ≤ `target_margin` (the shortest if none is).
 
     The margin is evaluated at rest at the start and at each goal's IK solution (the poses
-    the arm passes through); target 1.2 leaves a factor 1.7 to the instability bound.
+    the arm passes through) and between; target 1.2 leaves a factor 1.7 to the bound.
+    `robot` is the plant (its M decides); the controller computes with its own model.
     """
-    ctrl = make_controller(controller.name, controller.robot, controller.gains)
+    # An independent instance to plan (a user's file: its probe instance, never the real one).
+    ctrl = (make_controller(controller.name, controller.robot, controller.gains) if controller.name in CONTROLLERS
+            and type(controller) is CONTROLLERS[controller.name] else controller.probe_instance())
     ctrl.plan(0.0, q0, goals, segment_times)
     poses = [q0, *ctrl.plan_info.q_goals]
     poses += [0.5 * (a + b) for a, b in zip(poses[:-1], poses[1:])]
-    return control_period_at(ctrl, robot, poses, target_margin)
+    return control_period_at(ctrl, robot, poses, target_margin, gravity_comp=gravity_comp)
 
 
 def control_period_at(controller: Controller, robot: Robot, poses: list[np.ndarray], target_margin: float = 1.2,
-                      t: float = 0.0) -> float:
+                      t: float = 0.0, gravity_comp: bool | None = None) -> float:
     """`choose_control_period` for given poses (at rest), for a controller already planned
-    or holding — cheap enough for a slider callback (no IK)."""
+    or holding — cheap enough for a slider callback (no IK). K_eff and D_eff are taken once
+    per pose; the margin, not linear in dt, is then evaluated per candidate period."""
     dq0 = np.zeros(robot.nq)
-    worst_per_s = 0.0
+    held_g = controller.sim_gravity_comp if gravity_comp is None else gravity_comp
+    controller = controller.probe_instance()
+    feedback = []
     for q in poses:
-        worst_per_s = max(worst_per_s, stability_margin(controller, robot.mass_matrix(q), t, q, dq0, 1.0))
-    dt = 1e-3
-    while dt * worst_per_s > target_margin and dt > 1e-3 / 16:
-        dt /= 2
-    return dt
+        K = stiffness_matrix(controller, t, q, dq0, robot if held_g else None)
+        D = damping_matrix(controller, t, q, dq0)
+        feedback.append((K, D, robot.mass_matrix(q)))
+    for dt in CONTROL_PERIODS:
+        try:
+            worst = max(feedback_margin(K, D, M, dt) for K, D, M in feedback)
+        except np.linalg.LinAlgError:
+            worst = math.inf
+        if worst <= target_margin:
+            return dt
+    return CONTROL_PERIODS[-1]
 
 
 class Runner:
@@ -252,17 +328,26 @@ class Runner:
     def __init__(self, scenario: Scenario, robot: Robot | None = None, log_capacity: int | None = None,
                  ring: bool = False) -> None:
         scenario.validate()
+        scenario = scenario.typed()  # (events given as dicts become Events)
         self.scenario = scenario
         self.robot = self._make_plant(robot)
         self.controller_robot = self._make_controller_model()
         self.q_start = self.robot.home() if scenario.q0 is None else self.robot.check_q(scenario.q0, "q0")
-        self.controller = make_controller(scenario.controller, self.controller_robot, scenario.gains, plant=self.robot)
+        outside = np.flatnonzero((self.q_start < self.robot.q_lower) | (self.q_start > self.robot.q_upper))
+        if outside.size:  # the first tick would teleport the joint to its limit
+            i = int(outside[0])
+            raise ScenarioError(f"q0[{i}] = {self.q_start[i]:g} rad is outside joint {i + 1}'s limits "
+                                f"[{self.robot.q_lower[i]:g}, {self.robot.q_upper[i]:g}] rad on {self.robot.name}")
+        self.controller = self._make_controller(scenario.controller, scenario.gains)
         self.initial_gains = self.controller.gains  # (immutable: set_gains makes a new Struct)
+        self.initial_space = self.controller.space
+        self.controller_description = self.controller.description
         self.initial_rotor_inertia = self.rotor_inertia
         goals = np.asarray(scenario.goals, dtype=float)
-        self.dt = scenario.dt if scenario.dt is not None else choose_control_period(
-            self.robot, self.controller, goals, scenario.segment_times(), self.q_start)
         gravity_comp = self.controller.sim_gravity_comp if scenario.gravity_comp is None else scenario.gravity_comp
+        self.initial_gravity_comp = bool(gravity_comp)
+        self.dt = scenario.dt if scenario.dt is not None else choose_control_period(
+            self.robot, self.controller, goals, scenario.segment_times(), self.q_start, gravity_comp=gravity_comp)
         self.options = SimOptions(dt=self.dt, substeps=scenario.substeps, integrator=scenario.integrator,
                                   gravity_comp=gravity_comp, joint_damping=scenario.joint_damping,
                                   saturate=scenario.saturate, joint_limits=scenario.joint_limits)
@@ -275,6 +360,7 @@ class Runner:
         self.n_steps = int(round(scenario.total_time() / self.dt))
         self.log = Log(self.robot.nq, log_capacity or self.n_steps, ring=ring)
         self.events = sorted(scenario.events, key=lambda e: e.step)
+        self._check_event_gains()
         self._next_event = 0
         self.ticks = 0  # control ticks done; events are keyed by it (dt may change mid-run)
         self.force = np.zeros(3)
@@ -282,6 +368,7 @@ class Runner:
         self.margin = float("nan")
         self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
         self.diverged: Diverged | None = None
+        self.stopped_by: Literal["diverged", "user_code"] = "diverged"  # why `diverged` is set
         self.max_margin = 0.0
         self._saturated_ticks = 0
         self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
@@ -296,6 +383,21 @@ class Runner:
         self._update_margin()
         if not ring:  # headless: every tick time is known, so precompute the reference
             self.controller.schedule.tabulate(0.0, self.dt, self.n_steps + 1)
+
+    def _check_event_gains(self) -> None:
+        """Gains events applied in order to a spare controller now, so that a bad one (a
+        per-joint list of the wrong length) is refused before simulating, not mid-run."""
+        spare: Controller | None = None
+        for e in self.events:
+            try:
+                if e.kind == "controller":
+                    spare = self._make_controller(str(e.data.get("name")), dict(e.data.get("gains") or {}))
+                elif e.kind == "gains":
+                    if spare is None:
+                        spare = self._make_controller(self.scenario.controller, dict(self.scenario.gains))
+                    spare.set_gains(e.data)
+            except (GainError, UserCodeError, ValueError) as exc:
+                raise ScenarioError(f"event at step {e.step} ({e.kind}): {exc}") from None
 
     # -- the models ------------------------------------------------------------------------
     def _make_plant(self, robot: Robot | None) -> Robot:
@@ -330,6 +432,15 @@ class Runner:
         if kind == "links_only":
             model.set_armature(np.zeros(model.nq))
         return model
+
+    def _make_controller(self, name: str, gains: dict[str, Any]) -> Controller:
+        """A built-in by registry name, or a user's file embedded in the scenario by label."""
+        code = self.scenario.user_controller(name)
+        if code is None:
+            return make_controller(name, self.controller_robot, gains, plant=self.robot)
+        ctrl = UserController(self.controller_robot, code, gains)
+        ctrl.dt = self.dt if hasattr(self, "dt") else (self.scenario.dt or 1e-3)
+        return ctrl
 
     def set_rotor_inertia(self, on: bool) -> None:
         """Switch the plant's rotor inertia now (the state is kept); a controller on the
@@ -402,7 +513,7 @@ class Runner:
     def switch_controller(self, name: str, gains: dict[str, Any]) -> None:
         """Swap the controller mid-motion: the new one plans from the current state toward
         the goals not yet due, so the reference starts where the arm is (no jump)."""
-        new = make_controller(name, self.controller_robot, gains, plant=self.robot)
+        new = self._make_controller(name, gains)
         if self.holding:
             new.hold(self.sim.t, self.sim.q)
         else:
@@ -430,6 +541,8 @@ class Runner:
         """Change the control period from the current tick on (ticks keep counting)."""
         self.sim.set_dt(dt)
         self.dt = float(dt)
+        if isinstance(self.controller, UserController):
+            self.controller.dt = self.dt
         self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
         self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
 
@@ -441,22 +554,29 @@ class Runner:
 
     # -- stepping --------------------------------------------------------------------------
     def _update_margin(self) -> None:
+        """margin = dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) at the current state (plant's M;
+        K_eff includes the simulator's held g(q) when it adds it)."""
+        sim = self.sim
+        held_g = sim.options.gravity_comp
         try:
-            M = self.sim.robot.mass_matrix(self.sim.q)
-            if self._native is None:
-                self.margin = stability_margin(self.controller, M, self.sim.t, self.sim.q, self.sim.dq, self.dt)
-            else:  # the same finite differences, of the compiled controller
-                p, v, a = self.controller.schedule.sample(self.sim.t)
-                D = self._native.damping_matrix(self.sim.q, self.sim.dq, p, v, a, DAMPING_FD_EPS)
-                self.margin = margin_from_damping(D, M, self.dt)
+            M = sim.robot.mass_matrix(sim.q)
+            if self._native is None or not native.is_builtin(self.controller):
+                self.margin = stability_margin(self.controller, M, sim.t, sim.q, sim.dq, self.dt,
+                                               sim.robot if held_g else None)
+            else:  # the same finite differences, of the compiled controller (and g)
+                p, v, a = self.controller.schedule.sample(sim.t)
+                K = self._native.stiffness_matrix(sim.q, sim.dq, p, v, a, STIFFNESS_FD_EPS)
+                D = self._native.damping_matrix(sim.q, sim.dq, p, v, a, DAMPING_FD_EPS)
+                self.margin = feedback_margin(K, D, M, self.dt)
         except np.linalg.LinAlgError:
             self.margin = float("inf")
+        except UserCodeError:
+            pass  # the probe failed: the real call at this tick will report it (margin kept)
         if self.margin >= MARGIN_UNSTABLE and self.max_margin < MARGIN_UNSTABLE:
             self.warnings.append(
-                f"sampled-control unstable at t = {self.sim.t:.3f} s: dt·λmax(M⁻¹D_eff) = {self.margin:.2f} ≥ 2 "
-                f"(dt = {self.dt * 1e3:g} ms); use a shorter control period or smaller damping gains")
+                f"sampled-control unstable at t = {sim.t:.3f} s: dt·λmax(M⁻¹(D_eff + dt/2·K_eff)) = "
+                f"{self.margin:.2f} ≥ 2 (dt = {self.dt * 1e3:g} ms); use a shorter control period or smaller gains")
         self.max_margin = max(self.max_margin, self.margin)
-
 
     @property
     def done(self) -> bool:
@@ -475,7 +595,11 @@ class Runner:
             return self._native_block(1)
         t, q, dq = sim.t, sim.q, sim.dq
         try:
-            tau = np.asarray(self.controller.compute(t, q, dq), dtype=float)
+            try:
+                tau = np.asarray(self.controller.compute(t, q, dq), dtype=float)
+            except UserCodeError as exc:  # the user's code failed: stop here, keep the log
+                self.stopped_by = "user_code"
+                raise Diverged(str(exc), t) from None
             # Checked before saturation, which would clip an inf to the limit unnoticed.
             if not float(tau @ tau) < math.inf:  # NaN or inf from a controller
                 raise Diverged("the controller returned a non-finite torque", t)
@@ -551,7 +675,7 @@ class Runner:
         eng, sim, o = self._native, self.sim, self.sim.options
         eng.set_options(o.dt, int(o.substeps), o.integrator, o.gravity_comp, o.joint_damping, o.saturate,
                         o.joint_limits == "clamp", o.max_velocity, o.max_acceleration)
-        eng.set_controller(*native.controller_params(self.controller))
+        native.configure_controller(eng, self.controller)
         eng.set_state(sim.q, sim.dq, sim.t0, sim.steps)
         eng.set_flags(sim.flags.at_limit, sim.flags.saturated, self._saturated_ticks)
 
@@ -584,7 +708,10 @@ class Runner:
                       f"joint {joint} velocity {value:.3g} rad/s exceeds the guard {sim.options.max_velocity:g} rad/s"
                       if code == 2 else f"joint {joint} acceleration {value:.3g} rad/s² exceeds the guard")
         elif status == 2:
-            reason = "the controller returned a non-finite torque"
+            error = getattr(self.controller, "error", None)
+            if error is not None:  # a user's callback failed (its sentence, file:line)
+                self.stopped_by = "user_code"
+            reason = str(error) if error is not None else "the controller returned a non-finite torque"
         else:
             reason = (f"torques chattering at their limits for {CHATTER_S:g} s with stability margin "
                       f"{self.margin:.2f} ≥ 2 (sampled-control instability)")
@@ -614,6 +741,7 @@ class RunResult:
                 "model": {"rotor_inertia": self.runner.rotor_inertia, "armature": self.runner.robot.armature.tolist(),
                           "controller_model": self.scenario.controller_model}, "metrics": self.metrics, "diverged": d is not None,
                 "diverged_at_s": None if d is None else d.t, "diverged_reason": None if d is None else d.reason,
+                "stopped": d is not None, "stopped_by": None if d is None else self.runner.stopped_by,
                 "warnings": list(self.runner.warnings) + self._flag_warnings(), "sim_wall_s": self.wall_s}
 
     def _flag_warnings(self) -> list[str]:
@@ -693,5 +821,5 @@ def run_scenario(scenario: Scenario) -> RunResult:
     return Runner(scenario).run()
 
 
-__all__ = ["COURSE_GOALS", "Event", "GainError", "Log", "RunResult", "Runner", "Scenario", "Snapshot",
+__all__ = ["COURSE_GOALS", "Event", "ScenarioError", "GainError", "Log", "RunResult", "Runner", "Scenario", "Snapshot",
            "choose_control_period", "compute_metrics", "run_scenario"]

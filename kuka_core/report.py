@@ -18,10 +18,9 @@ from typing import Any, Sequence
 import msgspec
 import numpy as np
 
-from .controllers import CONTROLLERS
 from .experiment import SETTLE_TOL_M, RunResult
 from .robot import ROBOTS
-from .session import package_versions, resolved_gravity_comp
+from .session import package_versions
 
 MAX_POINTS = 5000
 BRAND = "rgb(255,108,10)"  # KUKA orange
@@ -137,7 +136,7 @@ def run_report(result: RunResult, created: str = "") -> str:
                           + "".join(f"<li>{html.escape(w)}</li>" for w in run["warnings"]) + "</ul>"))
     marks = _time_marks(data, runner.goal_times, run)
     n = runner.robot.nq
-    joint_space = CONTROLLERS[sc.controller].space == "joint"
+    joint_space = runner.initial_space == "joint"
     q_caption = ("Desired: min-jerk in joint space between the IK solutions of the goals." if joint_space else
                  "Task-space controller: there is no joint position reference, so only the actual angles are shown.")
     figures = [
@@ -238,11 +237,11 @@ def _scenario_rows(result: RunResult) -> list[tuple[str, str]]:
     gains = msgspec.to_builtins(runner.initial_gains)
     goal_times = [0.0, *np.cumsum(sc.segment_times()).tolist()]
     rows = [("robot", f"{sc.robot} ({ROBOTS[sc.robot].description})" if sc.robot in ROBOTS else sc.robot),
-            ("controller", f"{sc.controller}: {CONTROLLERS[sc.controller].description}"),
+            ("controller", f"{sc.controller}: {runner.controller_description}"),
             ("gains", ", ".join(f"{k} = {_short(v)}" for k, v in gains.items())),
             ("control period dt", f"{runner.dt * 1e3:g} ms" + (" (chosen automatically)" if sc.dt is None else "")),
             ("integrator", f"{sc.integrator}, {sc.substeps} substep{'s' if sc.substeps != 1 else ''} per tick"),
-            ("gravity comp. by simulator", _on(resolved_gravity_comp(sc))),
+            ("gravity comp. by simulator", _on(runner.initial_gravity_comp)),
             ("model joint damping", _on(sc.joint_damping)),
             ("torque saturation", _on(sc.saturate)),
             ("joint limits", sc.joint_limits),

@@ -134,7 +134,7 @@ def make_session(runner: Runner) -> Session:
     """The session of a runner (run or not yet run). Only the scenario and its initial control
     period are read from the runner: its live options and dt may have been changed by events."""
     return Session(scenario=runner.scenario,
-                   resolved=Resolved(dt=float(runner.scenario_dt), gravity_comp=resolved_gravity_comp(runner.scenario),
+                   resolved=Resolved(dt=float(runner.scenario_dt), gravity_comp=runner.initial_gravity_comp,
                                      gains=msgspec.to_builtins(runner.initial_gains), engine=runner.engine,
                                      rotor_inertia=runner.initial_rotor_inertia,
                                      armature=None if runner.rotor_armature is None else runner.rotor_armature.tolist()),
@@ -211,9 +211,11 @@ def check_scenario(scenario: Scenario) -> None:
     scenario.validate()
     if scenario.robot not in ROBOTS:
         raise ValueError(f"unknown robot {scenario.robot!r}; choose one of: {', '.join(ROBOTS)}")
-    gains_type = CONTROLLERS[scenario.controller].gains_type
+    # A user's controller: its gains are checked when its file is loaded (by the Runner,
+    # after consent), never here — reading a session must not execute its code.
+    gains_type = CONTROLLERS[scenario.controller].gains_type if scenario.controller in CONTROLLERS else None
     try:
-        gains = validate_gains(gains_type, scenario.gains, gains_type())
+        gains = validate_gains(gains_type, scenario.gains, gains_type()) if gains_type is not None else None
     except GainError as exc:
         raise GainError(f"{scenario.controller} gains: {exc}") from None
     spec = ROBOTS[scenario.robot]
@@ -221,16 +223,17 @@ def check_scenario(scenario: Scenario) -> None:
         raise ValueError(f"robot {scenario.robot!r} has no rotor inertia data (only the iiwa14 arms do); "
                          f"run it without rotor inertia")
     for event in scenario.events:
-        gains_type, gains = _check_event(event, gains_type, gains, scenario.robot)
+        gains_type, gains = _check_event(event, gains_type, gains, scenario.robot, scenario)
 
 
-def _check_event(event, gains_type, gains, scenario_robot: str = ""):
+def _check_event(event, gains_type, gains, scenario_robot: str = "", scenario: Scenario | None = None):
     """Check one event's data; returns the (gains type, gains) in force after it."""
     d, where = event.data, f"event at step {event.step} ({event.kind})"
     if event.step < 0:
         raise ValueError(f"{where}: step must be ≥ 0")
     if event.kind == "gains":
-        gains = validate_gains(gains_type, d, gains)
+        if gains_type is not None:  # (a user's controller: checked when it is loaded)
+            gains = validate_gains(gains_type, d, gains)
     elif event.kind == "switches":
         bad = [k for k, v in d.items() if k not in SWITCH_KEYS or not isinstance(v, bool)]
         if bad:
@@ -249,6 +252,8 @@ def _check_event(event, gains_type, gains, scenario_robot: str = ""):
             raise ValueError(f"{where}: due must be a list of times [s]")
     elif event.kind == "controller":
         name = d.get("name")
+        if scenario is not None and isinstance(name, str) and scenario.user_controller(name) is not None:
+            return None, None
         if name not in CONTROLLERS:
             raise ValueError(f"{where}: unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
         gains_type = CONTROLLERS[name].gains_type

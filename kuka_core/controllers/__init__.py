@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from ..robot import Robot
-from .base import Controller, GainError, damping_matrix, stability_margin
+from .base import Controller, GainError, damping_matrix, stability_margin, stiffness_matrix
 from .computed_torque import ComputedTorque
 from .defaults import default_gains
 from .impedance import Impedance
@@ -13,7 +13,25 @@ from .osc import OperationalSpace
 from .pd import PD
 from .rrc import ResolvedRate
 
-CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (PD, ResolvedRate, Impedance, ComputedTorque, OperationalSpace)}
+BUILTINS: dict[str, type[Controller]] = {c.name: c for c in (PD, ResolvedRate, Impedance, ComputedTorque, OperationalSpace)}
+"""The five laws of the course and beyond, compiled in the native engine too."""
+CONTROLLERS: dict[str, type[Controller]] = dict(BUILTINS)
+"""Every controller by name: the built-ins and those added with `register_controller`."""
+
+
+def register_controller(cls: type[Controller], replace: bool = False) -> type[Controller]:
+    """Add a Controller subclass under `cls.name` (usable as a decorator). It runs on the
+    Python engine, or natively through the per-tick callback; a built-in's name needs
+    `replace=True` and then runs the subclass, never the compiled built-in."""
+    if not (isinstance(cls, type) and issubclass(cls, Controller)):
+        raise TypeError(f"register_controller needs a Controller subclass, got {cls!r}")
+    name = getattr(cls, "name", None)
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"{cls.__name__} needs a class attribute name = \"...\"")
+    if name in CONTROLLERS and not replace and CONTROLLERS[name] is not cls:
+        raise ValueError(f"a controller named {name!r} is already registered; pass replace=True to replace it")
+    CONTROLLERS[name] = cls
+    return cls
 
 
 class UnknownControllerError(ValueError):
@@ -41,5 +59,5 @@ def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None 
     return cls(robot, merged)
 
 
-__all__ = ["CONTROLLERS", "Controller", "GainError", "UnknownControllerError", "make_controller",
-           "damping_matrix", "stability_margin", "PD", "ResolvedRate", "Impedance", "ComputedTorque", "OperationalSpace"]
+__all__ = ["BUILTINS", "CONTROLLERS", "Controller", "register_controller", "GainError", "UnknownControllerError", "make_controller",
+           "damping_matrix", "stability_margin", "stiffness_matrix", "PD", "ResolvedRate", "Impedance", "ComputedTorque", "OperationalSpace"]

@@ -5,10 +5,19 @@ needs around it: typed, validated gains (a msgspec Struct), a plan (reference mo
 from the current state toward the goals, so re-planning mid-motion never jumps), the
 desired values to log, and its stability margin.
 
-Sampled-control stability: with τ held for a control period dt (zero-order hold), the
-joint-velocity feedback is stable only while dt·λmax(M⁻¹D_eff) < 2, D_eff = −∂τ/∂q̇.
-`stability_margin` computes that number by central finite differences of `compute` in q̇,
-so it works unchanged for any controller, including a user's own.
+Sampled-control stability: with τ held for a control period dt (zero-order hold) and
+semi-implicit Euler, one mode of stiffness k and damping d per unit inertia has the step map
+[[1 − dt²k, dt(1 − dt·d)], [−dt·k, 1 − dt·d]] on (θ, θ̇), and Jury's test on it gives
+stability exactly when dt·d + dt²·k/2 < 2 (with k, d ≥ 0). For the arm,
+
+    margin = dt · λmax(M⁻¹(D_eff + (dt/2)·K_eff)) < 2,
+    K_eff = −∂τ/∂q,  D_eff = −∂τ/∂q̇,
+
+(k = 0 gives the velocity-only dt·λmax(M⁻¹D_eff)). `stability_margin` takes K_eff and D_eff
+by central finite differences of `compute` (plus the simulator's held gravity compensation
+g(q) where it acts), so it works unchanged for any controller, including a user's own. The
+pencil is taken on the symmetric parts (skew parts, e.g. Coriolis, neither damp nor
+stiffen), so for couplings that are far from symmetric it is an estimate.
 """
 
 from __future__ import annotations
@@ -210,6 +219,12 @@ class Controller(ABC):
     def __call__(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         return self.compute(t, q, dq)
 
+    def probe_instance(self) -> "Controller":
+        """The instance that finite differences call (the margin, the automatic period).
+        Built-in laws are pure functions of (t, q, q̇): themselves. A user's file returns a
+        second module instance so its own globals see exactly one call per tick."""
+        return self
+
     def desired(self, t: float, q: np.ndarray) -> Desired:
         """Reference at t. Joint-space controllers: x_des = FK(q_des), ẋ_des = J(q_des)q̇_des.
         Task-space controllers: q_des = q (there is no joint reference), q̇_des = J⁺ẋ_des."""
@@ -224,6 +239,7 @@ class Controller(ABC):
 
 
 DAMPING_FD_EPS = 1e-4  # q̇ step of the central differences [rad/s]
+STIFFNESS_FD_EPS = 1e-6  # q step of the central differences [rad]
 
 
 def damping_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, eps: float = DAMPING_FD_EPS) -> np.ndarray:
@@ -239,18 +255,46 @@ def damping_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarr
     return D
 
 
-def stability_margin(controller: Controller, mass_matrix: np.ndarray, t: float, q: np.ndarray, dq: np.ndarray,
-                     dt: float, extra_damping: np.ndarray | None = None) -> float:
-    """dt·λmax(M⁻¹D_eff): the sampled-control stability number; unstable at ≥ 2.
+def stiffness_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray,
+                     gravity: Robot | None = None, eps: float = STIFFNESS_FD_EPS) -> np.ndarray:
+    """K_eff = −∂τ/∂q by central differences [N·m/rad] of `controller.compute`, plus the
+    held gravity compensation g(q) of `gravity` (the plant) when the simulator adds it."""
+    n = q.size
+    K = np.empty((n, n))
+    for i in range(n):
+        qp = q.copy()
+        qm = q.copy()
+        qp[i] += eps
+        qm[i] -= eps
+        tp = controller.compute(t, qp, dq)
+        tm = controller.compute(t, qm, dq)
+        if gravity is not None:
+            tp = tp + gravity.gravity(qp)
+            tm = tm + gravity.gravity(qm)
+        K[:, i] = -(tp - tm) / (2 * eps)
+    return K
 
-    λ are the eigenvalues of the pencil (D_eff, M); D_eff is symmetrised (its skew part,
-    from Coriolis terms, does not damp). `extra_damping` adds held-torque damping that is
-    not in the controller (none today: the model's viscous damping acts continuously).
+
+def stability_margin(controller: Controller, mass_matrix: np.ndarray, t: float, q: np.ndarray, dq: np.ndarray,
+                     dt: float, gravity: Robot | None = None) -> float:
+    """dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)): the sampled-control stability number; unstable at ≥ 2.
+
+    `gravity`: the plant, when the simulator adds its g(q) to the held command (its −∂g/∂q
+    is held stiffness too). The model's viscous damping acts continuously: not included.
     """
-    D = damping_matrix(controller, t, q, dq)
-    if extra_damping is not None:
-        D = D + extra_damping
-    return margin_from_damping(D, mass_matrix, dt)
+    probe = controller.probe_instance()
+    K = stiffness_matrix(probe, t, q, dq, gravity)
+    D = damping_matrix(probe, t, q, dq)
+    return feedback_margin(K, D, mass_matrix, dt)
+
+
+def feedback_margin(K: np.ndarray, D: np.ndarray, mass_matrix: np.ndarray, dt: float) -> float:
+    """dt·λmax(M⁻¹(D + (dt/2)·K)) (dimensionless) for K [N·m/rad], D [N·m·s/rad] (both
+    symmetrised), M [kg·m²], dt [s]; NaN/inf in K or D (a law that blows up under a small
+    perturbation) give inf."""
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(D))):
+        return math.inf
+    return margin_from_damping(D + 0.5 * dt * K, mass_matrix, dt)
 
 
 def margin_from_damping(D: np.ndarray, mass_matrix: np.ndarray, dt: float) -> float:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..controllers import CONTROLLERS, Controller
+from ..controllers import BUILTINS, Controller
 from ..robot import Robot
 
 try:
@@ -34,13 +34,22 @@ def available() -> bool:
     return _engine is not None
 
 
+BUILTIN_KINDS = ("pd", "rrc", "impedance", "computed_torque", "osc")
+"""The laws compiled in engine.cpp; every other controller runs through the per-tick callback."""
+
+
+def is_builtin(controller: Controller) -> bool:
+    """Whether `controller` is exactly one of the compiled laws (not a subclass, not a
+    user's law registered under a built-in's name: those take the callback)."""
+    cls = BUILTINS.get(controller.name)
+    return cls is not None and type(controller) is cls
+
+
 def unsupported_reason(robot: Robot, controller: Controller) -> str | None:
-    """Why the native engine cannot run this pair (None: it can)."""
+    """Why the native engine cannot run this pair (None: it can; a controller that is not a
+    compiled law runs natively through the per-tick Python callback)."""
     if _engine is None:
         return f"the native engine is not built ({IMPORT_ERROR})"
-    cls = CONTROLLERS.get(controller.name)
-    if cls is None or type(controller) is not cls:
-        return f"controller {type(controller).__name__} is not one of the built-in ones"
     for joint in robot.model.joints[1:]:
         if joint.shortname() not in ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned"):
             return f"joint type {joint.shortname()} is not supported natively"
@@ -80,6 +89,17 @@ def set_controller_model(engine: Any, robot: Robot) -> None:
                                 [np.array(Y.inertia) for Y in inertias], np.array(m.armature, dtype=float))
 
 
+def configure_controller(engine: Any, controller: Controller) -> None:
+    """Give the engine its controller: a compiled law's parameters, or a per-tick callback
+    into Python for any other controller (a user's file, a registered subclass)."""
+    if is_builtin(controller):
+        engine.set_controller(*controller_params(controller))
+        return
+    callback = getattr(controller, "native_callback", None)
+    fn = callback() if callback is not None else (lambda t, q, dq, p, v, a: controller.compute(t, q, dq))
+    engine.set_user_controller(fn, controller.space == "joint")
+
+
 def controller_params(controller: Controller) -> tuple[int, dict[str, Any]]:
     """(kind, parameters) of a built-in controller, from the arrays its `_apply_gains` made."""
     assert _engine is not None
@@ -104,4 +124,5 @@ def controller_params(controller: Controller) -> tuple[int, dict[str, Any]]:
                                       for k, v in params.items()}
 
 
-__all__ = ["ENGINES", "IMPORT_ERROR", "available", "controller_params", "make_engine", "set_controller_model", "unsupported_reason"]
+__all__ = ["BUILTIN_KINDS", "ENGINES", "IMPORT_ERROR", "available", "configure_controller", "controller_params",
+           "is_builtin", "make_engine", "set_controller_model", "unsupported_reason"]

@@ -70,7 +70,9 @@ using Mat3 = Eigen::Matrix3d;
 using Mat3X = Eigen::Matrix<double, 3, Eigen::Dynamic>;
 using RowArray = py::array_t<double, py::array::c_style | py::array::forcecast>;
 
-enum Kind { PD = 0, RRC = 1, IMPEDANCE = 2, COMPUTED_TORQUE = 3, OSC = 4 };
+// USER: a Python callable per tick (a user's controller), called with the GIL held for the
+// call only; it must return n finite torques (the Python wrapper checks and reports).
+enum Kind { PD = 0, RRC = 1, IMPEDANCE = 2, COMPUTED_TORQUE = 3, OSC = 4, USER = 5 };
 enum Status { OK = 0, GUARD = 1, NONFINITE_TORQUE = 2, CHATTER = 3 };
 enum Guard { NONE = 0, NONFINITE = 1, VELOCITY = 2, ACCELERATION = 3 };
 
@@ -254,6 +256,20 @@ class Engine {
     }
     kind_ = kind;
     ref_dim_ = (kind == PD || kind == COMPUTED_TORQUE) ? n_ : 3;
+    joint_space_ = ref_dim_ == n_;
+    user_fn_ = py::none();
+    des_cache_valid_ = false;
+  }
+
+  // A user's controller: fn(t, q, dq, p, v, a) -> n torques, with the reference rows of the
+  // plan it tracks ("joint": n wide, "task": 3 wide). The sentences for a bad return value
+  // come from the Python wrapper (kuka_core/user_controller.py), which never raises here:
+  // it returns NaN torques, which stop the run as NONFINITE_TORQUE, and keeps the reason.
+  void set_user_controller(py::function fn, bool joint_space) {
+    kind_ = USER;
+    joint_space_ = joint_space;
+    ref_dim_ = joint_space ? n_ : 3;
+    user_fn_ = std::move(fn);
     des_cache_valid_ = false;
   }
 
@@ -311,9 +327,22 @@ class Engine {
     J = J6.topRows<3>();
   }
 
-  Vec compute(const Vec &q, const Vec &dq, const double *p, const double *v, const double *acc) {
+  Vec compute(double t, const Vec &q, const Vec &dq, const double *p, const double *v, const double *acc) {
     const Eigen::Index n = n_;
     switch (kind_) {
+      case USER: {
+        py::gil_scoped_acquire gil;
+        const long d = ref_dim_;
+        try {
+          py::object out = user_fn_(t, q, dq, Eigen::Map<const Vec>(p, d), Eigen::Map<const Vec>(v, d),
+                                    Eigen::Map<const Vec>(acc, d));
+          Vec tau = py::cast<Vec>(out);
+          if (tau.size() == n) return tau;
+        } catch (py::error_already_set &) {  // the wrapper's own bug: NaN stops the run
+        } catch (py::cast_error &) {
+        }
+        return Vec::Constant(n, std::numeric_limits<double>::quiet_NaN());
+      }
       case PD: {
         Eigen::Map<const Vec> qd(p, n), dqd(v, n);
         return a_.cwiseProduct(qd - q) + b_.cwiseProduct(dqd - dq);
@@ -384,7 +413,7 @@ class Engine {
     const Eigen::Index n = n_;
     Eigen::Map<Vec> qd_out(q_des, n), dqd_out(dq_des, n);
     Eigen::Map<Vec3> xd_out(x_des), dxd_out(dx_des);
-    if (kind_ == PD || kind_ == COMPUTED_TORQUE) {
+    if (joint_space_) {
       Eigen::Map<const Vec> qd(p, n), dqd(v, n);
       // A hold repeats the same q_des every tick: FK only when it changes.
       if (!des_cache_valid_ || std::memcmp(des_q_.data(), p, sizeof(double) * n) != 0) {
@@ -521,11 +550,11 @@ class Engine {
       // (the dashboard, 1000 calls/s) keeps the GIL: releasing it per call hands it to the
       // GUI threads and the sim thread then waits up to a switch interval to get it back.
       std::optional<py::gil_scoped_release> release;
-      if (n >= 64) release.emplace();
+      if (n >= 64 || kind_ == USER) release.emplace();  // USER re-takes it for each call only
       for (long i = 0; i < n; ++i) {
         const double t = t0_ + steps_ * dt_;  // as Simulator.t: from the step count
         const double *p = P + i * d, *v = V + i * d, *a = A + i * d;
-        Vec tau = compute(q_, dq_, p, v, a);
+        Vec tau = compute(t, q_, dq_, p, v, a);
         if (!(tau.dot(tau) < std::numeric_limits<double>::infinity())) {
           status = NONFINITE_TORQUE;
           t_stop = t;
@@ -577,23 +606,47 @@ class Engine {
   // D_eff = −∂τ/∂q̇ by central differences of the controller (base.damping_matrix).
   Mat damping_matrix(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a,
                      double eps) {
-    if (p.size() != ref_dim_ || v.size() != ref_dim_ || a.size() != ref_dim_)
-      throw std::invalid_argument("reference has the wrong length");
+    check_ref(p, v, a);
     Mat D(n_, n_);
     for (int i = 0; i < n_; ++i) {
       Vec dp = dq, dm = dq;
       dp[i] += eps;
       dm[i] -= eps;
-      D.col(i) = -(compute(q, dp, p.data(), v.data(), a.data()) - compute(q, dm, p.data(), v.data(), a.data())) /
-                 (2 * eps);
+      D.col(i) = -(compute(0.0, q, dp, p.data(), v.data(), a.data()) -
+                   compute(0.0, q, dm, p.data(), v.data(), a.data())) / (2 * eps);
     }
     return D;
   }
 
-  Vec torque(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a) {
+  // K_eff = −∂τ_motor/∂q by central differences (base.stiffness_matrix): the controller plus
+  // the simulator's gravity compensation g(q) when it is on (it is held over the tick too).
+  Mat stiffness_matrix(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a,
+                       double eps) {
+    check_ref(p, v, a);
+    Mat K(n_, n_);
+    for (int i = 0; i < n_; ++i) {
+      Vec qp = q, qm = q;
+      qp[i] += eps;
+      qm[i] -= eps;
+      Vec tp = compute(0.0, qp, dq, p.data(), v.data(), a.data());
+      Vec tm = compute(0.0, qm, dq, p.data(), v.data(), a.data());
+      if (gravity_comp_) {
+        tp += pin::computeGeneralizedGravity(model_, ds_, qp);
+        tm += pin::computeGeneralizedGravity(model_, ds_, qm);
+      }
+      K.col(i) = -(tp - tm) / (2 * eps);
+    }
+    return K;
+  }
+
+  void check_ref(const RowArray &p, const RowArray &v, const RowArray &a) const {
     if (p.size() != ref_dim_ || v.size() != ref_dim_ || a.size() != ref_dim_)
       throw std::invalid_argument("reference has the wrong length");
-    return compute(q, dq, p.data(), v.data(), a.data());
+  }
+
+  Vec torque(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a) {
+    check_ref(p, v, a);
+    return compute(0.0, q, dq, p.data(), v.data(), a.data());
   }
   Vec aba(const Vec &q, const Vec &dq, const Vec &tau) { return pin::aba(model_, ds_, q, dq, tau); }
 
@@ -624,7 +677,8 @@ class Engine {
   Vec a_, b_, theta0_;
   Vec3 a3_ = Vec3::Zero(), b3_ = Vec3::Zero();
   double k_null_ = 0, d_null_ = 0, pinv_damping_ = 0.02, reg_ = 1e-3, max_posture_error_ = 0.2;
-  bool nullspace_ = false, joint_damping_term_ = false;
+  bool nullspace_ = false, joint_damping_term_ = false, joint_space_ = false;
+  py::object user_fn_ = py::none();
   // desired-FK cache
   bool des_cache_valid_ = false;
   Vec des_q_;
@@ -658,7 +712,14 @@ PYBIND11_MODULE(_engine, m) {
       .def("set_flags", &Engine::set_flags)
       .def("attach_log", &Engine::attach_log)
       .def("run", &Engine::run)
-      .def("damping_matrix", &Engine::damping_matrix)
+      .def("set_user_controller", &Engine::set_user_controller, py::arg("fn"), py::arg("joint_space"),
+           "Use a Python callable fn(t, q, dq, p, v, a) -> n torques as the controller (called once per "
+           "tick, with the GIL taken for the call only).")
+      .def("damping_matrix", &Engine::damping_matrix, py::arg("q"), py::arg("dq"), py::arg("p"), py::arg("v"),
+           py::arg("a"), py::arg("eps"), "D_eff = -d tau / d dq by central differences [N m s/rad].")
+      .def("stiffness_matrix", &Engine::stiffness_matrix, py::arg("q"), py::arg("dq"), py::arg("p"),
+           py::arg("v"), py::arg("a"), py::arg("eps"),
+           "K_eff = -d tau_motor / d q by central differences (with the simulator's g(q) when on) [N m/rad].")
       .def("torque", &Engine::torque)
       .def("aba", &Engine::aba)
       .def_property_readonly("q", &Engine::q)

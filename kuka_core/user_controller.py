@@ -1,0 +1,408 @@
+"""A user's own controller: a Python file with the course's signature.
+
+    # my_pd.py — the course's exact signature works as it is:
+    def controller(t, q, dq): ...                 # -> n joint torques [N·m]
+    # or, with the task's reference and live-tunable gains:
+    GAINS = {"P": 100.0, "D": 2.0}                # defaults; sliders, --gains
+    SPACE = "joint"                               # or "task": which plan is tracked and logged
+    GRAVITY_COMP = True                           # the simulator adds g(q) (course Q2/Q3)
+    def controller(t, q, dq, ref, gains): ...
+
+The 3-argument form receives q and q̇ as (n, 1) columns, as the course's notebook gives them,
+and may return (n,) or (n, 1); the 5-argument form receives (n,) vectors. Everything handed
+to user code is read-only (writing raises). `ref` is the reference at t from the same plans
+the built-ins use — `ref.q, ref.dq, ref.ddq` of the joint plan (min-jerk between the goals'
+null-space IK solutions), `ref.x, ref.dx, ref.ddx` of the task plan (min-jerk in Cartesian
+space) — plus `ref.t`, `ref.dt` and `ref.model` (FK, J, M, g of the controller's model).
+
+The function is called **exactly once per control tick with the real state**. Whatever
+probes the law (the stability margin's finite differences, the automatic control period)
+calls a second instance of the module whose globals are copied from the real one before
+each probe, so a user's counters and logs see one call per tick, in order; a stateful law's
+margin is therefore an estimate from its state at the probe.
+
+Code is only ever executed from a `UserCode` the user made from a file they named
+(`UserCode.from_file`, the CLI's `--controller FILE.py`) or a session they allowed
+(`--allow-code`); the source and its SHA-256 travel in the session, so a re-run needs no file.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import inspect
+import math
+import traceback
+import types
+from pathlib import Path
+from typing import Any, Callable, ClassVar
+
+import msgspec
+import numpy as np
+
+from .controllers.base import Controller, Gain, GainError, per_joint
+from .robot import Robot
+
+
+class UserCodeError(ValueError):
+    """A user's controller file that cannot be used, or that failed while running; the
+    message is one sentence naming the file, the line and what was expected."""
+
+
+class UserCode(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A user's controller as a session records it: file name, function, source, hash."""
+
+    filename: str  # the file's name as the user gave it (for messages; never re-read)
+    function: str = "controller"
+    source: str = ""
+    sha256: str = ""
+
+    @classmethod
+    def from_file(cls, spec: str) -> UserCode:
+        """Read `path.py` or `path.py:function` (the user named it: this is consent to run it)."""
+        path_text, _, function = spec.partition(".py:")
+        path = Path(path_text + ".py" if function else spec)
+        function = function or "controller"
+        if not function.isidentifier():
+            raise UserCodeError(f"{spec}: {function!r} is not a Python function name")
+        if path.suffix != ".py":
+            raise UserCodeError(f"{spec}: a controller file must be a .py file")
+        try:
+            source = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise UserCodeError(f"controller file not found: {path}") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UserCodeError(f"cannot read controller file {path}: {getattr(exc, 'strerror', None) or exc}") from None
+        return cls(filename=str(path), function=function, source=source, sha256=sha256(source))
+
+    @property
+    def label(self) -> str:
+        """The name shown in tables and the dashboard: `my_pd.py`, or `my_pd.py:law`."""
+        name = Path(self.filename).name
+        return name if self.function == "controller" else f"{name}:{self.function}"
+
+    def check_hash(self) -> None:
+        if self.sha256 != sha256(self.source):
+            raise UserCodeError(f"the embedded source of {self.label} does not match its sha256 (edited by hand?)")
+
+
+def sha256(source: str) -> str:
+    return hashlib.sha256(source.encode("utf-8")).hexdigest()
+
+
+# -- loading -----------------------------------------------------------------------------------
+
+def _where(filename: str, tb: types.TracebackType | None) -> str:
+    """`file.py:LINE` of the innermost frame in the user's file (else just the file)."""
+    line = None
+    for frame, lineno in traceback.walk_tb(tb):
+        if frame.f_code.co_filename == filename:
+            line = lineno
+    return f"{Path(filename).name}:{line}" if line is not None else Path(filename).name
+
+
+def _exec_module(code: UserCode, compiled: types.CodeType, name: str) -> dict[str, Any]:
+    namespace: dict[str, Any] = {"__name__": name, "__file__": code.filename, "__builtins__": __builtins__}
+    try:
+        exec(compiled, namespace)  # noqa: S102 — the user named this file (see module docstring)
+    except Exception as exc:
+        raise UserCodeError(f"{_where(code.filename, exc.__traceback__)} {type(exc).__name__} while importing "
+                            f"{code.label}: {exc}") from None
+    return namespace
+
+
+class LoadedFile:
+    """A user's file compiled and imported: the real module namespace and the probe copy."""
+
+    def __init__(self, code: UserCode) -> None:
+        self.code = code
+        try:
+            self.compiled = compile(code.source, code.filename, "exec")
+        except SyntaxError as exc:
+            raise UserCodeError(f"{Path(code.filename).name}:{exc.lineno} syntax error in {code.label}: {exc.msg}") from None
+        stem = Path(code.filename).stem
+        self.real = _exec_module(code, self.compiled, f"kuka_user_{stem}")
+        self.probe = _exec_module(code, self.compiled, f"kuka_user_{stem}_probe")
+        fn = self.real.get(code.function)
+        if not callable(fn):
+            defined = sorted(k for k, v in self.real.items() if inspect.isfunction(v) and not k.startswith("_"))
+            raise UserCodeError(f"{code.label}: no function {code.function!r} in {Path(code.filename).name}"
+                                + (f" (it defines: {', '.join(defined)}; pick one with {Path(code.filename).name}:NAME)"
+                                   if defined else ""))
+        self.n_args = _arity(fn, code)
+        self.gains = _declared_gains(self.real.get("GAINS", {}), code)
+        space = self.real.get("SPACE", "joint")
+        if space not in ("joint", "task"):
+            raise UserCodeError(f"{code.label}: SPACE must be \"joint\" or \"task\", got {space!r}")
+        self.space: str = space
+        gravity = self.real.get("GRAVITY_COMP", True)
+        if not isinstance(gravity, bool):
+            raise UserCodeError(f"{code.label}: GRAVITY_COMP must be True or False, got {gravity!r}")
+        self.gravity_comp = gravity
+        self._probe_names = [k for k in self.real if not k.startswith("__")]
+
+    def function(self, which: str = "real") -> Callable[..., Any]:
+        return (self.real if which == "real" else self.probe)[self.code.function]
+
+    def sync_probe(self) -> None:
+        """Copy the real module's state into the probe instance (before each probe)."""
+        for k in self._probe_names:
+            v = self.real.get(k)
+            if isinstance(v, (types.FunctionType, types.ModuleType, type)) or callable(v):
+                continue  # the probe has its own functions, bound to its own globals
+            try:
+                self.probe[k] = copy.deepcopy(v)
+            except Exception:  # an object that cannot be copied: share it (documented estimate)
+                self.probe[k] = v
+
+
+def _arity(fn: Callable[..., Any], code: UserCode) -> int:
+    try:
+        params = list(inspect.signature(fn).parameters.values())
+    except (TypeError, ValueError):
+        raise UserCodeError(f"{code.label}: {code.function} is not a Python function") from None
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    if len(positional) not in (3, 5):
+        line = getattr(getattr(fn, "__code__", None), "co_firstlineno", "?")
+        raise UserCodeError(f"{Path(code.filename).name}:{line} {code.function} takes {len(positional)} arguments; "
+                            f"expected (t, q, dq) or (t, q, dq, ref, gains)")
+    return len(positional)
+
+
+def _declared_gains(gains: Any, code: UserCode) -> dict[str, Any]:
+    if not isinstance(gains, dict) or not all(isinstance(k, str) and k.isidentifier() for k in gains):
+        raise UserCodeError(f"{code.label}: GAINS must be a dict of names to numbers, e.g. {{\"P\": 100.0}}")
+    for k, v in gains.items():
+        values = v if isinstance(v, (list, tuple)) else [v]
+        if not values or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                                 and x >= 0 for x in values):
+            raise UserCodeError(f"{code.label}: GAINS[{k!r}] must be a number ≥ 0 or a list of them, got {v!r}")
+    return {k: (list(map(float, v)) if isinstance(v, (list, tuple)) else float(v)) for k, v in gains.items()}
+
+
+# -- what user code sees -------------------------------------------------------------------------
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+class ModelView:
+    """The controller's robot model, read-only: FK, J, M, g, h as the switches make them."""
+
+    __slots__ = ("_robot",)
+
+    def __init__(self, robot: Robot) -> None:
+        object.__setattr__(self, "_robot", robot)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("the robot model given to a controller is read-only")
+
+    @property
+    def nq(self) -> int:
+        return self._robot.nq
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position x(q) [m]."""
+        return _frozen(self._robot.ee_position(np.asarray(q, dtype=float).reshape(-1)))
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """3×n position Jacobian J(q) [m/rad] (world-aligned)."""
+        return _frozen(self._robot.position_jacobian(np.asarray(q, dtype=float).reshape(-1)))
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q) [kg·m²] (with the rotor inertia when the controller's model has it)."""
+        return _frozen(self._robot.mass_matrix(np.asarray(q, dtype=float).reshape(-1)))
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """g(q) [N·m], the torque that holds the arm still."""
+        return _frozen(self._robot.gravity(np.asarray(q, dtype=float).reshape(-1)))
+
+    def nonlinear_effects(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """h(q, q̇) = C(q, q̇)q̇ + g(q) [N·m]."""
+        return _frozen(self._robot.nonlinear_effects(np.asarray(q, dtype=float).reshape(-1),
+                                                     np.asarray(dq, dtype=float).reshape(-1)))
+
+
+class Reference:
+    """The task's reference at t (read-only): joint plan q, dq, ddq [rad, rad/s, rad/s²],
+    task plan x, dx, ddx [m, m/s, m/s²], t [s], dt [s] and the controller's `model`."""
+
+    __slots__ = ("_owner", "_t", "_joint", "_task")
+
+    def __init__(self, owner: UserController, t: float, tracked: tuple[Any, Any, Any] | None = None) -> None:
+        object.__setattr__(self, "_owner", owner)
+        object.__setattr__(self, "_t", t)
+        # The tracked plan's sample when the compiled loop already has it (p, v, a rows).
+        pre = None if tracked is None else tuple(_frozen(a) for a in tracked)
+        object.__setattr__(self, "_joint", pre if owner.space == "joint" else None)
+        object.__setattr__(self, "_task", pre if owner.space == "task" else None)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("ref is read-only")
+
+    def _plan(self, which: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        cached = object.__getattribute__(self, "_" + which)
+        if cached is None:
+            cached = tuple(_frozen(a) for a in self._owner.sample_plan(which, self._t))
+            object.__setattr__(self, "_" + which, cached)
+        return cached
+
+    t = property(lambda self: self._t)
+    dt = property(lambda self: self._owner.dt)
+    model = property(lambda self: self._owner.model_view)
+    q = property(lambda self: self._plan("joint")[0])
+    dq = property(lambda self: self._plan("joint")[1])
+    ddq = property(lambda self: self._plan("joint")[2])
+    x = property(lambda self: self._plan("task")[0])
+    dx = property(lambda self: self._plan("task")[1])
+    ddx = property(lambda self: self._plan("task")[2])
+
+
+# -- the controller -------------------------------------------------------------------------------
+
+class UserController(Controller):
+    """A user's file as a kuka-lab Controller (runs on either engine; natively through a
+    per-tick callback). Failures raise UserCodeError with file:line; `error` keeps the last."""
+
+    name: ClassVar[str] = "user"
+    space: ClassVar[str] = "joint"
+    sim_gravity_comp: ClassVar[bool] = True
+    description: ClassVar[str] = "your own controller"
+
+    def __init__(self, robot: Robot, code: UserCode, gains: dict[str, Any] | None = None,
+                 loaded: LoadedFile | None = None, probing: bool = False) -> None:
+        self.code = code
+        self.file = loaded if loaded is not None else LoadedFile(code)
+        self._probing = probing
+        # Per instance: the class variables the base class reads, from the file.
+        self.name = code.label  # type: ignore[misc]
+        self.space = self.file.space  # type: ignore[misc]
+        self.sim_gravity_comp = self.file.gravity_comp  # type: ignore[misc]
+        self.description = f"your controller {code.label}"  # type: ignore[misc]
+        self.gains_type = _gains_type(code.label, self.file.gains)  # type: ignore[misc]
+        self.dt = 0.0
+        self.error: UserCodeError | None = None
+        self._fn = self.file.function("probe" if probing else "real")
+        super().__init__(robot, gains)
+        self.model_view = ModelView(self.robot)
+        self.joint_schedule = None
+        self.task_schedule = None
+
+    def _apply_gains(self) -> None:
+        g = msgspec.structs.asdict(self.gains)
+        view = {k: (_frozen(np.asarray(v, dtype=float)) if isinstance(v, list) else float(v)) for k, v in g.items()}
+        self.gains_view = types.MappingProxyType(view)
+
+    def plan(self, t0, q0, goals, segment_times, dq0=None):  # type: ignore[no-untyped-def]
+        """Both plans: the joint one (min-jerk between IK solutions) and the task one."""
+        info = super().plan(t0, q0, goals, segment_times, dq0)
+        from .trajectory import Schedule
+
+        q0 = np.asarray(q0, dtype=float)
+        x0, J0 = self.robot.position_and_jacobian(q0)
+        v0 = None if dq0 is None else np.asarray(dq0, dtype=float)
+        times = info.times
+        self.joint_schedule = Schedule(np.vstack([q0[None, :], info.q_goals]), times, v0)
+        self.task_schedule = Schedule(np.vstack([x0[None, :], info.targets]), times, None if v0 is None else J0 @ v0)
+        return info
+
+    def hold(self, t0: float, q0: np.ndarray) -> None:
+        super().hold(t0, q0)
+        from .trajectory import Schedule
+
+        q0 = np.asarray(q0, dtype=float)
+        self.joint_schedule = Schedule(q0[None, :], np.array([t0]))
+        self.task_schedule = Schedule(self.robot.ee_position(q0)[None, :], np.array([t0]))
+
+    def sample_plan(self, which: str, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # The tracked plan is `schedule` itself (tabulated by headless runs: cheaper).
+        schedule = self.schedule if which == self.space else (
+            self.joint_schedule if which == "joint" else self.task_schedule)
+        if schedule is None:
+            raise UserCodeError(f"{self.code.label}: no plan yet (plan() or hold() first)")
+        return schedule.sample(t)
+
+    def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """τ [N·m] from the user's function; raises UserCodeError (file:line) on any failure."""
+        return self._call(t, q, dq, None)
+
+    def _call(self, t: float, q: np.ndarray, dq: np.ndarray, tracked: tuple[Any, Any, Any] | None) -> np.ndarray:
+        n = self.n
+        if self.file.n_args == 3:  # the course's notebook: (n, 1) columns
+            qa, dqa = _frozen(q).reshape(n, 1), _frozen(dq).reshape(n, 1)
+            args: tuple[Any, ...] = (t, qa, dqa)
+        else:
+            args = (t, _frozen(q), _frozen(dq), Reference(self, t, tracked), self.gains_view)
+        try:
+            out = self._fn(*args)
+        except Exception as exc:
+            raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {type(exc).__name__} in "
+                             f"{self.code.function}(t = {t:.4f} s): {exc}") from None
+        try:
+            tau = np.asarray(out, dtype=float)
+        except (TypeError, ValueError):
+            raise self._fail(f"{self._line()} {self.code.function} returned {type(out).__name__}, expected {n} "
+                             f"torques (a list or an array of shape ({n},) or ({n}, 1))") from None
+        if tau.shape not in ((n,), (n, 1)):
+            raise self._fail(f"{self._line()} {self.code.function} returned shape {tau.shape}, expected {n} torques "
+                             f"(shape ({n},) or ({n}, 1))")
+        tau = tau.reshape(n)
+        if not np.all(np.isfinite(tau)):
+            bad = int(np.flatnonzero(~np.isfinite(tau))[0])
+            raise self._fail(f"{self._line()} {self.code.function} returned a non-finite torque "
+                             f"({tau[bad]} on joint {bad + 1}) at t = {t:.4f} s")
+        return tau
+
+    def _line(self) -> str:
+        line = getattr(getattr(self._fn, "__code__", None), "co_firstlineno", None)
+        return f"{Path(self.code.filename).name}:{line}" if line else Path(self.code.filename).name
+
+    def _fail(self, message: str) -> UserCodeError:
+        self.error = UserCodeError(message)
+        return self.error
+
+    def native_callback(self) -> Callable[..., np.ndarray]:
+        """fn(t, q, dq, p, v, a) for the compiled loop: never raises (NaN + `error` instead)."""
+        nan = np.full(self.n, np.nan)
+
+        def call(t: float, q: np.ndarray, dq: np.ndarray, p: Any, v: Any, a: Any) -> np.ndarray:
+            try:
+                return self._call(t, q, dq, (p, v, a))
+            except UserCodeError:
+                return nan
+            except BaseException as exc:  # noqa: BLE001 — a KeyboardInterrupt must not unwind C++
+                self.error = UserCodeError(f"{self.code.label} interrupted: {type(exc).__name__}")
+                return nan
+
+        return call
+
+    def probe_instance(self) -> UserController:
+        """A controller on the probe module, its globals copied from the real one now."""
+        self.file.sync_probe()
+        other = UserController(self.robot, self.code, msgspec.structs.asdict(self.gains), self.file, probing=True)
+        other.schedule, other.plan_info = self.schedule, self.plan_info
+        other.joint_schedule, other.task_schedule = self.joint_schedule, self.task_schedule
+        other.dt = self.dt
+        return other
+
+
+def _gains_type(label: str, gains: dict[str, Any]) -> type[msgspec.Struct]:
+    """A msgspec Struct of the file's GAINS (defaults as declared; each a number ≥ 0 or a list)."""
+    fields = [(k, Gain, msgspec.field(default_factory=lambda v=v: list(v)) if isinstance(v, list) else v)
+              for k, v in gains.items()]
+    return msgspec.defstruct(f"Gains[{label}]", fields, forbid_unknown_fields=True)
+
+
+def check_per_joint(gains: dict[str, Any], n: int, label: str) -> None:
+    """A per-joint gain list must have n values (a GainError naming it otherwise)."""
+    for k, v in gains.items():
+        if isinstance(v, list):
+            try:
+                per_joint(v, n, k)
+            except GainError as exc:
+                raise GainError(f"{label}: {exc}") from None
+
+
+__all__ = ["LoadedFile", "ModelView", "Reference", "UserCode", "UserCodeError", "UserController", "sha256"]

@@ -1,0 +1,136 @@
+"""The stability margin that sees every gain: dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) < 2.
+
+Checked against the closed form on one joint (a single revolute joint about the vertical,
+so gravity does not act: M = I is a constant), against the divergence the simulator
+actually shows on both sides of the bound (P and D sweeps, both integrators), and against
+the observed behaviour of the course's gains and of P = 1e9 at 1 ms on the iiwa.
+
+One mode with stiffness k and damping d per unit inertia, torque held over dt:
+- semi-implicit Euler: stable ⇔ 0 < dt·d + dt²·k/2 < 2 (and k > 0, d ≥ 0) — the margin;
+- RK4 (exact for a held torque on a double integrator): stable ⇔ dt·k/2 < d and dt·d < 2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kuka_core.controllers import make_controller, stability_margin
+from kuka_core.experiment import Runner, Scenario
+from kuka_core.robot import load_urdf
+from kuka_core.sim import Diverged, SimOptions, Simulator
+
+INERTIA = 0.01  # kg·m² about the joint axis
+DT = 1e-3
+
+ONE_JOINT_URDF = f"""<?xml version="1.0"?>
+<robot name="one_joint">
+  <link name="base"><inertial><mass value="1"/><inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="arm"><inertial><origin xyz="0 0 0"/><mass value="1"/>
+    <inertia ixx="0.01" iyy="0.01" izz="{INERTIA}" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 0 1"/>
+    <limit lower="-100" upper="100" effort="1e12" velocity="1e6"/></joint>
+  <link name="ee"/>
+  <joint name="ee_joint" type="fixed"><parent link="arm"/><child link="ee"/><origin xyz="0.1 0 0"/></joint>
+</robot>
+"""
+
+
+@pytest.fixture(scope="module")
+def one_joint(tmp_path_factory):
+    path = tmp_path_factory.mktemp("urdf") / "one_joint.urdf"
+    path.write_text(ONE_JOINT_URDF)
+    return load_urdf(path, "ee", "one_joint", with_visuals=False)
+
+
+def pd_margin(robot, P: float, D: float, dt: float = DT) -> float:
+    ctrl = make_controller("pd", robot, {"P": P, "D": D})
+    q = np.zeros(1)
+    ctrl.hold(0.0, q)
+    return stability_margin(ctrl, robot.mass_matrix(q), 0.0, q, np.zeros(1), dt)
+
+
+def grows(robot, P: float, D: float, integrator: str, steps: int = 4000) -> bool:
+    """Whether a 0.01 rad (and 0.01 rad/s) offset grows under the held PD (the guard
+    tripping at 1e100 counts as growth)."""
+    ctrl = make_controller("pd", robot, {"P": P, "D": D})
+    ctrl.hold(0.0, np.zeros(1))
+    sim = Simulator(robot, SimOptions(dt=DT, integrator=integrator, gravity_comp=False, saturate=False,
+                                      joint_limits="ignore", max_velocity=1e100, max_acceleration=1e100),
+                    q0=np.array([0.01]), dq0=np.array([0.01]))
+    try:
+        for _ in range(steps):
+            sim.advance(ctrl.compute(sim.t, sim.q, sim.dq))
+    except Diverged:
+        return True
+    return abs(sim.q[0]) > 0.1 or abs(sim.dq[0]) > 10.0
+
+
+@pytest.mark.parametrize("P, D", [(0.0, 2.0), (100.0, 2.0), (1e4, 0.5), (3e4, 5.0), (1e5, 1.0)])
+def test_margin_on_one_joint_is_the_closed_form(one_joint, P, D):
+    closed = DT * (D + 0.5 * DT * P) / INERTIA
+    assert pd_margin(one_joint, P, D) == pytest.approx(closed, rel=1e-6)
+
+
+@pytest.mark.parametrize("P", [0.0, 1e3, 1e4, 3e4])
+def test_semi_implicit_euler_diverges_exactly_past_margin_2_in_a_d_sweep(one_joint, P):
+    # D at the bound: dt·(D + dt·P/2)/I = 2.
+    D_bound = 2.0 * INERTIA / DT - 0.5 * DT * P
+    for factor, unstable in ((0.9, False), (1.1, True)):
+        D = factor * D_bound
+        margin = pd_margin(one_joint, P, D)
+        assert (margin >= 2.0) == unstable
+        assert grows(one_joint, P, D, "semi_implicit_euler") == unstable, (P, D, margin)
+
+
+@pytest.mark.parametrize("D", [0.5, 5.0])
+def test_semi_implicit_euler_diverges_exactly_past_margin_2_in_a_p_sweep(one_joint, D):
+    P_bound = (2.0 * INERTIA / DT - D) * 2.0 / DT
+    for factor, unstable in ((0.9, False), (1.1, True)):
+        P = factor * P_bound
+        assert (pd_margin(one_joint, P, D) >= 2.0) == unstable
+        assert grows(one_joint, P, D, "semi_implicit_euler") == unstable, (P, D)
+
+
+def test_velocity_only_margin_missed_the_stiffness(one_joint):
+    """The old number dt·λmax(M⁻¹D) sees 0.2 here; the held stiffness makes it 2.2."""
+    P, D = 4e4, 2.0
+    assert DT * D / INERTIA == pytest.approx(0.2)
+    assert pd_margin(one_joint, P, D) == pytest.approx(2.2, rel=1e-6)
+    assert grows(one_joint, P, D, "semi_implicit_euler")
+
+
+@pytest.mark.parametrize("P, D, stable", [
+    (1e3, 10.0, True),     # dt·P/2 = 0.5 < D = 10 < 2/dt·I = 20
+    (1e3, 21.0, False),    # dt·D/I = 2.1 ≥ 2
+    (4e4, 10.0, False),    # dt·P/2 = 20 > D: too little damping for that stiffness
+    (3e4, 19.0, True),     # dt·P/2 = 15 < 19 < 20 (semi-implicit Euler: margin 3.4, unstable)
+])
+def test_rk4_bound_is_dt_k_over_2_below_d_below_2_over_dt(one_joint, P, D, stable):
+    k, d = P / INERTIA, D / INERTIA
+    assert (DT * k / 2 < d < 2 / DT) == stable
+    assert grows(one_joint, P, D, "rk4") == (not stable)
+
+
+# -- the iiwa ------------------------------------------------------------------------------------
+
+def test_p_1e9_at_1_ms_reads_unstable_and_diverges():
+    runner = Runner(Scenario(robot="iiwa14", controller="pd", gains={"P": 1e9}, dt=1e-3, duration=1.0))
+    assert runner.margin > 2.0  # (the velocity-only margin read 1.21 here)
+    result = runner.run()
+    assert result.diverged and result.metrics["max_stability_margin"] > 2.0
+
+
+@pytest.mark.parametrize("rotor, unstable", [(False, True), (True, False)])
+def test_course_pd_margin_predicts_what_the_run_does(rotor, unstable):
+    result = Runner(Scenario(robot="iiwa14", controller="pd", gains={"P": 100.0, "D": 2.0}, dt=1e-3,
+                             rotor_inertia=rotor)).run()
+    assert result.diverged == unstable
+    assert (result.metrics["max_stability_margin"] >= 2.0) == unstable
+
+
+def test_automatic_period_shortens_for_a_stiff_gain_the_old_margin_missed():
+    # P alone at 1e6 (D default): dt·D/M is small, dt²P/2M is not.
+    runner = Runner(Scenario(robot="iiwa14", controller="pd", gains={"P": 1e6}))
+    assert runner.dt < 1e-3
+    assert runner.margin <= 1.2 + 1e-9
