@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import math
 import time
+import typing
 from typing import Any, Literal
 
 import msgspec
 import numpy as np
 
+from .errors import KukaLabError
 from . import native
 from .controllers import (
     CONTROLLERS,
@@ -55,7 +57,7 @@ class Event(msgspec.Struct, forbid_unknown_fields=True):
     data: dict[str, Any] = {}
 
 
-class ScenarioError(ValueError):
+class ScenarioError(KukaLabError, ValueError):
     """A scenario (from Python, the CLI or a session file) that cannot run; one sentence."""
 
 
@@ -81,6 +83,10 @@ def schema_sentence(exc: msgspec.ValidationError, raw: Any) -> str:
             value = None
             break
     top = field.split(".")[0].split("[")[0]
+    if expected.startswith("Invalid enum value"):
+        allowed = typing.get_args(typing.get_type_hints(Scenario).get(top, type(None)))
+        if allowed and field == top:
+            return f"unknown {field.replace('_', ' ')} {value!r}; choose one of: {', '.join(map(str, allowed))}"
     expected = expected.split(", got `")[0]
     words = (expected.replace("Expected `", "expected ").replace("`", "").replace("float", "a number")
              .replace("int", "an integer").replace("null", "null").replace("array", "a list")
@@ -293,7 +299,7 @@ def choose_control_period(robot: Robot, controller: Controller, goals: np.ndarra
     # An independent instance to plan (a user's file: its probe instance, never the real one).
     ctrl = (make_controller(controller.name, controller.robot, controller.gains) if controller.name in CONTROLLERS
             and type(controller) is CONTROLLERS[controller.name] else controller.probe_instance())
-    ctrl.plan(0.0, q0, goals, segment_times)
+    ctrl.plan(0.0, q0, goals, segment_times)  # (planning never calls the law itself)
     poses = [q0, *ctrl.plan_info.q_goals]
     poses += [0.5 * (a + b) for a, b in zip(poses[:-1], poses[1:])]
     return control_period_at(ctrl, robot, poses, target_margin, gravity_comp=gravity_comp)
@@ -309,9 +315,14 @@ def control_period_at(controller: Controller, robot: Robot, poses: list[np.ndarr
     controller = controller.probe_instance()
     feedback = []
     for q in poses:
-        K = stiffness_matrix(controller, t, q, dq0, robot if held_g else None)
-        D = damping_matrix(controller, t, q, dq0)
+        try:
+            K = stiffness_matrix(controller, t, q, dq0, robot if held_g else None)
+            D = damping_matrix(controller, t, q, dq0)
+        except UserCodeError:  # a user's law that fails when probed: its first real tick reports it
+            continue
         feedback.append((K, D, robot.mass_matrix(q)))
+    if not feedback:
+        return CONTROL_PERIODS[0]
     for dt in CONTROL_PERIODS:
         try:
             worst = max(feedback_margin(K, D, M, dt) for K, D, M in feedback)

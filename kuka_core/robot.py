@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from .errors import KukaLabError
 import pinocchio as pin
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
@@ -40,7 +41,7 @@ IIWA14_ARMATURE = tuple(round(i * n * n, 9) for i, n in zip(IIWA14_ROTOR_INERTIA
 """Reflected rotor inertia I_rotor·N² [kg·m²]: 3.38176 on joints 1–4, 1.321 on 5, 1.16224 on 6–7."""
 
 
-class RotorInertiaError(ValueError):
+class RotorInertiaError(KukaLabError, ValueError):
     """Rotor inertia asked for on an arm that has no rotor data."""
 
 
@@ -90,7 +91,7 @@ def symmetrize_upper(A: np.ndarray) -> np.ndarray:
 _LOWER: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
-class RobotLoadError(ValueError):
+class RobotLoadError(KukaLabError, ValueError):
     """A robot name, URDF file or end-effector frame could not be used."""
 
 

@@ -34,6 +34,7 @@ from typing import Any, Literal
 
 import msgspec
 
+from .errors import KukaLabError
 from .controllers import CONTROLLERS, GainError, make_controller
 from .controllers.base import validate_gains
 from .experiment import Runner, Scenario
@@ -45,7 +46,7 @@ VERSION = 3  # 2: the engine that ran it; 3: the model (rotor inertia, armature,
 SWITCH_KEYS = ("gravity_comp", "joint_damping", "saturate", "rotor_inertia")
 
 
-class SessionError(ValueError):
+class SessionError(KukaLabError, ValueError):
     """A session file that cannot be used; the message is one line naming the file and the problem."""
 
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from .errors import KukaLabError
 from .robot import Robot
 
 INTEGRATORS = ("semi_implicit_euler", "rk4")
@@ -38,7 +39,7 @@ JOINT_LIMIT_MODES = ("clamp", "ignore")
 _vmax = np.maximum.reduce
 
 
-class Diverged(RuntimeError):
+class Diverged(KukaLabError, RuntimeError):
     """The state stopped being finite or physical; carries the reason and the sim time."""
 
     def __init__(self, reason: str, t: float) -> None:

@@ -40,11 +40,12 @@ from typing import Any, Callable, ClassVar
 import msgspec
 import numpy as np
 
+from .errors import KukaLabError
 from .controllers.base import Controller, Gain, GainError, per_joint
 from .robot import Robot
 
 
-class UserCodeError(ValueError):
+class UserCodeError(KukaLabError, ValueError):
     """A user's controller file that cannot be used, or that failed while running; the
     message is one sentence naming the file, the line and what was expected."""
 

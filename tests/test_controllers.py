@@ -118,7 +118,7 @@ def test_impedance_without_joint_damping_oscillates_more_in_the_hold(robot):
 
 # -- stability margin ----------------------------------------------------------------------
 
-def test_stability_margin_of_pd_is_dt_d_lambda_max_of_m_inverse():
+def test_stability_margin_of_pd_is_dt_lambda_max_of_m_inverse_d_plus_dt_p_over_2():
     robot = load_robot("iiwa14", with_visuals=False, rotor_inertia=False)
     rng = np.random.default_rng(11)
     for D in (2.0, [1.0, 2.0, 3.0, 4.0, 0.5, 0.2, 0.1]):
@@ -127,7 +127,8 @@ def test_stability_margin_of_pd_is_dt_d_lambda_max_of_m_inverse():
             q = robot.random_q(rng)
             ctrl.hold(0.0, q)
             M = robot.mass_matrix(q)
-            analytic = 1e-3 * np.linalg.eigvals(np.linalg.solve(M, np.diag(ctrl.D))).real.max()
+            held = np.diag(ctrl.D) + 0.5e-3 * np.diag(ctrl.P)  # D_eff + (dt/2)·K_eff, K_eff = P
+            analytic = 1e-3 * np.linalg.eigvals(np.linalg.solve(M, held)).real.max()
             margin = stability_margin(ctrl, M, 0.0, q, rng.uniform(-1, 1, robot.nq), 1e-3)
             assert margin == pytest.approx(analytic, rel=1e-7)
     # The ROBOT.md figure: λmin(M) ≈ 0.001 at home, so D = 2 at 1 kHz is past the bound.
@@ -136,7 +137,7 @@ def test_stability_margin_of_pd_is_dt_d_lambda_max_of_m_inverse():
     assert stability_margin(ctrl, robot.mass_matrix(robot.home()), 0.0, robot.home(), np.zeros(7), 1e-3) > 2.0
 
 
-def test_stability_margin_of_computed_torque_is_dt_kd():
+def test_stability_margin_of_computed_torque_is_dt_kd_plus_dt2_kp_over_2():
     robot = load_robot("iiwa14", with_visuals=False)
     ctrl = make_controller("computed_torque", robot, {"Kd": 40.0})
     rng = np.random.default_rng(12)
@@ -144,21 +145,28 @@ def test_stability_margin_of_computed_torque_is_dt_kd():
         q = robot.random_q(rng)
         ctrl.hold(0.0, q)
         M = robot.mass_matrix(q)
-        # At rest exactly dt·Kd (D_eff = M·Kd); moving, the Coriolis part adds a little.
-        assert stability_margin(ctrl, M, 0.0, q, np.zeros(7), 1e-3) == pytest.approx(0.04, rel=1e-6)
+        # At rest D_eff = M·Kd and K_eff = M·Kp − ∂g/∂q: dt·Kd + dt²·Kp/2 = 0.0402 up to the
+        # gravity stiffness (< 0.1 % here); moving, the Coriolis part adds a little.
+        expected = 1e-3 * 40.0 + 0.5e-6 * 400.0
+        assert stability_margin(ctrl, M, 0.0, q, np.zeros(7), 1e-3) == pytest.approx(expected, rel=1e-3)
         moving = stability_margin(ctrl, M, 0.0, q, rng.uniform(-1, 1, 7), 1e-3)
-        assert moving == pytest.approx(0.04, rel=0.15)
+        assert moving == pytest.approx(expected, rel=0.15)
 
 
-def test_stability_margin_of_impedance_is_dt_lambda_max_of_m_inverse_d_jtj_plus_d():
+def test_stability_margin_of_impedance_sees_d_jtj_plus_d_and_the_held_k_jtj_and_gravity():
     robot = load_robot("iiwa14", with_visuals=False)
     ctrl = make_controller("impedance", robot)
     q = np.array([0.3, 0.5, -0.2, -1.0, 0.4, 0.6, 0.1])
     ctrl.hold(0.0, q)
     J = robot.position_jacobian(q)
     D_eff = J.T @ np.diag(ctrl.d) @ J + np.diag(ctrl.D)
+    # K_eff = JᵀKJ − ∂g/∂q (the law adds g itself); ∂g/∂q by central differences of g.
+    eps = 1e-6
+    dg = np.column_stack([(robot.gravity(q + eps * e) - robot.gravity(q - eps * e)) / (2 * eps) for e in np.eye(7)])
+    K_eff = J.T @ np.diag(ctrl.K) @ J - dg
     M = robot.mass_matrix(q)
-    analytic = 1e-3 * np.linalg.eigvals(np.linalg.solve(M, D_eff)).real.max()
+    held = D_eff + 0.5e-3 * 0.5 * (K_eff + K_eff.T)
+    analytic = 1e-3 * np.linalg.eigvals(np.linalg.solve(M, held)).real.max()
     assert stability_margin(ctrl, M, 0.0, q, np.zeros(7), 1e-3) == pytest.approx(analytic, rel=1e-6)
 
 

@@ -130,7 +130,7 @@ def test_course_pd_margin_predicts_what_the_run_does(rotor, unstable):
 
 
 def test_automatic_period_shortens_for_a_stiff_gain_the_old_margin_missed():
-    # P alone at 1e6 (D default): dt·D/M is small, dt²P/2M is not.
-    runner = Runner(Scenario(robot="iiwa14", controller="pd", gains={"P": 1e6}))
+    # P = 1e7 (D the default): dt·D/M ≈ 0.04 at 1 ms, dt²P/2M ≈ 4.3 is not small.
+    runner = Runner(Scenario(robot="iiwa14", controller="pd", gains={"P": 1e7}))
     assert runner.dt < 1e-3
     assert runner.margin <= 1.2 + 1e-9

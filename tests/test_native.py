@@ -178,7 +178,9 @@ def test_engine_choice_and_its_errors():
 
     r = Runner(Scenario(controller="pd", engine="python"))
     assert r.engine == "python" and r._native is None
-    assert native.unsupported_reason(r.robot, MyPD(r.robot, {})) is not None
+    # A subclass is never taken for the compiled law: it runs through the per-tick callback.
+    assert not native.is_builtin(MyPD(r.robot, {}))
+    assert native.is_builtin(r.controller)
     with pytest.raises(ValueError, match="unknown engine"):
         Runner(Scenario(controller="pd", engine="fast"))  # type: ignore[arg-type]
     if native.available():

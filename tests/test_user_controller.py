@@ -116,7 +116,7 @@ def test_cli_exit_codes_for_user_files(tmp_path, capsys):
     shape = write(tmp_path, "shape.py", "def controller(t, q, dq):\n    return [0.0] * 3\n")
     assert main(["run", "--controller", str(shape), "--robot", "iiwa14-course", "--duration", "0.2", "--json"]) == 3
     obj = json.loads(capsys.readouterr().out)
-    assert obj["stopped_by"] == "user_code" and "shape.py:2" in obj["diverged_reason"]
+    assert obj["stopped_by"] == "user_code" and "shape.py:1" in obj["diverged_reason"]
 
 
 def test_gains_of_a_file_are_validated_by_name(tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..errors import KukaLabError
 from ..robot import Robot
 from .base import Controller, GainError, damping_matrix, stability_margin, stiffness_matrix
 from .computed_torque import ComputedTorque
@@ -34,7 +35,7 @@ def register_controller(cls: type[Controller], replace: bool = False) -> type[Co
     return cls
 
 
-class UnknownControllerError(ValueError):
+class UnknownControllerError(KukaLabError, ValueError):
     """A controller name that is not registered."""
 
 

@@ -30,6 +30,7 @@ from typing import Annotated, Any, ClassVar
 import msgspec
 import numpy as np
 
+from ..errors import KukaLabError
 from ..ik import COURSE_POSTURE, damped_pinv, solve_ik_nullspace
 from ..robot import Robot
 from ..trajectory import Schedule
@@ -39,7 +40,7 @@ Gain = NonNegative | list[NonNegative]
 """A gain: one non-negative number for every joint/axis, or one per joint/axis."""
 
 
-class GainError(ValueError):
+class GainError(KukaLabError, ValueError):
     """Gains that are not valid for a controller (negative, NaN, unknown name, wrong length)."""
 
 
