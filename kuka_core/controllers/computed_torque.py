@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import msgspec
 import numpy as np
 import pinocchio as pin
 
 from .base import Controller, Gain, per_joint
+from .gain_meta import gain
 
 
 class ComputedTorqueGains(msgspec.Struct, forbid_unknown_fields=True):
     """Kp [1/s²] and Kd [1/s]: the desired closed-loop error dynamics ë + Kd ė + Kp e = 0."""
 
-    Kp: Gain = 400.0
-    Kd: Gain = 40.0
+    Kp: Annotated[Gain, gain("Kp (error stiffness)", "1/s²", range=(0.0, 2000.0),
+                             help="ë + Kd ė + Kp e = 0: the error's natural frequency is √Kp")] = 400.0
+    Kd: Annotated[Gain, gain("Kd (error damping)", "1/s", range=(0.0, 200.0),
+                             help="ë + Kd ė + Kp e = 0: critical at Kd = 2√Kp; margin ≈ dt·Kd")] = 40.0
 
 
 class ComputedTorque(Controller):

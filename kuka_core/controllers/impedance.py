@@ -4,20 +4,27 @@ from __future__ import annotations
 
 import math
 
+from typing import Annotated
+
 import msgspec
 import numpy as np
 
 from .base import Controller, Gain, per_joint
+from .gain_meta import gain
 
 
 class ImpedanceGains(msgspec.Struct, forbid_unknown_fields=True):
     """K: task stiffness [N/m]; d: task damping [N·s/m] (default 2√K, critical for unit mass);
     D: joint damping [N·m·s/rad]; joint_damping: the −Dθ̇ term on/off (the seed's two cases)."""
 
-    K: Gain = 1000.0
-    d: Gain = 2.0 * math.sqrt(1000.0)
-    D: Gain = 0.1
-    joint_damping: bool = True
+    K: Annotated[Gain, gain("K (task stiffness)", "N/m", axes="task", range=(0.0, 5000.0),
+                            help="the spring pulling the end effector to xd")] = 1000.0
+    d: Annotated[Gain, gain("d (task damping)", "N·s/m", axes="task", range=(0.0, 500.0),
+                            help="damps the end effector's velocity error")] = 2.0 * math.sqrt(1000.0)
+    D: Annotated[Gain, gain("Controller joint damping −Dθ̇", "N·m·s/rad", range=(0.0, 100.0),
+                            help="the law's own −Dθ̇ term (not the model's joint friction)")] = 0.1
+    joint_damping: Annotated[bool, gain("Controller joint damping term −Dθ̇ on", "", kind="switch",
+                                        help="the seed's two cases: with and without −Dθ̇")] = True
 
 
 class Impedance(Controller):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import msgspec
 import numpy as np
 import pinocchio as pin
@@ -9,20 +11,25 @@ import pinocchio as pin
 from ..ik import _inv_sym3
 from ..robot import symmetrize_upper
 from .base import Controller, Gain, NonNegative, per_joint, posture_target
+from .gain_meta import gain
 
 
 class OSCGains(msgspec.Struct, forbid_unknown_fields=True):
     """Kp [1/s²], Kd [1/s] of the task error dynamics; k_null [1/s²], d_null [1/s] of the
     posture task in the null space; reg: regularisation of Λ⁻¹ near singularities [m²/kg]."""
 
-    Kp: Gain = 400.0
-    Kd: Gain = 40.0
-    k_null: NonNegative = 10.0
-    d_null: NonNegative = 5.0
-    nullspace: bool = True
-    posture: list[float] = msgspec.field(default_factory=lambda: [1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
-    reg: NonNegative = 1e-3
-    max_posture_error: NonNegative = 0.2  # [rad] the posture pull saturates beyond this
+    Kp: Annotated[Gain, gain("Kp (task error stiffness)", "1/s²", axes="task", range=(0.0, 2000.0))] = 400.0
+    Kd: Annotated[Gain, gain("Kd (task error damping)", "1/s", axes="task", range=(0.0, 200.0))] = 40.0
+    k_null: Annotated[NonNegative, gain("k_null (posture stiffness)", "1/s²", kind="scalar", range=(0.0, 100.0))] = 10.0
+    d_null: Annotated[NonNegative, gain("d_null (posture damping)", "1/s", kind="scalar", range=(0.0, 50.0))] = 5.0
+    nullspace: Annotated[bool, gain("null-space posture term on", "", kind="switch")] = True
+    posture: Annotated[list[float], gain("posture θ0", "rad", kind="posture", range=(-3.2, 3.2), minimum=None)] = \
+        msgspec.field(default_factory=lambda: [1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
+    reg: Annotated[NonNegative, gain("Λ regularisation", "m²/kg", kind="scalar", range=(0.0, 0.1),
+                                     help="Λ = (JM⁻¹Jᵀ + reg·I)⁻¹ near singularities")] = 1e-3
+    # [rad] the posture pull saturates beyond this
+    max_posture_error: Annotated[NonNegative, gain("posture error limit", "rad", kind="scalar",
+                                                   range=(0.0, 3.2))] = 0.2
 
 
 class OperationalSpace(Controller):

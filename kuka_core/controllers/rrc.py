@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import msgspec
 import numpy as np
 
 from ..ik import damped_pinv
 from .base import Controller, Gain, NonNegative, per_joint, posture_target
+from .gain_meta import gain
 
 
 class RRCGains(msgspec.Struct, forbid_unknown_fields=True):
@@ -14,12 +17,18 @@ class RRCGains(msgspec.Struct, forbid_unknown_fields=True):
     k_null: null-space posture gain [1/s]; nullspace: the posture term on/off;
     posture: θ0 [rad]; damping: DLS damping λ of J⁺ [m]."""
 
-    P: Gain = 10.0
-    D: Gain = 4.0
-    k_null: NonNegative = 1.0
-    nullspace: bool = True
-    posture: list[float] = msgspec.field(default_factory=lambda: [1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
-    damping: NonNegative = 0.02
+    P: Annotated[Gain, gain("P (task position gain)", "1/s", axes="task", range=(0.0, 100.0),
+                            help="θ̇d = J⁺(P(xd − x) + ẋd) + …")] = 10.0
+    D: Annotated[Gain, gain("D (joint velocity gain)", "N·m·s/rad", range=(0.0, 100.0),
+                            help="τ = D(θ̇d − θ̇); dt·λmax(M⁻¹D) < 2 for stability")] = 4.0
+    k_null: Annotated[NonNegative, gain("k (null-space posture gain)", "1/s", kind="scalar", range=(0.0, 10.0),
+                                        help="pulls toward θ0 in the null space of J")] = 1.0
+    nullspace: Annotated[bool, gain("null-space posture term on", "", kind="switch")] = True
+    posture: Annotated[list[float], gain("posture θ0", "rad", kind="posture", range=(-3.2, 3.2), minimum=None,
+                                         help="the joint configuration the null-space term pulls toward")] = \
+        msgspec.field(default_factory=lambda: [1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0])
+    damping: Annotated[NonNegative, gain("DLS damping λ of J⁺", "m", kind="scalar", range=(0.0, 0.2),
+                                         help="J⁺ = Jᵀ(JJᵀ + λ²I)⁻¹: larger is smoother near singularities")] = 0.02
 
 
 class ResolvedRate(Controller):
