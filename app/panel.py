@@ -1,9 +1,15 @@
-"""The control panel: controller, task buttons, gain sliders, switches, push, export.
+"""The control panel: controller, task buttons, gains, switches, push, export.
 
 Wiring only: every callback posts a command to the sim thread's mailbox (coalesced per
 widget, so slider spam collapses to its latest value) and never touches the simulation.
-Gain widgets are generated from each controller's msgspec gains Struct, so a new
-controller gets its sliders for free.
+Gain widgets come from the metadata declared with each controller's gains
+(`kuka_core.controllers.gain_meta`), so a new controller gets its widgets for free:
+
+* every value as it is, one text field per joint / task axis, applied on Enter or blur
+  (a viser form; `static/panel-hooks.js` adds the blur and keeps typing from applying);
+* one slider per scalable group that scales the *default* vector ×0.1 … ×10 (log steps),
+  keeping the per-joint ratios (on iiwa14 they follow the joints' inertia);
+* checkboxes for on/off terms; *Restore defaults*.
 """
 
 from __future__ import annotations
@@ -17,39 +23,50 @@ import numpy as np
 import viser
 
 from kuka_core.controllers import CONTROLLERS, GainError, make_controller
+from kuka_core.controllers.gain_meta import SCALE_RANGE, GainSpec, check_value, gain_specs
 from kuka_core.robot import Robot, available_robots
 
+from .client_hooks import install_client_hooks
 from .loop import SimLoop
 
-# Slider ranges per gain name (min, max, step); other numeric gains get number fields.
-SLIDER_RANGES: dict[str, tuple[float, float, float]] = {
-    "P": (0.0, 500.0, 1.0), "D": (0.0, 20.0, 0.05),
-    "K": (0.0, 5000.0, 10.0), "d": (0.0, 300.0, 0.5),
-    "Kp": (0.0, 2000.0, 5.0), "Kd": (0.0, 200.0, 0.5),
-    "k_null": (0.0, 50.0, 0.1), "d_null": (0.0, 20.0, 0.1),
-}
-RRC_RANGES = {"P": (0.0, 50.0, 0.1), "D": (0.0, 40.0, 0.1), "k_null": (0.0, 10.0, 0.1)}
-IMPEDANCE_RANGES = {"D": (0.0, 5.0, 0.01)}
-GAIN_LABELS = {"P": "P", "D": "D (joint damping gain)", "K": "K stiffness [N/m]", "d": "d damping [N·s/m]",
-               "Kp": "Kp [1/s²]", "Kd": "Kd [1/s]", "k_null": "null-space gain", "d_null": "null-space damping",
-               "nullspace": "null-space posture term", "joint_damping": "joint damping term (−Dθ̇)",
-               "reg": "Λ regularisation", "damping": "DLS damping λ [m]"}
 SPEEDS = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "as fast as possible": math.inf}
 DT_CHOICES = {"auto (stable)": None, "1 ms (1 kHz)": 1e-3, "0.5 ms (2 kHz)": 5e-4, "0.25 ms (4 kHz)": 2.5e-4,
               "0.125 ms (8 kHz)": 1.25e-4}
+SEGMENT_TIME_RANGE = (0.2, 60.0)  # [s]
+SCALE_STEP = 0.05  # log10 step of a scale slider: ×1.12 per step, 40 steps from ×0.1 to ×10
+SECONDARY = "gray"  # every button but Run task: one primary action per panel
+MARGIN_UNSTABLE = 2.0
 
 
-def _range(controller: str, gain: str) -> tuple[float, float, float]:
-    table = {"rrc": RRC_RANGES, "impedance": IMPEDANCE_RANGES}.get(controller, {})
-    return table.get(gain) or SLIDER_RANGES.get(gain, (0.0, 100.0, 0.1))
+def parse_number(text: str) -> float | None:
+    """A number as a person types it: "1e9", "-0.5", " 0.5 ", "1_000", "0,5" (decimal
+    comma); None when it is not a number. NaN and ±inf parse (the caller says they are not
+    allowed)."""
+    s = str(text).strip()
+    if "," in s and "." not in s and s.count(",") == 1:
+        s = s.replace(",", ".")
+    try:
+        return float(s)
+    except ValueError:
+        return None
+
+
+def format_number(v: float) -> str:
+    return f"{float(v):.6g}"
 
 
 @dataclass
 class GainWidgets:
-    """The widgets of one controller's gains (sliders, per-joint numbers, checkboxes)."""
+    """The widgets of one controller's gains on one robot."""
 
     folder: Any
-    widgets: dict[str, Any] = field(default_factory=dict)
+    specs: dict[str, GainSpec]
+    defaults: dict[str, Any]  # the robot's default gains for this controller
+    fields: dict[str, list[Any]] = field(default_factory=dict)  # text inputs per gain
+    scales: dict[str, Any] = field(default_factory=dict)  # scale slider per group
+    switches: dict[str, Any] = field(default_factory=dict)  # checkboxes
+    forms: list[Any] = field(default_factory=list)
+    restore: Any = None
 
 
 class ControlPanel:
@@ -60,6 +77,9 @@ class ControlPanel:
         self.server, self.loop = server, loop
         self._on_export = on_export
         self._on_robot_change = on_robot_change
+        self._robot = loop.robot()
+        self._reset_check: tuple[int, viser.ClientHandle | None] | None = None
+        install_client_hooks(server)
         gui = server.gui
         s = loop.settings
         self.status = gui.add_html(self._status_html(None))
@@ -67,16 +87,21 @@ class ControlPanel:
         with tabs.add_tab("Run", viser.Icon.PLAYER_PLAY):
             self.controller = gui.add_dropdown("Controller", tuple(CONTROLLERS), initial_value=s.controller)
             self.controller_help = gui.add_markdown(self._controller_help(s.controller))
-            self.run_button = gui.add_button("Run task (home → goal 1 → goal 2)", color="orange", icon=viser.Icon.PLAYER_PLAY)
+            self.run_button = gui.add_button("Run task (home → goal 1 → goal 2)", icon=viser.Icon.PLAYER_PLAY)
             with gui.add_folder("Playback"):
-                self.pause_button = gui.add_button("Pause / resume", icon=viser.Icon.PLAYER_PAUSE)
-                self.step_button = gui.add_button("Step 10 ticks", icon=viser.Icon.PLAYER_TRACK_NEXT)
-                self.reset_button = gui.add_button("Reset (home, hold)", icon=viser.Icon.REFRESH)
+                self.pause_button = gui.add_button("Pause / resume", color=SECONDARY, icon=viser.Icon.PLAYER_PAUSE)
+                self.step_button = gui.add_button("Step 10 ticks", color=SECONDARY, icon=viser.Icon.PLAYER_TRACK_NEXT)
+                self.reset_button = gui.add_button("Reset (home, hold)", color=SECONDARY, icon=viser.Icon.REFRESH)
+                self.reset_note = gui.add_markdown("")
+                self.reset_restore = gui.add_button("Restore default gains and reset", color=SECONDARY,
+                                                    icon=viser.Icon.ARROW_BACK_UP, visible=False)
                 self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1×")
             with gui.add_folder("Task"):
                 self.follow = gui.add_checkbox("Follow dragged goal", False,
                                                hint="The arm tracks a goal gizmo continuously (min-jerk from where it is)")
-                self.segment_time = gui.add_number("Segment time [s]", s.segment_time, min=0.2, max=60.0, step=0.1)
+                with gui.add_form(None) as self.segment_form:
+                    self.segment_time = gui.add_text("Segment time [s]", format_number(s.segment_time),
+                                                     hint="0.2 … 60 s; press Enter or leave the field to apply")
                 self.dt = gui.add_dropdown("Control period", tuple(DT_CHOICES), initial_value="auto (stable)")
                 self.robot = gui.add_dropdown("Robot", tuple(available_robots()), initial_value=s.robot)
         with tabs.add_tab("Gains", viser.Icon.ADJUSTMENTS) as self.gains_tab:
@@ -84,22 +109,27 @@ class ControlPanel:
         self.gain_widgets: dict[str, GainWidgets] = {}
         self.rebuild_gains(loop.robot())
         with tabs.add_tab("Switches", viser.Icon.TOGGLE_LEFT):
-            self.gravity_comp = gui.add_checkbox("Simulator gravity compensation", True,
-                                                 hint="Adds g(q) to the command (course: on for pd/rrc, off for impedance)")
-            self.joint_damping = gui.add_checkbox("Model joint damping (0.5 N·m·s/rad)", s.joint_damping)
+            self.gravity_comp = gui.add_checkbox("Simulator gravity compensation", self._course_gravity(s.controller),
+                                                 hint="Adds g(q) to the command (course: on for pd/rrc, off for the "
+                                                      "laws that contain g themselves)")
+            self.gravity_note = gui.add_markdown(self._gravity_note(s.controller, changed=False))
+            self.joint_damping = gui.add_checkbox("Joint friction (model's viscous damping, 0.5 N·m·s/rad)",
+                                                  s.joint_damping,
+                                                  hint="Friction in the simulated arm, not a controller term")
             self.saturate = gui.add_checkbox("Torque saturation at effort limits", s.saturate)
-            gui.add_markdown("Controller switches (null-space term, impedance damping term) are in *Gains*.")
+            gui.add_markdown("<small>Controller terms (null-space posture, the impedance law's −Dθ̇) are in "
+                             "*Gains*.</small>")
         with tabs.add_tab("Push", viser.Icon.HAND_FINGER):
             gui.add_markdown("Enable, then drag the gizmo that appears at the end effector: a spring pulls "
                              "the end effector toward it "
                              "(f = k·(handle − x), applied through Jᵀ).")
             self.push_enable = gui.add_checkbox("Push the arm", False)
             self.push_stiffness = gui.add_slider("Spring k [N/m]", 0.0, 2000.0, 10.0, 300.0)
-            self.push_release = gui.add_button("Release")
+            self.push_release = gui.add_button("Release", color=SECONDARY)
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
             gui.add_markdown("Downloads `session.json`, `log.csv`, `log.npz` and `report.html` of the current run "
                              "(including gain changes, recorded as timed events) as one zip.")
-            self.export_button = gui.add_button("Export session", icon=viser.Icon.DOWNLOAD)
+            self.export_button = gui.add_button("Export session", color=SECONDARY, icon=viser.Icon.DOWNLOAD)
             self.export_status = gui.add_markdown("")
         self._wire()
 
@@ -107,133 +137,224 @@ class ControlPanel:
     def rebuild_gains(self, robot: Robot) -> None:
         """(Re)build every controller's gain widgets from its defaults on `robot` (the
         robot's own per-joint defaults included) and the user's overrides so far."""
+        self._robot = robot
         for gw in self.gain_widgets.values():
             gw.folder.remove()
         self.gain_widgets = {}
-        self.gain_note.content = (f"Sliders act at once. On **{robot.name}** some defaults are per joint "
-                                  "(shown under *expert*); a slider sets every joint to one value.")
+        self.gain_note.content = (f"<small>Gains on **{robot.name}**, per joint (or per x y z axis). Type a number, "
+                                  "then Enter or leave the field to apply. A *× default* slider scales the "
+                                  "defaults ×0.1 … ×10 and keeps their ratios.</small>")
         with self.gains_tab:
             for name in CONTROLLERS:
                 self.gain_widgets[name] = self._build_gains(name, robot)
         self._show_gains(self.controller.value)
 
-    def _build_gains(self, name: str, robot: Robot) -> GainWidgets:
-        gui = self.server.gui
+    def _current_gains(self, name: str, robot: Robot) -> dict[str, Any]:
         try:
             gains = make_controller(name, robot, self.loop.settings.gains.get(name, {})).gains
         except (GainError, ValueError):  # overrides for another arm (e.g. 7 values on a 6-DOF arm)
             gains = make_controller(name, robot).gains
-        defaults = msgspec.structs.asdict(gains)
-        folder = gui.add_folder(f"{name} gains", visible=False)
-        gw = GainWidgets(folder)
-        with folder:
-            expert: dict[str, Any] = {}
-            for key, value in defaults.items():
-                label = GAIN_LABELS.get(key, key)
-                if isinstance(value, bool):
-                    gw.widgets[key] = gui.add_checkbox(label, value)
-                elif key in SLIDER_RANGES and isinstance(value, (int, float, list)):
-                    lo, hi, step = _range(name, key)
-                    one = float(np.median(value)) if isinstance(value, list) else float(value)
-                    gw.widgets[key] = gui.add_slider(label, lo, hi, step, min(max(one, lo), hi))
-                elif isinstance(value, (int, float)) or isinstance(value, list):
-                    expert[key] = value
-            with gui.add_folder("expert", expand_by_default=False):
-                n = robot.nq
-                for key, value in defaults.items():
-                    if key in gw.widgets and not isinstance(value, bool) and key in SLIDER_RANGES:
-                        size = 3 if self._task_gain(name, key) else n
-                        values = np.broadcast_to(np.asarray(value, dtype=float), (size,)) \
-                            if np.size(value) in (1, size) else np.full(size, float(np.median(value)))
-                        gw.widgets[f"{key}[]"] = [gui.add_number(f"{key} joint/axis {i + 1}", float(values[i]),
-                                                                 min=0.0, step=0.01)
-                                                  for i in range(size)]
-                for key, value in expert.items():
-                    if isinstance(value, list):
-                        gw.widgets[key] = [gui.add_number(f"{key} {i + 1}", float(v), step=0.01) for i, v in enumerate(value)]
-                    else:
-                        gw.widgets[key] = gui.add_number(GAIN_LABELS.get(key, key), float(value), min=0.0, step=1e-3)
-        self._wire_gains(name, gw)
+        return msgspec.structs.asdict(gains)
+
+    def _build_gains(self, name: str, robot: Robot) -> GainWidgets:
+        gui = self.server.gui
+        specs = {s.name: s for s in gain_specs(CONTROLLERS[name].gains_type)}
+        defaults = msgspec.structs.asdict(make_controller(name, robot).gains)
+        current = self._current_gains(name, robot)
+        gw = GainWidgets(gui.add_folder(f"{name} gains", visible=False), specs, defaults)
+        with gw.folder:
+            for key, spec in specs.items():
+                if spec.kind == "switch":
+                    gw.switches[key] = gui.add_checkbox(spec.label, bool(current[key]), hint=spec.help or None)
+                    continue
+                unit = f" [{spec.unit}]" if spec.unit else ""
+                with gui.add_form(f"{spec.label}{unit}", expand_by_default=spec.kind == "vector") as form:
+                    if spec.scalable and spec.group not in gw.scales:
+                        factor = self._factor(current[key], defaults[key])
+                        gw.scales[spec.group] = gui.add_slider(
+                            self._scale_label(spec.group, factor), math.log10(SCALE_RANGE[0]), math.log10(SCALE_RANGE[1]),
+                            SCALE_STEP, round(math.log10(factor) / SCALE_STEP) * SCALE_STEP,
+                            marks=((-1.0, "×0.1"), (-0.5, "×0.3"), (0.0, "×1"), (0.5, "×3"), (1.0, "×10")),
+                            hint=f"{spec.group} = factor × its default per joint (log scale; the ratios are kept)")
+                    values = self._expand(current[key], spec, robot.nq)
+                    lo, hi = spec.range
+                    hint = (spec.help + "; " if spec.help else "") + f"usual range {lo:g} … {hi:g}"
+                    size = spec.size(robot.nq)
+                    gw.fields[key] = [gui.add_text(spec.component_name(i) if size > 1 else "value",
+                                                   format_number(values[i]), hint=hint) for i in range(size)]
+                gw.forms.append(form)
+                form.on_submit(lambda e, name=name, gw=gw, key=key: self._submit_gain(e, name, gw, key))
+            gw.restore = gui.add_button("Restore defaults", color=SECONDARY, icon=viser.Icon.ARROW_BACK_UP,
+                                        hint=f"{name}'s default gains on {robot.name}")
+        for key, box in gw.switches.items():
+            box.on_update(lambda e, name=name, key=key, box=box:
+                          e.client is not None and self._post_gain(name, key, bool(box.value), e.client))
+        for group, slider in gw.scales.items():
+            slider.on_update(lambda e, name=name, gw=gw, group=group: self._scale_moved(e, name, gw, group))
+        gw.restore.on_click(lambda e, name=name: self.restore_defaults(name, e.client))
         return gw
 
     @staticmethod
-    def _task_gain(controller: str, key: str) -> bool:
-        """Gains that act on the 3 task axes rather than on joints."""
-        return (controller in ("rrc",) and key == "P") or (controller == "impedance" and key in ("K", "d")) or \
-            (controller == "osc" and key in ("Kp", "Kd"))
+    def _expand(value: Any, spec: GainSpec, n: int) -> np.ndarray:
+        size = spec.size(n)
+        arr = np.atleast_1d(np.asarray(value, dtype=float))
+        return np.full(size, float(arr[0])) if arr.size == 1 else arr
 
-    def _post_gain(self, controller: str, key: str, value: Any) -> None:
+    @staticmethod
+    def _factor(current: Any, default: Any) -> float:
+        """The factor current = factor·default (median over joints), clamped to the scale range."""
+        c, d = np.atleast_1d(np.asarray(current, dtype=float)), np.atleast_1d(np.asarray(default, dtype=float))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = np.broadcast_to(c, np.broadcast_shapes(c.shape, d.shape)) / d
+        ratios = ratios[np.isfinite(ratios) & (ratios > 0)]
+        f = float(np.median(ratios)) if ratios.size else 1.0
+        return min(max(f, SCALE_RANGE[0]), SCALE_RANGE[1])
+
+    @staticmethod
+    def _scale_label(group: str, factor: float) -> str:
+        return f"{group} × default: ×{factor:.3g}"
+
+    def _scale_moved(self, e, name: str, gw: GainWidgets, group: str) -> None:
+        if e.client is None:  # set from Python (build, restore), not by a user
+            return
+        slider = gw.scales[group]
+        factor = 10.0 ** float(slider.value)
+        slider.label = self._scale_label(group, factor)
+        changes = {}
+        for key, spec in gw.specs.items():
+            if spec.scalable and spec.group == group:
+                values = self._expand(gw.defaults[key], spec, self._robot.nq) * factor
+                changes[key] = values.tolist()
+                for box, v in zip(gw.fields[key], values):
+                    box.value = format_number(v)
+        self._post_gains(name, changes, e.client)
+
+    def _submit_gain(self, e, name: str, gw: GainWidgets, key: str) -> None:
+        """A form was submitted (Enter/blur): parse its fields, say what is wrong in words,
+        and change nothing unless every value is acceptable."""
+        spec = gw.specs[key]
+        values = []
+        for i, box in enumerate(gw.fields[key]):
+            v = parse_number(box.value)
+            where = f"{key} of {spec.component_name(i)}" if len(gw.fields[key]) > 1 else key
+            if v is None:
+                self._tell(e.client, "error", f"{where}: {str(box.value).strip()!r} is not a number "
+                                              f"(type e.g. 2, 0.5, -1.5 or 1e3)")
+                return
+            problem = check_value(spec, v, i)
+            if problem is not None:
+                self._tell(e.client, "error", problem)
+                return
+            values.append(v)
+        for box, v in zip(gw.fields[key], values):
+            box.value = format_number(v)
+        self._post_gains(name, {key: values[0] if spec.kind == "scalar" else values}, e.client)
+
+    def restore_defaults(self, name: str, client: viser.ClientHandle | None = None) -> None:
+        """Put `name`'s gains back to the robot's defaults (fields, sliders, simulation)."""
+        gw = self.gain_widgets[name]
+        for key, spec in gw.specs.items():
+            if spec.kind == "switch":
+                gw.switches[key].value = bool(gw.defaults[key])
+            else:
+                for box, v in zip(gw.fields[key], self._expand(gw.defaults[key], spec, self._robot.nq)):
+                    box.value = format_number(v)
+        for group, slider in gw.scales.items():
+            slider.value = 0.0
+            slider.label = self._scale_label(group, 1.0)
+        self._post_gains(name, dict(gw.defaults), None)
+        self._tell_others(client, f"restored {name}'s default gains")
+
+    def _post_gains(self, controller: str, changes: dict[str, Any], client: viser.ClientHandle | None) -> None:
         if controller != self.controller.value:
             # Remember for when this controller is selected; validated then.
-            self.loop.settings.gains.setdefault(controller, {})[key] = value
+            self.loop.settings.gains.setdefault(controller, {}).update(changes)
             return
-        self.loop.post("gains", {key: value}, key=f"gains:{controller}:{key}")
+        for key, value in changes.items():
+            self.loop.post("gains", {key: value}, key=f"gains:{controller}:{key}")
+        self._tell_others(client, f"changed {controller}'s {', '.join(changes)}")
 
-    def _wire_gains(self, name: str, gw: GainWidgets) -> None:
-        for key, w in gw.widgets.items():
-            if isinstance(w, list):
-                base = key[:-2] if key.endswith("[]") else key
-
-                def on_vec(e, base=base, ws=w) -> None:
-                    if e.client is None:  # set from Python (the slider below), not by a user
-                        return
-                    values = [float(x.value) for x in ws]
-                    if not all(math.isfinite(v) for v in values):
-                        self.notify("error", f"{base}: every value must be a finite number")
-                        return
-                    self._post_gain(name, base, values)
-                for x in w:
-                    x.on_update(on_vec)
-            else:
-                def on_scalar(e, key=key, w=w) -> None:
-                    if e.client is None:
-                        return
-                    value = w.value
-                    if isinstance(value, float) and not math.isfinite(value):
-                        self.notify("error", f"{key}: must be a finite number")
-                        return
-                    self._post_gain(name, key, value)
-                    # Keep the per-joint view in step with the one-value slider.
-                    vec = gw.widgets.get(f"{key}[]")
-                    if vec is not None and not isinstance(value, bool):
-                        for x in vec:
-                            x.value = float(value)
-                w.on_update(on_scalar)
+    def _post_gain(self, controller: str, key: str, value: Any, client: viser.ClientHandle | None) -> None:
+        self._post_gains(controller, {key: value}, client)
 
     def _show_gains(self, name: str) -> None:
         for n, gw in self.gain_widgets.items():
             gw.folder.visible = n == name
+
+    # -- gravity compensation follows the controller, visibly --------------------------------
+    @staticmethod
+    def _course_gravity(name: str) -> bool:
+        return bool(CONTROLLERS[name].sim_gravity_comp)
+
+    def _gravity_note(self, name: str, changed: bool) -> str:
+        on = self._course_gravity(name)
+        why = "the law contains no g(q)" if on else "its law contains g(q) itself"
+        verb = "Set" if changed else "Is"
+        return (f"<small>{verb} **{'on' if on else 'off'}** for **{name}**, the course's setting ({why}). "
+                "Changing the controller sets it again; tick or untick to override.</small>")
 
     # -- wiring --------------------------------------------------------------------------
     def _wire(self) -> None:
         loop = self.loop
 
         @self.controller.on_update
-        def _(_e) -> None:
+        def _(e) -> None:
             name = self.controller.value
             self._show_gains(name)
             self.controller_help.content = self._controller_help(name)
             loop.post("controller", {"name": name}, key="controller")
-            self.gravity_comp.value = CONTROLLERS[name].sim_gravity_comp
+            course = self._course_gravity(name)
+            changed = bool(self.gravity_comp.value) != course
+            self.gravity_comp.value = course
+            self.gravity_note.content = self._gravity_note(name, changed)
+            if changed and e.client is not None:
+                self._tell(e.client, "info", f"Simulator gravity compensation is now {'on' if course else 'off'} "
+                                             f"for {name} (the course's setting; see Switches).")
+            self._tell_others(e.client, f"switched the controller to {name}")
 
-        self.run_button.on_click(lambda _e: self._run_task())
-        self.pause_button.on_click(lambda _e: loop.post("toggle_pause"))
+        def run(e) -> None:
+            self._run_task()
+            self._tell_others(e.client, "started the task")
+
+        self.run_button.on_click(run)
+        self.pause_button.on_click(lambda e: (loop.post("toggle_pause"), self._tell_others(e.client, "paused/resumed")))
         self.step_button.on_click(lambda _e: loop.post("step", {"n": 10}))
-        self.reset_button.on_click(lambda _e: loop.post("reset"))
+        self.reset_button.on_click(lambda e: self._reset(e.client))
+        self.reset_restore.on_click(lambda e: (self.restore_defaults(self.controller.value, e.client),
+                                               self._reset(e.client)))
         self.speed.on_update(lambda _e: loop.post("speed", {"speed": SPEEDS[self.speed.value]}, key="speed"))
-        self.dt.on_update(lambda _e: loop.post("settings", {"dt": DT_CHOICES[self.dt.value]}, key="dt"))
 
-        @self.segment_time.on_update
-        def _(_e) -> None:
-            v = float(self.segment_time.value)
-            if not (math.isfinite(v) and 0.2 <= v <= 60.0):
-                self.notify("error", f"segment time must be between 0.2 and 60 s, got {v}")
+        @self.dt.on_update
+        def _(e) -> None:
+            loop.post("settings", {"dt": DT_CHOICES[self.dt.value]}, key="dt")
+            self._tell_others(e.client, f"set the control period to {self.dt.value}")
+
+        @self.segment_form.on_submit
+        def _(e) -> None:
+            lo, hi = SEGMENT_TIME_RANGE
+            v = parse_number(self.segment_time.value)
+            if v is None:
+                self._tell(e.client, "error", f"segment time: {str(self.segment_time.value).strip()!r} is not a number "
+                                              f"(seconds, between {lo:g} and {hi:g})")
                 return
+            if not (math.isfinite(v) and lo <= v <= hi):
+                self._tell(e.client, "error", f"segment time must be between {lo:g} and {hi:g} s, got {v:g}")
+                return
+            self.segment_time.value = format_number(v)
             loop.post("settings", {"segment_time": v}, key="segment_time")
 
-        self.robot.on_update(lambda _e: self._on_robot_change(self.robot.value))
+        @self.robot.on_update
+        def _(e) -> None:
+            self._on_robot_change(self.robot.value)
+            self._tell_others(e.client, f"switched the robot to {self.robot.value}")
+
         for box, key in ((self.gravity_comp, "gravity_comp"), (self.joint_damping, "joint_damping"), (self.saturate, "saturate")):
-            box.on_update(lambda _e, box=box, key=key: loop.post("switches", {key: bool(box.value)}, key=f"switch:{key}"))
+            def on_switch(e, box=box, key=key) -> None:
+                loop.post("switches", {key: bool(box.value)}, key=f"switch:{key}")
+                if e.client is not None:
+                    self._tell_others(e.client, f"turned {box.label.split(' (')[0].lower()} "
+                                                f"{'on' if box.value else 'off'}")
+            box.on_update(on_switch)
         self.export_button.on_click(lambda e: self._on_export(e.client))
 
     def _run_task(self) -> None:
@@ -242,28 +363,91 @@ class ControlPanel:
                                     "gravity_comp": bool(self.gravity_comp.value)})
         self.loop.post("run_task")
 
-    # -- status ----------------------------------------------------------------------------
+    def _reset(self, client: viser.ClientHandle | None) -> None:
+        """Reset, then (once the new run exists: `update_status`) say whether the gains it
+        kept are stable at the period it runs with."""
+        self._reset_check = (self.loop.generation, client)
+        self.loop.post("reset")
+        self._tell_others(client, "reset the run")
+
+    def _check_reset(self, st) -> None:
+        if self._reset_check is None or st.generation <= self._reset_check[0]:
+            return
+        client = self._reset_check[1]
+        self._reset_check = None
+        where = f"at dt = {st.dt * 1e3:g} ms"
+        if st.margin >= MARGIN_UNSTABLE:
+            text = (f"Reset kept {st.controller}'s gains, which are **unstable** {where}: stability margin "
+                    f"{st.margin:.2f} ≥ 2, so the run will diverge again. *Restore default gains and reset* "
+                    "below goes back to the defaults in one click (or lower the damping gains, or set the "
+                    "control period to auto).")
+            self.reset_note.content = f"<span style='color:#b00000'>{text}</span>"
+            self.reset_restore.visible = True
+            self._tell(client, "warning", text.replace("**", "").replace("*", "“", 1).replace("*", "”", 1))
+        else:
+            text = (f"Reset kept {st.controller}'s gains: stable {where} (stability margin {st.margin:.2f} < 2).")
+            self.reset_note.content = f"<small>{text}</small>"
+            self.reset_restore.visible = False
+            self._tell(client, "info", text)
+
+    # -- notices ---------------------------------------------------------------------------
     def notify(self, level: str, message: str) -> None:
+        """A notification in every tab."""
+        for client in self.server.get_clients().values():
+            self._tell(client, level, message)
+
+    @staticmethod
+    def _tell(client: viser.ClientHandle | None, level: str, message: str) -> None:
+        """A notification in one tab (nothing if the tab has gone)."""
+        if client is None:
+            return
         color = {"error": "red", "warning": "yellow", "info": "blue"}.get(level, "gray")
         title = {"error": "Error", "warning": "Warning", "info": "Note"}.get(level, level)
+        try:
+            client.add_notification(title, message, auto_close_seconds=8.0 if level != "error" else 15.0, color=color)
+        except Exception:
+            pass  # a client that just left
+
+    def _tell_others(self, actor: viser.ClientHandle | None, what: str) -> None:
+        """Tell every other tab what `actor` changed: the simulation is shared."""
+        if actor is None:
+            return
         for client in self.server.get_clients().values():
-            try:
-                client.add_notification(title, message, auto_close_seconds=8.0 if level != "error" else 15.0,
-                                        color=color)
-            except Exception:
-                pass  # a client that just left
+            if client.client_id != actor.client_id:
+                self._tell_viewer(client, f"Another viewer {what}.")
+
+    def _tell_viewer(self, client: viser.ClientHandle, message: str) -> None:
+        try:
+            client.add_notification("Shared session", message, auto_close_seconds=6.0, color="grape")
+        except Exception:
+            pass
 
     @staticmethod
     def _controller_help(name: str) -> str:
         c = CONTROLLERS[name]
         return f"<small>{c.description}</small>"
 
-    @staticmethod
-    def _status_html(st) -> str:
+    # -- status ----------------------------------------------------------------------------
+    STATUS_ROWS = 5  # fixed: a longer state never wraps and moves the tabs below
+
+    @classmethod
+    def _status_html(cls, st, viewers: int = 1) -> str:
         if st is None:
-            return "<div style='font-family:monospace'>starting…</div>"
+            rows = ["starting…"]
+        else:
+            rows = cls._status_rows(st, viewers)
+        rows = rows + [""] * (cls.STATUS_ROWS - len(rows))
+        cells = "".join(
+            f"<div title='{_strip_tags(r)}' style='white-space:nowrap;overflow:hidden;text-overflow:ellipsis;"
+            f"height:1.5em'>{r or '&nbsp;'}</div>" for r in rows[:cls.STATUS_ROWS])
+        return ("<div data-testid='kuka-status' style='font-family:ui-monospace,monospace;font-size:12px;"
+                f"line-height:1.5;padding:4px 2px;height:{1.5 * cls.STATUS_ROWS}em;overflow:hidden;color:#2b2d31'>"
+                + cells + "</div>")
+
+    @staticmethod
+    def _status_rows(st, viewers: int) -> list[str]:
         m = st.margin
-        color = "#1a7f37" if m < 1.0 else ("#d4a000" if m < 1.6 else "#d00000")
+        color = "#1a7f37" if m < 1.0 else ("#a66f00" if m < 1.6 else "#c00000")
         if st.diverged:
             state = "DIVERGED"
         elif st.paused:
@@ -277,24 +461,31 @@ class ControlPanel:
         speed = "max" if st.speed < 0 else f"{st.speed:g}×"
         flags = []
         if st.saturated:
-            flags.append("<span style='color:#d00000'>torque saturated</span>")
+            flags.append("<span style='color:#c00000'>torque saturated</span>")
         if st.at_limit:
-            flags.append("<span style='color:#d00000'>joint limit</span>")
+            flags.append("<span style='color:#c00000'>joint limit</span>")
         rows = [
             f"<b>t</b> {st.t:7.3f} s &nbsp; <b>RTF</b> {st.rtf:4.2f} ({speed}) &nbsp; <b>{state}</b>",
             f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}"
-            f" <small>· {st.engine} engine</small>",
+            f" · {st.engine}",
             f"<b>stability margin</b> dt·λmax(M⁻¹D) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
-            f" <small>(unstable ≥ 2)</small>",
+            f" (unstable ≥ 2)",
+            f"<b>viewers</b> {viewers}" + (" · " + " · ".join(flags) if flags else ""),
         ]
-        if flags:
-            rows.append(" · ".join(flags))
         if st.diverged:
-            rows.append(f"<span style='color:#d00000'>Stopped at t = {st.diverged_at:.3f} s: {st.diverged}. Reset to start again.</span>")
-        return ("<div data-testid='kuka-status' style='font-family:ui-monospace,monospace;font-size:12px;"
-                "line-height:1.5;padding:4px 2px'>" + "<br>".join(rows) + "</div>")
+            rows.append(f"<span style='color:#c00000'>Stopped at t = {st.diverged_at:.3f} s: {st.diverged}. "
+                        "Reset to start again.</span>")
+        return rows
 
     def update_status(self, st) -> None:
-        html = self._status_html(st)
+        html = self._status_html(st, len(self.server.get_clients()))
         if html != self.status.content:
             self.status.content = html
+        self._check_reset(st)
+
+
+def _strip_tags(html: str) -> str:
+    """The row's text for its tooltip (the full text of a row cut by the ellipsis)."""
+    import re
+
+    return re.sub(r"<[^>]+>", "", html).replace("&nbsp;", " ").replace("'", "’")
