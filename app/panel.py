@@ -467,7 +467,7 @@ class ControlPanel:
         rows = [
             f"<b>t</b> {st.t:7.3f} s &nbsp; <b>RTF</b> {st.rtf:4.2f} ({speed}) &nbsp; <b>{state}</b>",
             f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}"
-            f" · {st.engine}",
+            f" · {st.engine} engine",
             f"<b>stability margin</b> dt·λmax(M⁻¹D) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
             f" (unstable ≥ 2)",
             f"<b>viewers</b> {viewers}" + (" · " + " · ".join(flags) if flags else ""),

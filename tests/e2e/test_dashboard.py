@@ -21,6 +21,7 @@ import numpy as np
 from PIL import Image  # Pillow comes with viser (through imageio)
 
 from kuka_core import native
+from kuka_core.controllers import make_controller
 
 GOAL_1 = np.array([0.7, 0.2, 0.7])
 
@@ -54,11 +55,22 @@ def choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
-def gain_row(page, name: str):
-    """(slider thumb, number field) of the visible gain slider labelled `name`."""
-    label = page.locator("label").filter(has_text=re.compile(rf"^{re.escape(name)}$")).locator("visible=true").first
-    root = page.locator(f'[id="{label.get_attribute("for")}"]')  # the Slider root
-    return root.get_by_role("slider"), root.locator("xpath=..").locator("input.mantine-NumberInput-input")
+def text_field(scope, label: str):
+    """The text input in the row labelled `label` (found from its <label>)."""
+    row = scope.locator("label").filter(has_text=re.compile(rf"^{re.escape(label)}$")).locator("visible=true").first
+    return row.locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]").locator("input")
+
+
+def gain_field(page, form_label: str, field_label: str):
+    """A per-joint gain field inside the visible gain form headed `form_label`."""
+    form = page.locator("form").filter(has_text=form_label).locator("visible=true").first
+    return text_field(form, field_label)
+
+
+def scale_thumb(page, group: str):
+    """The thumb of the visible "<group> × default" slider (scales the default vector)."""
+    label = page.locator("label").filter(has_text=re.compile(rf"^{re.escape(group)} × default")).locator("visible=true").first
+    return page.locator(f'[id="{label.get_attribute("for")}"]').get_by_role("slider")
 
 
 def type_number(field, text: str) -> None:
@@ -143,7 +155,7 @@ def test_export_downloads_a_session_that_loads(page, dash):
         wait_until(lambda: dash.loop.task_running and dash.loop.status().t > 1.0, what="a task run")
     # A gain change during the run: the export must carry it as a timed event.
     open_tab(page, "Gains")
-    thumb, _ = gain_row(page, "P")
+    thumb = scale_thumb(page, "P")
     thumb.focus()
     page.keyboard.press("ArrowRight")
     wait_until(lambda: any(e.kind == "gains" for e in dash.loop.recorded), what="the recorded gain change")
@@ -198,30 +210,33 @@ def test_controller_dropdown_switches_the_loop_controller(page, dash):
     assert sim_advances(dash)
 
 
-def test_gain_slider_and_number_field_change_the_gains(page, dash):
+def test_gain_slider_scales_the_defaults_and_a_typed_joint_value_applies(page, dash):
+    # (Changed with issue 12 item 2: the slider scales the per-joint default vector instead of
+    # writing one value over every joint; values are typed per joint and applied on Enter.)
     open_tab(page, "Gains")
-    thumb, field = gain_row(page, "P")
-    start = float(field.input_value())
+    default = np.asarray(make_controller("pd", dash.loop.robot()).gains.P, dtype=float)
+    thumb = scale_thumb(page, "P")
     thumb.focus()
-    page.keyboard.press("ArrowRight")  # one slider step: +1 N·m/rad
-    wait_until(lambda: gains_equal(dash.loop.runner.controller.gains.P, start + 1.0), what="P from the slider",
+    page.keyboard.press("ArrowRight")  # one slider step: ×10^0.05 of the default vector
+    wait_until(lambda: gains_equal(dash.loop.runner.controller.gains.P, default * 10 ** 0.05), what="P from the slider",
                page=page)
-    type_number(field, "123")
-    wait_until(lambda: gains_equal(dash.loop.runner.controller.gains.P, 123.0), what="P typed in", page=page)
+    type_number(gain_field(page, "P (joint stiffness)", "joint 1"), "123")
+    wait_until(lambda: np.isclose(np.atleast_1d(dash.loop.runner.controller.gains.P)[0], 123.0), what="P typed in",
+               page=page)
     assert dash.loop.status().diverged is None and sim_advances(dash)
 
 
 def test_out_of_range_gains_are_reported_and_the_loop_survives(page, dash):
     open_tab(page, "Gains")
-    _, field = gain_row(page, "P")
+    field = gain_field(page, "P (joint stiffness)", "joint 1")
     before = dash.loop.runner.controller.gains.P
 
-    type_number(field, "-5")  # negative: refused with a notification, nothing changes
-    page.get_by_text(re.compile(r"invalid PDGains.*>= 0")).first.wait_for()
+    type_number(field, "-5")  # negative: refused with a sentence in words, nothing changes
+    page.get_by_text("P of joint 1 must be ≥ 0, got -5").first.wait_for()
     assert dash.loop.runner.controller.gains.P == before
     assert sim_advances(dash)
 
-    type_number(field, "9999")  # far beyond the slider: the guard stops the run
+    type_number(gain_field(page, "D (joint velocity gain)", "joint 7"), "9999")  # far unstable: the guard stops the run
     wait_until(lambda: dash.loop.status().diverged is not None, what="the guard", page=page)
     page.get_by_text("Stopped:").first.wait_for()
     page.get_by_text("DIVERGED").first.wait_for()  # the status line
@@ -237,9 +252,9 @@ def test_out_of_range_gains_are_reported_and_the_loop_survives(page, dash):
     wait_until(lambda: dash.loop.status().controller == "pd", what="the switch back to pd", page=page)
 
     open_tab(page, "Gains")
-    _, field = gain_row(page, "P")
-    type_number(field, "100")
-    wait_until(lambda: gains_equal(dash.loop.settings.gains["pd"]["P"], 100.0), what="P = 100", page=page)
+    page.get_by_role("button", name="Restore defaults").locator("visible=true").first.click()
+    default = make_controller("pd", dash.loop.robot()).gains
+    wait_until(lambda: gains_equal(dash.loop.settings.gains["pd"]["D"], default.D), what="pd's defaults", page=page)
     open_tab(page, "Run")
     page.get_by_role("button", name="Reset").click()
     wait_until(lambda: dash.loop.status().diverged is None, what="reset", page=page)
