@@ -216,10 +216,11 @@ def test_gain_slider_scales_the_defaults_and_a_typed_joint_value_applies(page, d
     open_tab(page, "Gains")
     default = np.asarray(make_controller("pd", dash.loop.robot()).gains.P, dtype=float)
     thumb = scale_thumb(page, "P")
+    start = float(thumb.get_attribute("aria-valuenow"))  # log10 of the factor (the export test moved it)
     thumb.focus()
-    page.keyboard.press("ArrowRight")  # one slider step: ×10^0.05 of the default vector
-    wait_until(lambda: gains_equal(dash.loop.runner.controller.gains.P, default * 10 ** 0.05), what="P from the slider",
-               page=page)
+    page.keyboard.press("ArrowRight")  # one slider step: ×10^0.05 more, of the default vector
+    wait_until(lambda: gains_equal(dash.loop.runner.controller.gains.P, default * 10 ** (start + 0.05)),
+               what="P from the slider", page=page)
     type_number(gain_field(page, "P (joint stiffness)", "joint 1"), "123")
     wait_until(lambda: np.isclose(np.atleast_1d(dash.loop.runner.controller.gains.P)[0], 123.0), what="P typed in",
                page=page)
