@@ -301,6 +301,9 @@ class SimLoop:
                 name = str(d["name"])
                 self.robot(name)  # raises RobotLoadError before anything changes
                 self.settings.robot = name
+                self.settings.rotor_inertia = None  # the new arm's default (others have no rotor data)
+                if self.settings.controller_model == "course" and not name.startswith("iiwa14"):
+                    self.settings.controller_model = "plant"
                 self._replace_runner(task=False)
             elif k == "settings":
                 # Changes that take effect on the next Run/Reset (dt mode, segment time, goals).

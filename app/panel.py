@@ -24,12 +24,20 @@ import viser
 
 from kuka_core.controllers import CONTROLLERS, GainError, make_controller
 from kuka_core.controllers.gain_meta import SCALE_RANGE, GainSpec, check_value, gain_specs
-from kuka_core.robot import Robot, available_robots
+from kuka_core.robot import ROBOTS, Robot, available_robots
 
 from .client_hooks import install_client_hooks
 from .loop import SimLoop
 
 SPEEDS = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "as fast as possible": math.inf}
+CONTROLLER_MODELS = {"same as the plant": "plant", "links only (no rotor inertia)": "links_only",
+                     "course inertias (iiwa14-course)": "course"}
+
+
+def _model_label(kind: str) -> str:
+    return next(label for label, k in CONTROLLER_MODELS.items() if k == kind)
+
+
 DT_CHOICES = {"auto (stable)": None, "1 ms (1 kHz)": 1e-3, "0.5 ms (2 kHz)": 5e-4, "0.25 ms (4 kHz)": 2.5e-4,
               "0.125 ms (8 kHz)": 1.25e-4}
 SEGMENT_TIME_RANGE = (0.2, 60.0)  # [s]
@@ -117,6 +125,14 @@ class ControlPanel:
                                                   s.joint_damping,
                                                   hint="Friction in the simulated arm, not a controller term")
             self.saturate = gui.add_checkbox("Torque saturation at effort limits", s.saturate)
+            self.rotor_inertia = gui.add_checkbox(
+                "Motor rotor inertia (reflected, Drake's estimate)", self._rotor_default(s.robot),
+                disabled=not self._rotor_available(s.robot),
+                hint="Each motor's rotor, through its gear of ratio N, adds I_rotor·N² to M's diagonal "
+                     "(3.4 kg·m² on joints 1–4). Off: the links-only arm. Recorded, replays bit for bit.")
+            self.controller_model = gui.add_dropdown(
+                "Controller's model", tuple(CONTROLLER_MODELS), initial_value=_model_label(s.controller_model),
+                hint="What computed torque, osc and impedance compute M and g with (next Run task / Reset)")
             gui.add_markdown("<small>Controller terms (null-space posture, the impedance law's −Dθ̇) are in "
                              "*Gains*.</small>")
         with tabs.add_tab("Push", viser.Icon.HAND_FINGER):
@@ -134,6 +150,30 @@ class ControlPanel:
         self._wire()
 
     # -- gains ---------------------------------------------------------------------------
+    @staticmethod
+    def _rotor_available(robot_name: str) -> bool:
+        spec = ROBOTS.get(robot_name)
+        return spec is not None and spec.armature is not None
+
+    def _rotor_default(self, robot_name: str) -> bool:
+        chosen = self.loop.settings.rotor_inertia
+        spec = ROBOTS.get(robot_name)
+        return bool(spec.rotor_inertia if chosen is None and spec is not None else chosen) and \
+            self._rotor_available(robot_name)
+
+    def _plant_robot(self, rotor: bool) -> Robot:
+        """The cached robot with the rotor inertia as the switch says (a clone: the cache is
+        never changed)."""
+        robot = self.loop.robot()
+        return robot.with_rotor_inertia(rotor) if self._rotor_available(robot.name) else robot
+
+    def sync_model_switches(self, robot_name: str) -> None:
+        """After a robot change: the rotor switch shows that arm's default (or the user's
+        choice) and is disabled where there is no rotor data."""
+        if hasattr(self, "rotor_inertia"):
+            self.rotor_inertia.disabled = not self._rotor_available(robot_name)
+            self.rotor_inertia.value = self._rotor_default(robot_name)
+
     def rebuild_gains(self, robot: Robot) -> None:
         """(Re)build every controller's gain widgets from its defaults on `robot` (the
         robot's own per-joint defaults included) and the user's overrides so far."""
@@ -348,6 +388,21 @@ class ControlPanel:
             self._on_robot_change(self.robot.value)
             self._tell_others(e.client, f"switched the robot to {self.robot.value}")
 
+        @self.rotor_inertia.on_update
+        def _(e) -> None:
+            on = bool(self.rotor_inertia.value)
+            loop.post("switches", {"rotor_inertia": on}, key="switch:rotor_inertia")
+            # The defaults shown (and "Restore defaults") are those of the plant as it is now.
+            self.rebuild_gains(self._plant_robot(on))
+            if e.client is not None:
+                self._tell_others(e.client, f"turned the motor rotor inertia {'on' if on else 'off'}")
+
+        @self.controller_model.on_update
+        def _(e) -> None:
+            loop.post("settings", {"controller_model": CONTROLLER_MODELS[self.controller_model.value]})
+            if e.client is not None:
+                self._tell_others(e.client, f"set the controller's model to {self.controller_model.value}")
+
         for box, key in ((self.gravity_comp, "gravity_comp"), (self.joint_damping, "joint_damping"), (self.saturate, "saturate")):
             def on_switch(e, box=box, key=key) -> None:
                 loop.post("switches", {key: bool(box.value)}, key=f"switch:{key}")
@@ -467,8 +522,8 @@ class ControlPanel:
         rows = [
             f"<b>t</b> {st.t:7.3f} s &nbsp; <b>RTF</b> {st.rtf:4.2f} ({speed}) &nbsp; <b>{state}</b>",
             f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}"
-            f" · {st.engine} engine",
-            f"<b>stability margin</b> dt·λmax(M⁻¹D) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
+            f" · {st.engine} engine · {st.model}",
+            f"<b>stability margin</b> dt·λmax(M⁻¹(D+dt·K/2)) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
             f" (unstable ≥ 2)",
             f"<b>viewers</b> {viewers}" + (" · " + " · ".join(flags) if flags else ""),
         ]

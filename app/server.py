@@ -219,7 +219,8 @@ class Dashboard:
         self.scene.trail.clear()
         self.plot_panel.remove()
         self.plot_panel, self.plots = self._build_plot_panel(robot)
-        self.panel.rebuild_gains(robot)
+        self.panel.sync_model_switches(robot.name)
+        self.panel.rebuild_gains(self.panel._plant_robot(bool(self.panel.rotor_inertia.value)))
 
     def _update_push(self, snap: dict[str, np.ndarray]) -> None:
         if not self.panel.push_enable.value:

@@ -17,9 +17,9 @@ class ImpedanceGains(msgspec.Struct, forbid_unknown_fields=True):
     """K: task stiffness [N/m]; d: task damping [N·s/m] (default 2√K, critical for unit mass);
     D: joint damping [N·m·s/rad]; joint_damping: the −Dθ̇ term on/off (the seed's two cases)."""
 
-    K: Annotated[Gain, gain("K (task stiffness)", "N/m", axes="task", range=(0.0, 5000.0),
+    K: Annotated[Gain, gain("K (task stiffness)", "N/m", axes="task", range=(0.0, 500000.0),
                             help="the spring pulling the end effector to xd")] = 1000.0
-    d: Annotated[Gain, gain("d (task damping)", "N·s/m", axes="task", range=(0.0, 500.0),
+    d: Annotated[Gain, gain("d (task damping)", "N·s/m", axes="task", range=(0.0, 10000.0),
                             help="damps the end effector's velocity error")] = 2.0 * math.sqrt(1000.0)
     D: Annotated[Gain, gain("Controller joint damping −Dθ̇", "N·m·s/rad", range=(0.0, 100.0),
                             help="the law's own −Dθ̇ term (not the model's joint friction)")] = 0.1

@@ -14,9 +14,9 @@ from .gain_meta import gain
 class PDGains(msgspec.Struct, forbid_unknown_fields=True):
     """P [N·m/rad] and D [N·m·s/rad], one value for all joints or one per joint."""
 
-    P: Annotated[Gain, gain("P (joint stiffness)", "N·m/rad", range=(0.0, 1000.0),
+    P: Annotated[Gain, gain("P (joint stiffness)", "N·m/rad", range=(0.0, 10000.0),
                             help="τ = P(θd − θ) + …: pulls each joint to its reference")] = 100.0
-    D: Annotated[Gain, gain("D (joint velocity gain)", "N·m·s/rad", range=(0.0, 100.0),
+    D: Annotated[Gain, gain("D (joint velocity gain)", "N·m·s/rad", range=(0.0, 1000.0),
                             help="τ = … + D(θ̇d − θ̇): damps each joint; dt·λmax(M⁻¹D) < 2 for stability")] = 2.0
 
 

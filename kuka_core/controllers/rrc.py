@@ -19,7 +19,7 @@ class RRCGains(msgspec.Struct, forbid_unknown_fields=True):
 
     P: Annotated[Gain, gain("P (task position gain)", "1/s", axes="task", range=(0.0, 100.0),
                             help="θ̇d = J⁺(P(xd − x) + ẋd) + …")] = 10.0
-    D: Annotated[Gain, gain("D (joint velocity gain)", "N·m·s/rad", range=(0.0, 100.0),
+    D: Annotated[Gain, gain("D (joint velocity gain)", "N·m·s/rad", range=(0.0, 1000.0),
                             help="τ = D(θ̇d − θ̇); dt·λmax(M⁻¹D) < 2 for stability")] = 4.0
     k_null: Annotated[NonNegative, gain("k (null-space posture gain)", "1/s", kind="scalar", range=(0.0, 10.0),
                                         help="pulls toward θ0 in the null space of J")] = 1.0
