@@ -29,14 +29,9 @@ import msgspec
 import numpy as np
 
 from kuka_core.controllers import GainError, make_controller
-from kuka_core.experiment import (
-    MARGIN_UNSTABLE,
-    Event,
-    Runner,
-    Scenario,
-    choose_control_period,
-    control_period_at,
-)
+from kuka_core.runner import Runner
+from kuka_core.scenario import Event, Scenario
+from kuka_core.stability import MARGIN_UNSTABLE, choose_control_period, control_period_at
 from kuka_core.robot import Robot, RobotLoadError, load_robot
 
 MAX_LAG_S = 0.1  # wall seconds behind before re-anchoring the pacing clock

@@ -183,7 +183,7 @@ class Dashboard:
             return
         def work() -> None:
             try:
-                from kuka_core.experiment import Runner
+                from kuka_core.runner import Runner
                 from kuka_core.export import export_bundle
 
                 self.panel.export_status.content = "re-running the session headlessly…"

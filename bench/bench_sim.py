@@ -56,7 +56,7 @@ print(time.perf_counter() - t0)
 # Used only while `kuka-lab run` does not exist: the same scenario through the library.
 RUNNER_FALLBACK = """
 import json
-from kuka_core.experiment import Runner, Scenario
+from kuka_core import Runner, Scenario
 res = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=0.001, hold_time=50.0)).run()
 print(json.dumps(res.to_json()))
 """
@@ -64,7 +64,7 @@ print(json.dumps(res.to_json()))
 MEMORY_PROBE = """
 import json, sys
 import psutil
-from kuka_core.experiment import Runner, Scenario
+from kuka_core import Runner, Scenario
 proc = psutil.Process()
 rss0 = proc.memory_info().rss
 res = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=0.001, hold_time=float(sys.argv[1]) - 10.0)).run()
@@ -136,7 +136,7 @@ def bench_rtf(repeats: int) -> dict:
     """(b): sim time / wall time of Runner.run() per controller and engine (defaults, iiwa14);
     best of repeats."""
     from kuka_core import native
-    from kuka_core.experiment import Runner, Scenario
+    from kuka_core import Runner, Scenario
 
     load_before = load()
     engines = ["native", "python"] if native.available() else ["python"]
@@ -177,7 +177,7 @@ def profile_tick(top: int = 18) -> str:
     import io
     import pstats
 
-    from kuka_core.experiment import Runner, Scenario
+    from kuka_core import Runner, Scenario
 
     runner = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=0.001, hold_time=50.0))
     prof = cProfile.Profile()

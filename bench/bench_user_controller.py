@@ -18,7 +18,7 @@ import os
 import statistics
 from pathlib import Path
 
-from kuka_core.experiment import Runner, Scenario
+from kuka_core import Runner, Scenario
 from kuka_core.user_controller import UserCode
 
 ROOT = Path(__file__).resolve().parents[1]

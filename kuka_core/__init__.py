@@ -20,14 +20,17 @@ from .controllers import (
     UnknownControllerError,
     make_controller,
     register_controller,
-    stability_margin,
 )
 from .errors import KukaLabError
-from .experiment import Event, Log, Runner, RunResult, Scenario, ScenarioError, run_scenario
+from .engines import Engine, NativeEngine, PythonEngine, TickResult
+from .log import Log
+from .runner import Runner, RunResult, run_scenario
+from .scenario import Event, Scenario, ScenarioError
 from .ik import IKResult, solve_ik, solve_ik_nullspace
 from .robot import ROBOTS, Robot, RobotLoadError, RotorInertiaError, available_robots, load_robot
 from .session import SessionError, load_session, read_session, save_session
 from .sim import Diverged, SimOptions, Simulator
+from .stability import choose_control_period, stability_margin
 from .trajectory import Schedule, min_jerk_profile, point_to_point
 from .user_controller import UserCode, UserCodeError, UserController
 
@@ -39,7 +42,8 @@ except Exception:  # a bare checkout on sys.path
     __version__ = "unknown"
 
 __all__ = [
-    "BUILTINS", "CONTROLLERS", "Controller", "Diverged", "Event", "GainError", "IKResult", "KukaLabError", "Log",
+    "BUILTINS", "CONTROLLERS", "Controller", "Diverged", "Engine", "Event", "NativeEngine", "PythonEngine",
+    "TickResult", "choose_control_period", "GainError", "IKResult", "KukaLabError", "Log",
     "ROBOTS", "Robot", "RobotLoadError", "RotorInertiaError", "RunResult", "Runner", "Scenario", "ScenarioError",
     "Schedule", "SessionError", "SimOptions", "Simulator", "UnknownControllerError", "UserCode", "UserCodeError",
     "UserController", "__version__", "available_robots", "load_robot", "load_session", "make_controller",

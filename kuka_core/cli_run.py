@@ -17,7 +17,8 @@ import msgspec
 from . import native
 from .cli import UsageError
 from .controllers import CONTROLLERS
-from .experiment import Runner, RunResult, Scenario
+from .runner import Runner, RunResult
+from .scenario import Scenario
 from .export import (
     ExportError,
     check_out_dir,

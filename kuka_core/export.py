@@ -24,7 +24,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .experiment import LOG_VECTORS, Log, RunResult
+from .log import LOG_VECTORS, Log
+from .runner import RunResult
 from .session import scenario_label, session_bytes
 
 RUN_FILES = ("session.json", "log.csv", "log.npz", "report.html")

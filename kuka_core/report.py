@@ -18,7 +18,8 @@ from typing import Any, Sequence
 import msgspec
 import numpy as np
 
-from .experiment import SETTLE_TOL_M, RunResult
+from .metrics import SETTLE_TOL_M
+from .runner import RunResult
 from .robot import ROBOTS
 from .session import package_versions
 

@@ -37,7 +37,8 @@ import msgspec
 from .errors import KukaLabError
 from .controllers import CONTROLLERS, GainError, make_controller
 from .controllers.base import validate_gains
-from .experiment import Runner, Scenario
+from .runner import Runner
+from .scenario import Scenario
 from .robot import ROBOTS, Robot
 from .sim import SimOptions
 

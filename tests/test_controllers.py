@@ -21,8 +21,10 @@ import math
 import numpy as np
 import pytest
 
-from kuka_core.controllers import CONTROLLERS, GainError, UnknownControllerError, make_controller, stability_margin
-from kuka_core.experiment import COURSE_GOALS, Event, Runner, Scenario
+from kuka_core.controllers import CONTROLLERS, GainError, UnknownControllerError, make_controller
+from kuka_core.stability import stability_margin
+from kuka_core import Event, Runner, Scenario
+from kuka_core.scenario import COURSE_GOALS
 from kuka_core.robot import load_robot
 
 IK_TOL_M = 1e-4

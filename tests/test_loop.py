@@ -15,7 +15,7 @@ import pytest
 
 from app.loop import Command, Mailbox, SimLoop
 from kuka_core.controllers import CONTROLLERS
-from kuka_core.experiment import Runner
+from kuka_core import Runner
 
 
 def wait_until(predicate, timeout: float = 5.0, what: str = "condition") -> None:

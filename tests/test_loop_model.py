@@ -9,7 +9,7 @@ import pytest
 
 from app.loop import SimLoop
 from kuka_core.controllers.defaults import IIWA14_ROTOR_GAINS, ROBOT_DEFAULT_GAINS
-from kuka_core.experiment import Runner
+from kuka_core import Runner
 
 from test_loop import wait_until  # (tests/ is on sys.path under pytest's default import mode)
 

@@ -15,8 +15,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kuka_core.controllers import make_controller, stability_margin
-from kuka_core.experiment import Runner, Scenario
+from kuka_core.controllers import make_controller
+from kuka_core.stability import stability_margin
+from kuka_core import Runner, Scenario
 from kuka_core.robot import load_urdf
 from kuka_core.sim import Diverged, SimOptions, Simulator
 

@@ -17,7 +17,8 @@ import pytest
 
 from kuka_core import native
 from kuka_core.controllers import CONTROLLERS, PD, make_controller
-from kuka_core.experiment import Event, Runner, Scenario, compute_metrics
+from kuka_core import Event, Runner, Scenario
+from kuka_core.metrics import compute_metrics
 from kuka_core.robot import load_robot
 from kuka_core.session import make_session
 
@@ -163,7 +164,7 @@ def test_non_finite_torque_is_stopped_before_the_log():
         runner.tick()
     kind, params = native.controller_params(runner.controller)
     params["P"] = np.full(7, math.nan)  # bypasses gain validation on purpose
-    runner._native.set_controller(kind, params)
+    runner.backend._eng.set_controller(kind, params)
     result = runner.run()
     assert runner.diverged is not None and runner.diverged.reason == "the controller returned a non-finite torque"
     assert runner.diverged.t == pytest.approx(0.5)
@@ -177,7 +178,7 @@ def test_engine_choice_and_its_errors():
         pass
 
     r = Runner(Scenario(controller="pd", engine="python"))
-    assert r.engine == "python" and r._native is None
+    assert r.engine == "python" and r.backend.name == "python"
     # A subclass is never taken for the compiled law: it runs through the per-tick callback.
     assert not native.is_builtin(MyPD(r.robot, {}))
     assert native.is_builtin(r.controller)
@@ -207,7 +208,7 @@ def test_session_records_the_engine_and_replays_on_it():
 
 def _free_native_log(robot, q0, dq0, integrator: str, seconds: float, dt: float = 1e-3, gravity_comp: bool = False):
     """The bare arm on the native engine (zero command, no damping/saturation/limit stops)."""
-    from kuka_core.experiment import Log
+    from kuka_core.log import Log
 
     eng = native.make_engine(robot)
     eng.set_options(dt, 1, integrator, gravity_comp, False, False, False, 100.0, 1e6)

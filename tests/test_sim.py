@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from kuka_core.experiment import Runner, Scenario
+from kuka_core import Runner, Scenario
 from kuka_core.robot import load_robot
 from kuka_core.sim import Diverged, SimOptions, Simulator
 

@@ -15,7 +15,7 @@ from kuka_core import native
 from kuka_core.cli import main
 from kuka_core.controllers import CONTROLLERS, register_controller
 from kuka_core.controllers.pd import PD
-from kuka_core.experiment import Runner, Scenario
+from kuka_core import Runner, Scenario
 from kuka_core.session import session_bytes
 from kuka_core.user_controller import UserCode, UserCodeError
 

@@ -6,7 +6,7 @@ from typing import Any
 
 from ..errors import KukaLabError
 from ..robot import Robot
-from .base import Controller, GainError, damping_matrix, stability_margin, stiffness_matrix
+from .base import Controller, GainError
 from .computed_torque import ComputedTorque
 from .defaults import default_gains
 from .impedance import Impedance
@@ -61,4 +61,4 @@ def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None 
 
 
 __all__ = ["BUILTINS", "CONTROLLERS", "Controller", "register_controller", "GainError", "UnknownControllerError", "make_controller",
-           "damping_matrix", "stability_margin", "stiffness_matrix", "PD", "ResolvedRate", "Impedance", "ComputedTorque", "OperationalSpace"]
+           "PD", "ResolvedRate", "Impedance", "ComputedTorque", "OperationalSpace"]

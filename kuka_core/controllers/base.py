@@ -5,19 +5,8 @@ needs around it: typed, validated gains (a msgspec Struct), a plan (reference mo
 from the current state toward the goals, so re-planning mid-motion never jumps), the
 desired values to log, and its stability margin.
 
-Sampled-control stability: with τ held for a control period dt (zero-order hold) and
-semi-implicit Euler, one mode of stiffness k and damping d per unit inertia has the step map
-[[1 − dt²k, dt(1 − dt·d)], [−dt·k, 1 − dt·d]] on (θ, θ̇), and Jury's test on it gives
-stability exactly when dt·d + dt²·k/2 < 2 (with k, d ≥ 0). For the arm,
-
-    margin = dt · λmax(M⁻¹(D_eff + (dt/2)·K_eff)) < 2,
-    K_eff = −∂τ/∂q,  D_eff = −∂τ/∂q̇,
-
-(k = 0 gives the velocity-only dt·λmax(M⁻¹D_eff)). `stability_margin` takes K_eff and D_eff
-by central finite differences of `compute` (plus the simulator's held gravity compensation
-g(q) where it acts), so it works unchanged for any controller, including a user's own. The
-pencil is taken on the symmetric parts (skew parts, e.g. Coriolis, neither damp nor
-stiffen), so for couplings that are far from symmetric it is an estimate.
+The stability margin of any controller (its finite differences in q and q̇) is in
+`kuka_core.stability`.
 """
 
 from __future__ import annotations
@@ -237,71 +226,3 @@ class Controller(ABC):
             return Desired(p, v, x, J @ v)
         _, J = self.kinematics(q)
         return Desired(q, damped_pinv(J, 0.02) @ v, p, v)
-
-
-DAMPING_FD_EPS = 1e-4  # q̇ step of the central differences [rad/s]
-STIFFNESS_FD_EPS = 1e-6  # q step of the central differences [rad]
-
-
-def damping_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, eps: float = DAMPING_FD_EPS) -> np.ndarray:
-    """D_eff = −∂τ/∂q̇ by central differences of `controller.compute` [N·m·s/rad]."""
-    n = q.size
-    D = np.empty((n, n))
-    for i in range(n):
-        dp = dq.copy()
-        dm = dq.copy()
-        dp[i] += eps
-        dm[i] -= eps
-        D[:, i] = -(controller.compute(t, q, dp) - controller.compute(t, q, dm)) / (2 * eps)
-    return D
-
-
-def stiffness_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray,
-                     gravity: Robot | None = None, eps: float = STIFFNESS_FD_EPS) -> np.ndarray:
-    """K_eff = −∂τ/∂q by central differences [N·m/rad] of `controller.compute`, plus the
-    held gravity compensation g(q) of `gravity` (the plant) when the simulator adds it."""
-    n = q.size
-    K = np.empty((n, n))
-    for i in range(n):
-        qp = q.copy()
-        qm = q.copy()
-        qp[i] += eps
-        qm[i] -= eps
-        tp = controller.compute(t, qp, dq)
-        tm = controller.compute(t, qm, dq)
-        if gravity is not None:
-            tp = tp + gravity.gravity(qp)
-            tm = tm + gravity.gravity(qm)
-        K[:, i] = -(tp - tm) / (2 * eps)
-    return K
-
-
-def stability_margin(controller: Controller, mass_matrix: np.ndarray, t: float, q: np.ndarray, dq: np.ndarray,
-                     dt: float, gravity: Robot | None = None) -> float:
-    """dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)): the sampled-control stability number; unstable at ≥ 2.
-
-    `gravity`: the plant, when the simulator adds its g(q) to the held command (its −∂g/∂q
-    is held stiffness too). The model's viscous damping acts continuously: not included.
-    """
-    probe = controller.probe_instance()
-    K = stiffness_matrix(probe, t, q, dq, gravity)
-    D = damping_matrix(probe, t, q, dq)
-    return feedback_margin(K, D, mass_matrix, dt)
-
-
-def feedback_margin(K: np.ndarray, D: np.ndarray, mass_matrix: np.ndarray, dt: float) -> float:
-    """dt·λmax(M⁻¹(D + (dt/2)·K)) (dimensionless) for K [N·m/rad], D [N·m·s/rad] (both
-    symmetrised), M [kg·m²], dt [s]; NaN/inf in K or D (a law that blows up under a small
-    perturbation) give inf."""
-    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(D))):
-        return math.inf
-    return margin_from_damping(D + 0.5 * dt * K, mass_matrix, dt)
-
-
-def margin_from_damping(D: np.ndarray, mass_matrix: np.ndarray, dt: float) -> float:
-    """dt·λmax(M⁻¹D) (dimensionless) for D [N·m·s/rad] (symmetrised here), M [kg·m²], dt [s]."""
-    D = 0.5 * (D + D.T)
-    L = np.linalg.cholesky(mass_matrix)
-    Linv = np.linalg.inv(L)
-    lam = np.linalg.eigvalsh(Linv @ D @ Linv.T)
-    return float(dt * max(lam.max(), 0.0))

@@ -36,7 +36,7 @@ course's rate) with a margin ≤ 0.7 on the course's task:
 
 `iiwa14-course` keeps the course's own gains (that is its purpose), and other arms use the
 controller defaults; on every robot the Runner still picks a control period whose margin
-stays ≤ 1.2 (`experiment.choose_control_period`), so no default can start unstable.
+stays ≤ 1.2 (`stability.choose_control_period`), so no default can start unstable.
 """
 
 from __future__ import annotations

@@ -1,0 +1,206 @@
+"""The per-tick work of a run behind one interface, in Python and compiled.
+
+An `Engine` advances a Runner's simulation by blocks of control ticks between the ticks
+where Python has work (an event, a margin update): each tick computes τ = controller(t, q,
+q̇), adds the simulator's gravity compensation and saturation, logs the row (the state at t
+and the torque held over [t, t + dt)), integrates, and checks the guard and the chatter stop.
+
+- `PythonEngine`: `sim.py` + the controller's `compute` (the reference, formula by formula).
+- `NativeEngine`: `native/engine.cpp` (the same tick in C++ on Pinocchio's templates); the
+  five built-in laws are compiled, any other controller (a user's file, a registered
+  subclass) is called back into Python once per tick.
+
+Both share the state holder, `Simulator` (the native engine writes its state back after each
+block), so a Runner reads q, q̇, t and the flags the same way whichever engine runs. Both can
+change the plant's armature mid-run (the rotor-inertia switch) and give K_eff = −∂τ/∂q and
+D_eff = −∂τ/∂q̇ by finite differences for the stability margin.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import ClassVar, Literal
+
+import msgspec
+import numpy as np
+
+from . import native
+from .controllers.base import Controller
+from .log import Log
+from .robot import Robot
+from .sim import Diverged, Simulator
+from .stability import DAMPING_FD_EPS, STIFFNESS_FD_EPS, damping_matrix, stiffness_matrix
+from .user_controller import UserCodeError
+
+CHATTER_S = 0.2  # margin ≥ 2 and torques saturated this long ⇒ stopped as unstable [s]
+
+
+class TickResult(msgspec.Struct, frozen=True):
+    """How a block of ticks ended: `ticks` advanced (and `rows` logged: one more than ticks
+    when the guard tripped inside a tick), and for a stop its sim time and one-sentence reason."""
+
+    status: Literal["ok", "diverged", "user_code"]
+    ticks: int
+    rows: int
+    t_stop: float = math.nan
+    reason: str = ""
+
+
+def chatter_reason(margin: float) -> str:
+    return (f"torques chattering at their limits for {CHATTER_S:g} s with stability margin "
+            f"{margin:.2f} ≥ 2 (sampled-control instability)")
+
+
+class Engine(ABC):
+    """Runs blocks of ticks of one simulation; `sim` holds the state, `log` the rows."""
+
+    name: ClassVar[str]
+
+    def __init__(self, sim: Simulator, log: Log) -> None:
+        self.sim = sim
+        self.log = log
+        self.saturated_ticks = 0  # consecutive saturated ticks (the chatter stop)
+
+    @abstractmethod
+    def sync(self, controller: Controller) -> None:
+        """Take the simulator's options and state and the controller's parameters (after
+        construction and after every event)."""
+
+    @abstractmethod
+    def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
+            chatter_ticks: int) -> TickResult:
+        """Up to n ticks (no event or margin update is due inside the block)."""
+
+    def set_plant_armature(self, armature: np.ndarray) -> None:
+        """The plant's joint armature (reflected rotor inertia) [kg·m²] from the next tick on."""
+        self.sim.set_armature(armature)
+
+    def set_controller_model(self, robot: Robot) -> None:
+        """The controller's model changed (its own Robot already has it; compiled laws need it too)."""
+
+    def feedback_matrices(self, controller: Controller, t: float, q: np.ndarray,
+                          dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K_eff, D_eff) = (−∂τ_motor/∂q, −∂τ/∂q̇) by central differences, τ_motor including
+        the simulator's held g(q) when it adds it. A user's law is probed on its probe instance."""
+        probe = controller.probe_instance()
+        gravity = self.sim.robot if self.sim.options.gravity_comp else None
+        return stiffness_matrix(probe, t, q, dq, gravity), damping_matrix(probe, t, q, dq)
+
+
+class PythonEngine(Engine):
+    """The reference tick: `Controller.compute` + `Simulator` in Python."""
+
+    name = "python"
+
+    def sync(self, controller: Controller) -> None:
+        pass  # the Simulator and the controller are the state
+
+    def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
+            chatter_ticks: int) -> TickResult:
+        sim, log = self.sim, self.log
+        done = rows = 0
+        for _ in range(n):
+            t, q, dq = sim.t, sim.q, sim.dq
+            try:
+                try:
+                    tau = np.asarray(controller.compute(t, q, dq), dtype=float)
+                except UserCodeError as exc:  # the user's code failed: stop here, keep the log
+                    return TickResult("user_code", done, rows, t, str(exc))
+                # Checked before saturation, which would clip an inf to the limit unnoticed.
+                if not float(tau @ tau) < math.inf:
+                    raise Diverged("the controller returned a non-finite torque", t)
+                tau = sim.command_torque(tau)
+                des = controller.desired(t, q)
+                x, dx = sim.ee_state()
+                log.append(t, q, dq, des.q, des.dq, tau, x, des.x, dx, des.dx, sim.flags.saturated,
+                           sim.flags.at_limit)
+                rows += 1
+                sim.advance(tau, force)
+                done += 1
+                # With saturation on, a sampled-control instability does not blow up: it
+                # chatters between the torque limits. Stop it rather than show a buzzing arm.
+                self.saturated_ticks = self.saturated_ticks + 1 if sim.flags.saturated else 0
+                if self.saturated_ticks >= chatter_ticks and margin >= 2.0:
+                    raise Diverged(chatter_reason(margin), sim.t)
+            except Diverged as exc:
+                return TickResult("diverged", done, rows, exc.t, exc.reason)
+        return TickResult("ok", done, rows)
+
+
+class NativeEngine(Engine):
+    """The compiled tick (`native/engine.cpp`), with checked arguments (the pattern of
+    MuJoCo's rollout.py over rollout.cc): it writes rows straight into the Log's arrays."""
+
+    name = "native"
+
+    def __init__(self, sim: Simulator, log: Log, controller_robot: Robot | None = None) -> None:
+        super().__init__(sim, log)
+        self._eng = native.make_engine(sim.robot)
+        if controller_robot is not None:
+            native.set_controller_model(self._eng, controller_robot)
+        self._log_id = 0
+
+    def sync(self, controller: Controller) -> None:
+        eng, sim, o = self._eng, self.sim, self.sim.options
+        eng.set_options(o.dt, int(o.substeps), o.integrator, o.gravity_comp, o.joint_damping, o.saturate,
+                        o.joint_limits == "clamp", o.max_velocity, o.max_acceleration)
+        native.configure_controller(eng, controller)
+        eng.set_state(sim.q, sim.dq, sim.t0, sim.steps)
+        eng.set_flags(sim.flags.at_limit, sim.flags.saturated, self.saturated_ticks)
+
+    def set_plant_armature(self, armature: np.ndarray) -> None:
+        super().set_plant_armature(armature)
+        self._eng.set_plant_armature(np.asarray(self.sim.robot.armature, dtype=float))
+
+    def set_controller_model(self, robot: Robot) -> None:
+        native.set_controller_model(self._eng, robot)
+
+    def feedback_matrices(self, controller: Controller, t: float, q: np.ndarray,
+                          dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not native.is_builtin(controller):  # a callback law: probe its probe instance in Python
+            return super().feedback_matrices(controller, t, q, dq)
+        p, v, a = controller.schedule.sample(t)
+        return (self._eng.stiffness_matrix(q, dq, p, v, a, STIFFNESS_FD_EPS),
+                self._eng.damping_matrix(q, dq, p, v, a, DAMPING_FD_EPS))
+
+    def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
+            chatter_ticks: int) -> TickResult:
+        if n < 1 or chatter_ticks < 1:
+            raise ValueError(f"a block needs n ≥ 1 and chatter_ticks ≥ 1, got {n}, {chatter_ticks}")
+        eng, sim, log = self._eng, self.sim, self.log
+        log.reserve(n)
+        # The engine writes rows straight into the log's arrays; re-attach after a growth.
+        if id(log.t) != self._log_id:
+            a = log.arrays
+            eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
+                           a["dx_des"], log.saturated, log.at_limit, log.ring)
+            self._log_id = id(log.t)
+        P, V, A = controller.schedule.samples(sim.t0, sim.options.dt, sim.steps, n)
+        status, done, rows, t_stop, code, joint, value = eng.run(
+            P, V, A, n, log.count, force, margin >= 2.0, chatter_ticks)
+        log.count += rows
+        sim.q, sim.dq, sim.ddq, sim.tau_applied = eng.q, eng.dq, eng.ddq, eng.tau_applied
+        sim.steps = eng.steps
+        sim.t = sim.t0 + sim.steps * sim.options.dt
+        sim.flags.saturated, sim.flags.at_limit = eng.saturated, eng.at_limit
+        self.saturated_ticks = eng.saturated_ticks
+        if status == 0:
+            return TickResult("ok", done, rows)
+        if status == 1:  # the simulator's guard (sim.Simulator._guard's sentences)
+            reason = ("the state became non-finite (NaN/inf)" if code == 1 else
+                      f"joint {joint} velocity {value:.3g} rad/s exceeds the guard {sim.options.max_velocity:g} rad/s"
+                      if code == 2 else f"joint {joint} acceleration {value:.3g} rad/s² exceeds the guard")
+        elif status == 2:
+            error = getattr(controller, "error", None)
+            if error is not None:  # a user's callback failed: its sentence, file:line
+                return TickResult("user_code", done, rows, t_stop, str(error))
+            reason = "the controller returned a non-finite torque"
+        else:
+            reason = chatter_reason(margin)
+        return TickResult("diverged", done, rows, t_stop, reason)
+
+
+ENGINE_TYPES: dict[str, type[Engine]] = {"python": PythonEngine, "native": NativeEngine}
+
+__all__ = ["CHATTER_S", "ENGINE_TYPES", "Engine", "NativeEngine", "PythonEngine", "TickResult"]

@@ -1,0 +1,84 @@
+"""The per-tick log of a run: preallocated arrays (or a ring for the dashboard)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+LOG_VECTORS = {"q": "n", "dq": "n", "q_des": "n", "dq_des": "n", "tau": "n", "x": 3, "x_des": 3, "dx": 3, "dx_des": 3}
+
+
+class Log:
+    """Per-tick arrays, preallocated (`capacity` ticks); `ring=True` keeps the newest only.
+
+    Memory: (1 + 5n + 12) float64 + 2 bools per tick: for n = 7, 386 bytes per tick,
+    23.2 MB for 60 s at 1 kHz (a headless run also tabulates its reference: 3 × 7 or 3 × 3
+    float64 more per tick, 168 / 72 bytes).
+    """
+
+    def __init__(self, n: int, capacity: int, ring: bool = False) -> None:
+        self.n, self.capacity, self.ring = n, int(capacity), ring
+        self.t = np.zeros(self.capacity)
+        self.arrays: dict[str, np.ndarray] = {k: np.zeros((self.capacity, n if d == "n" else d))
+                                              for k, d in LOG_VECTORS.items()}
+        self.saturated = np.zeros(self.capacity, dtype=bool)
+        self.at_limit = np.zeros(self.capacity, dtype=bool)
+        self.count = 0  # ticks appended in total
+
+    def append(self, t: float, q, dq, q_des, dq_des, tau, x, x_des, dx, dx_des, saturated: bool, at_limit: bool) -> None:
+        i = self.count % self.capacity if self.ring else self.count
+        if i >= self.capacity:
+            self._grow()  # a mid-run dt change can need more rows than planned
+        a = self.arrays
+        self.t[i] = t
+        a["q"][i] = q
+        a["dq"][i] = dq
+        a["q_des"][i] = q_des
+        a["dq_des"][i] = dq_des
+        a["tau"][i] = tau
+        a["x"][i] = x
+        a["x_des"][i] = x_des
+        a["dx"][i] = dx
+        a["dx_des"][i] = dx_des
+        self.saturated[i] = saturated
+        self.at_limit[i] = at_limit
+        self.count += 1
+
+    def reserve(self, n: int) -> None:
+        """Make room for n more rows (no-op for a ring, which overwrites its oldest)."""
+        while not self.ring and self.count + n > self.capacity:
+            self._grow()
+
+    def _grow(self) -> None:
+        extra = max(self.capacity, 1)
+        self.t = np.concatenate([self.t, np.zeros(extra)])
+        self.arrays = {k: np.concatenate([a, np.zeros((extra, a.shape[1]))]) for k, a in self.arrays.items()}
+        self.saturated = np.concatenate([self.saturated, np.zeros(extra, dtype=bool)])
+        self.at_limit = np.concatenate([self.at_limit, np.zeros(extra, dtype=bool)])
+        self.capacity += extra
+
+    def __len__(self) -> int:
+        return min(self.count, self.capacity)
+
+    def _order(self) -> np.ndarray | slice:
+        if not self.ring or self.count <= self.capacity:
+            return slice(0, len(self))
+        start = self.count % self.capacity
+        return np.r_[start:self.capacity, 0:start]
+
+    def column(self, name: str) -> np.ndarray:
+        """A field in time order (a copy for rings, a view otherwise)."""
+        src = {"t": self.t, "saturated": self.saturated, "at_limit": self.at_limit}.get(name)
+        if src is None:
+            src = self.arrays[name]
+        return src[self._order()]
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        """All fields in time order."""
+        return {k: self.column(k) for k in ["t", *LOG_VECTORS, "saturated", "at_limit"]}
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.t.nbytes + sum(a.nbytes for a in self.arrays.values()) + self.saturated.nbytes + self.at_limit.nbytes)
+
+
+__all__ = ["LOG_VECTORS", "Log"]

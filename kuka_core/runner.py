@@ -1,0 +1,380 @@
+"""The Runner: one scenario's run — its models, controller, events, engine, margin, log.
+
+A `Runner` advances a `Scenario` one control tick at a time (`tick`) or several (`advance`),
+applying its `Event`s at the tick they were recorded on. The per-tick work is an `Engine`'s
+(`engines.py`: the compiled one when it is built, else the Python reference), run in blocks
+between the ticks where Python has work (an event, a stability-margin update every 0.1 s of
+sim time); the Runner itself has no engine branches.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Literal
+
+import numpy as np
+
+from . import native
+from .controllers import Controller, GainError, make_controller
+from .engines import CHATTER_S, ENGINE_TYPES, Engine, NativeEngine, TickResult
+from .log import Log
+from .metrics import compute_metrics
+from .robot import ROBOTS, Robot, RotorInertiaError, load_robot
+from .scenario import Event, Scenario, ScenarioError
+from .sim import Diverged, SimOptions, Simulator
+from .stability import MARGIN_UNSTABLE, choose_control_period, feedback_margin
+from .user_controller import UserCodeError, UserController
+
+MARGIN_EVERY_S = 0.1  # how often the stability margin is evaluated [s of sim time]
+
+
+class Runner:
+    """Owns a Simulator and a Controller for one scenario; `tick()` advances one control period."""
+
+    def __init__(self, scenario: Scenario, robot: Robot | None = None, log_capacity: int | None = None,
+                 ring: bool = False) -> None:
+        scenario.validate()
+        scenario = scenario.typed()  # (events given as dicts become Events)
+        self.scenario = scenario
+        self.robot = self._make_plant(robot)
+        self.controller_robot = self._make_controller_model()
+        self.q_start = self.robot.home() if scenario.q0 is None else self.robot.check_q(scenario.q0, "q0")
+        outside = np.flatnonzero((self.q_start < self.robot.q_lower) | (self.q_start > self.robot.q_upper))
+        if outside.size:  # the first tick would teleport the joint to its limit
+            i = int(outside[0])
+            raise ScenarioError(f"q0[{i}] = {self.q_start[i]:g} rad is outside joint {i + 1}'s limits "
+                                f"[{self.robot.q_lower[i]:g}, {self.robot.q_upper[i]:g}] rad on {self.robot.name}")
+        self.controller = self._make_controller(scenario.controller, scenario.gains)
+        self.initial_gains = self.controller.gains  # (immutable: set_gains makes a new Struct)
+        self.initial_space = self.controller.space
+        self.controller_description = self.controller.description
+        self.initial_rotor_inertia = self.rotor_inertia
+        goals = np.asarray(scenario.goals, dtype=float)
+        gravity_comp = self.controller.sim_gravity_comp if scenario.gravity_comp is None else scenario.gravity_comp
+        self.initial_gravity_comp = bool(gravity_comp)
+        self.dt = scenario.dt if scenario.dt is not None else choose_control_period(
+            self.robot, self.controller, goals, scenario.segment_times(), self.q_start, gravity_comp=gravity_comp)
+        self.options = SimOptions(dt=self.dt, substeps=scenario.substeps, integrator=scenario.integrator,
+                                  gravity_comp=gravity_comp, joint_damping=scenario.joint_damping,
+                                  saturate=scenario.saturate, joint_limits=scenario.joint_limits)
+        self.sim = Simulator(self.robot, self.options, self.q_start)
+        self.plan = self.controller.plan(0.0, self.q_start, goals, scenario.segment_times())
+        self.warnings: list[str] = self.plan.warnings()
+        self.holding = False  # True: no task, the controller holds the pose (dashboard idle)
+        self.goal_times = list(self.plan.times[1:])
+        self.scenario_dt = self.dt
+        self.n_steps = int(round(scenario.total_time() / self.dt))
+        self.log = Log(self.robot.nq, log_capacity or self.n_steps, ring=ring)
+        self.events = sorted(scenario.events, key=lambda e: e.step)
+        self._check_event_gains()
+        self._next_event = 0
+        self.ticks = 0  # control ticks done; events are keyed by it (dt may change mid-run)
+        self.force = np.zeros(3)
+        self._has_force = False
+        self.margin = float("nan")
+        self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
+        self.diverged: Diverged | None = None
+        self.stopped_by: Literal["diverged", "user_code"] = "diverged"  # why `diverged` is set
+        self.max_margin = 0.0
+        self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
+        self.engine = self._pick_engine(scenario.engine)  # "native" | "python" (recorded in sessions)
+        self.backend: Engine = (NativeEngine(self.sim, self.log, self.controller_robot
+                                             if scenario.controller_model != "plant" else None)
+                                if self.engine == "native" else ENGINE_TYPES[self.engine](self.sim, self.log))
+        self.backend.sync(self.controller)
+        self._update_margin()
+        if not ring:  # headless: every tick time is known, so precompute the reference
+            self.controller.schedule.tabulate(0.0, self.dt, self.n_steps + 1)
+
+    def _check_event_gains(self) -> None:
+        """Gains events applied in order to a spare controller now, so that a bad one (a
+        per-joint list of the wrong length) is refused before simulating, not mid-run."""
+        spare: Controller | None = None
+        for e in self.events:
+            try:
+                if e.kind == "controller":
+                    spare = self._make_controller(str(e.data.get("name")), dict(e.data.get("gains") or {}))
+                elif e.kind == "gains":
+                    if spare is None:
+                        spare = self._make_controller(self.scenario.controller, dict(self.scenario.gains))
+                    spare.set_gains(e.data)
+            except (GainError, UserCodeError, ValueError) as exc:
+                raise ScenarioError(f"event at step {e.step} ({e.kind}): {exc}") from None
+
+    # -- the models ------------------------------------------------------------------------
+    def _make_plant(self, robot: Robot | None) -> Robot:
+        """The simulated arm: this Runner's own copy (a switch never leaks into the caller's
+        robot or a cache), with the rotor inertia as the scenario says."""
+        sc = self.scenario
+        plant = robot.clone() if robot is not None and robot.name == sc.robot else load_robot(
+            sc.robot, with_visuals=False, rotor_inertia=False)
+        data = plant.rotor_data
+        self.rotor_armature: np.ndarray | None = (np.asarray(sc.armature, dtype=float) if sc.armature is not None
+                                                  else data)
+        if self.rotor_armature is not None and self.rotor_armature.shape != (plant.nq,):
+            raise ValueError(f"armature needs {plant.nq} values for {plant.name}, got {self.rotor_armature.size}")
+        spec = ROBOTS.get(sc.robot)
+        on = (spec is not None and spec.rotor_inertia) if sc.rotor_inertia is None else sc.rotor_inertia
+        self._set_plant_rotor(plant, on)
+        return plant
+
+    def _set_plant_rotor(self, plant: Robot, on: bool) -> None:
+        if on and self.rotor_armature is None:
+            raise RotorInertiaError(f"robot {plant.name!r} has no rotor inertia data (only the iiwa14 arms do); "
+                                    f"run it without rotor inertia")
+        plant.set_armature(self.rotor_armature if on else np.zeros(plant.nq))
+        self.rotor_inertia = bool(on)
+
+    def _make_controller_model(self) -> Robot:
+        """The model the controller computes with (`Scenario.controller_model`)."""
+        kind = self.scenario.controller_model
+        if kind == "course":
+            return load_robot("iiwa14-course", with_visuals=False, rotor_inertia=False)
+        model = self.robot.clone()
+        if kind == "links_only":
+            model.set_armature(np.zeros(model.nq))
+        return model
+
+    def _make_controller(self, name: str, gains: dict[str, Any]) -> Controller:
+        """A built-in by registry name, or a user's file embedded in the scenario by label."""
+        code = self.scenario.user_controller(name)
+        if code is None:
+            return make_controller(name, self.controller_robot, gains, plant=self.robot)
+        ctrl = UserController(self.controller_robot, code, gains)
+        ctrl.dt = self.dt if hasattr(self, "dt") else (self.scenario.dt or 1e-3)
+        return ctrl
+
+    def set_rotor_inertia(self, on: bool) -> None:
+        """Switch the plant's rotor inertia now (the state is kept); a controller on the
+        "plant" model follows it, the other controller models do not."""
+        self._set_plant_rotor(self.robot, on)
+        if self.scenario.controller_model == "plant":
+            self.controller_robot.set_armature(self.robot.armature)
+            self.controller.robot.set_armature(self.robot.armature)
+            self.controller._kin_key = None
+        self.backend.set_plant_armature(self.robot.armature)
+        if self.scenario.controller_model == "plant":
+            self.backend.set_controller_model(self.controller_robot)
+        self.backend.sync(self.controller)
+
+    @property
+    def model_label(self) -> str:
+        """The model in use, for status lines and reports: "rotor inertia on · controller: plant"."""
+        return (f"rotor inertia {'on' if self.rotor_inertia else 'off'} · controller model: "
+                f"{self.scenario.controller_model.replace('_', ' ')}")
+
+    def _pick_engine(self, requested: str) -> str:
+        """"native" or "python" for `requested` ("auto" | "native" | "python")."""
+        if requested not in native.ENGINES:
+            raise ValueError(f"unknown engine {requested!r}; choose one of {', '.join(native.ENGINES)}")
+        if requested == "python":
+            return "python"
+        why = native.unsupported_reason(self.robot, self.controller)
+        if why is None:
+            return "native"
+        if requested == "native":
+            raise ValueError(f"engine 'native' is not possible here: {why}")
+        return "python"
+
+    # -- events ----------------------------------------------------------------------------
+    def apply_event(self, event: Event) -> None:
+        """Apply one change now (raises ValueError/GainError; the state is unchanged on error)."""
+        d = event.data
+        if event.kind == "gains":
+            self.controller.set_gains(d)
+        elif event.kind == "switches":
+            if "rotor_inertia" in d and bool(d["rotor_inertia"]) != self.rotor_inertia:
+                self.set_rotor_inertia(bool(d["rotor_inertia"]))  # first: it can refuse (no rotor data)
+            for key in ("gravity_comp", "joint_damping", "saturate"):
+                if key in d:
+                    setattr(self.sim.options, key, bool(d[key]))
+        elif event.kind == "goals":
+            self.holding = False
+            goals = np.asarray(d["goals"], dtype=float)
+            if "due" in d:  # moved goals of a running task: keep the schedule's due times
+                self._plan_remaining(self.controller, goals, [float(x) for x in d["due"]])
+            else:  # follow: min-jerk from the current state, one segment per goal
+                self.plan = self.controller.plan(self.sim.t, self.sim.q, goals, d.get("segment_time", 2.0), self.sim.dq)
+                self.goal_times = list(self.plan.times[1:])
+                self.warnings.extend(self.plan.warnings())
+        elif event.kind == "controller":
+            self.switch_controller(d["name"], d.get("gains") or {})
+        elif event.kind == "dt":
+            self.set_dt(float(d["dt"]))
+        elif event.kind == "force":
+            self.force = np.asarray(d.get("force", [0, 0, 0]), dtype=float).reshape(3)
+            self._has_force = bool(np.any(self.force != 0))
+        self.backend.sync(self.controller)
+        if event.kind in ("controller", "dt", "switches"):
+            # Gains, goals and forces wait for the periodic update (≤ MARGIN_EVERY_S of sim
+            # time): a slider sends one event per tick and the margin costs 2n torque calls.
+            self._update_margin()
+
+    def switch_controller(self, name: str, gains: dict[str, Any]) -> None:
+        """Swap the controller mid-motion: the new one plans from the current state toward
+        the goals not yet due, so the reference starts where the arm is (no jump)."""
+        new = self._make_controller(name, gains)
+        if self.holding:
+            new.hold(self.sim.t, self.sim.q)
+        else:
+            self._plan_remaining(new, self.plan.requested, self.goal_times)
+        self.controller = new
+        self.sim.options.gravity_comp = new.sim_gravity_comp
+
+    def _plan_remaining(self, controller: Controller, goals: np.ndarray, due: list[float]) -> None:
+        """Plan `controller` from the current state (position and velocity) through the goals
+        whose due time is still ahead, keeping their due times (each segment at least 0.5 s);
+        if all are past, go to the last goal in 1 s."""
+        t = self.sim.t
+        ahead = [(np.asarray(g, dtype=float), tg) for g, tg in zip(goals, due) if tg > t + 1e-9]
+        if ahead:
+            seg = [ahead[0][1] - t] + [b[1] - a[1] for a, b in zip(ahead[:-1], ahead[1:])]
+            plan = controller.plan(t, self.sim.q, np.array([g for g, _ in ahead]), [max(x, 0.5) for x in seg],
+                                   self.sim.dq)
+        else:
+            plan = controller.plan(t, self.sim.q, np.asarray(goals, dtype=float)[-1:], 1.0, self.sim.dq)
+        self.plan = plan
+        self.goal_times = list(plan.times[1:])
+        self.warnings.extend(plan.warnings())
+
+    def set_dt(self, dt: float) -> None:
+        """Change the control period from the current tick on (ticks keep counting)."""
+        self.sim.set_dt(dt)
+        self.dt = float(dt)
+        if isinstance(self.controller, UserController):
+            self.controller.dt = self.dt
+        self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
+        self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
+
+    def hold(self) -> None:
+        """Hold the current pose: no task (the dashboard's idle state)."""
+        self.holding = True
+        self.controller.hold(self.sim.t, self.sim.q)
+        self.goal_times = []
+
+    # -- stepping --------------------------------------------------------------------------
+    def _update_margin(self) -> None:
+        """margin = dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) at the current state (plant's M;
+        K_eff includes the simulator's held g(q) when it adds it)."""
+        sim = self.sim
+        try:
+            M = sim.robot.mass_matrix(sim.q)
+            K, D = self.backend.feedback_matrices(self.controller, sim.t, sim.q, sim.dq)
+            self.margin = feedback_margin(K, D, M, self.dt)
+        except np.linalg.LinAlgError:
+            self.margin = float("inf")
+        except UserCodeError:
+            pass  # the probe failed: the real call at this tick will report it (margin kept)
+        if self.margin >= MARGIN_UNSTABLE and self.max_margin < MARGIN_UNSTABLE:
+            self.warnings.append(
+                f"sampled-control unstable at t = {sim.t:.3f} s: dt·λmax(M⁻¹(D_eff + dt/2·K_eff)) = "
+                f"{self.margin:.2f} ≥ 2 (dt = {self.dt * 1e3:g} ms); use a shorter control period or smaller gains")
+        self.max_margin = max(self.max_margin, self.margin)
+
+    @property
+    def done(self) -> bool:
+        return self.diverged is not None or self.sim.t >= self.n_steps * self.scenario_dt - 1e-12
+
+    def tick(self) -> bool:
+        """One control period: the events due, τ = controller(t, q, q̇), integrate, log.
+
+        Returns False (and sets `diverged`) when the run is stopped; the log keeps every
+        state up to the last finite one.
+        """
+        return self.advance(1)
+
+    def run(self) -> RunResult:
+        """Tick until the scenario's duration or a stop; returns log + metrics."""
+        t0 = time.perf_counter()
+        while not self.done:
+            self.advance(1 << 30)
+        return RunResult(self, time.perf_counter() - t0)
+
+    def advance(self, max_ticks: int) -> bool:
+        """Up to `max_ticks` ticks (fewer at the end of the run); False when it is stopped.
+
+        The engine runs them in blocks between the ticks where Python has work (an event, a
+        margin update): the same ticks as `tick()` one by one, bit for bit.
+        """
+        left = max_ticks
+        while left > 0 and not self.done:
+            self._before_tick()
+            n = min(left, self._margin_every - self.ticks % self._margin_every, self._ticks_left())
+            if self._next_event < len(self.events):
+                n = min(n, self.events[self._next_event].step - self.ticks)
+            if not self._block(n):
+                return False
+            left -= n
+        return self.diverged is None
+
+    def _block(self, n: int) -> bool:
+        result: TickResult = self.backend.run(n, self.controller, self.force if self._has_force else None,
+                                              self.margin, self._chatter_ticks)
+        self.ticks += result.ticks
+        if result.status == "ok":
+            return True
+        self.stopped_by = "user_code" if result.status == "user_code" else "diverged"
+        self.diverged = Diverged(result.reason, result.t_stop)
+        return False
+
+    def _before_tick(self) -> None:
+        """Python's work at the start of a tick: the events due now, the periodic margin."""
+        while self._next_event < len(self.events) and self.events[self._next_event].step <= self.ticks:
+            self.apply_event(self.events[self._next_event])
+            self._next_event += 1
+        if self.ticks % self._margin_every == 0:
+            self._update_margin()
+
+    def _ticks_left(self) -> int:
+        """Ticks until `done` (≥ 1 while not done), from the same t formula as the simulator."""
+        sim, end = self.sim, self.n_steps * self.scenario_dt - 1e-12
+        k = max(1, int(math.ceil((end - sim.t) / self.dt)))
+        while k > 1 and sim.t0 + (sim.steps + k - 1) * self.dt >= end:
+            k -= 1
+        while sim.t0 + (sim.steps + k) * self.dt < end:
+            k += 1
+        return k
+
+
+class RunResult:
+    """A finished run: the log, the metrics and how it ended."""
+
+    def __init__(self, runner: Runner, wall_s: float) -> None:
+        self.runner = runner
+        self.scenario = runner.scenario
+        self.log = runner.log
+        self.wall_s = wall_s
+        self.metrics = compute_metrics(runner)
+
+    @property
+    def diverged(self) -> bool:
+        return self.runner.diverged is not None
+
+    def to_json(self) -> dict[str, Any]:
+        """The CLI's run object (DESIGN.md): controller, metrics, diverged, sim_wall_s, …"""
+        d = self.runner.diverged
+        return {"controller": self.scenario.controller, "robot": self.scenario.robot,
+                "dt": self.runner.dt, "engine": self.runner.engine,
+                "model": {"rotor_inertia": self.runner.rotor_inertia, "armature": self.runner.robot.armature.tolist(),
+                          "controller_model": self.scenario.controller_model}, "metrics": self.metrics, "diverged": d is not None,
+                "diverged_at_s": None if d is None else d.t, "diverged_reason": None if d is None else d.reason,
+                "stopped": d is not None, "stopped_by": None if d is None else self.runner.stopped_by,
+                "warnings": list(self.runner.warnings) + self._flag_warnings(), "sim_wall_s": self.wall_s}
+
+    def _flag_warnings(self) -> list[str]:
+        """Sentences for flags a user should not miss in a table of numbers."""
+        out = []
+        if self.metrics["joint_limit_time_s"] > 0:
+            out.append(f"joints were at their position limits for {self.metrics['joint_limit_time_s']:.3f} s")
+        if self.metrics["saturation_time_s"] > 0:
+            out.append(f"torques were saturated at the effort limits for {self.metrics['saturation_time_s']:.3f} s")
+        return out
+
+
+def run_scenario(scenario: Scenario) -> RunResult:
+    """Build a Runner and run it to the end."""
+    return Runner(scenario).run()
+
+
+__all__ = ["MARGIN_EVERY_S", "RunResult", "Runner", "run_scenario"]

@@ -1,0 +1,177 @@
+"""The scenario: everything that determines a run, as a typed schema (also the session file's).
+
+A `Scenario` (a msgspec Struct) fully determines a run: same scenario ⇒ same log, bit for
+bit. `Event`s are changes applied at the start of a control tick (gain changes, switches, new
+goals, a push force, a controller switch, a new control period), so a live dashboard session
+replays exactly. Decoding through the schema is the validation: `Scenario.typed()` refuses a
+wrong type with one sentence naming the field (`schema_sentence`), `Scenario.validate()`
+adds the bounds; robot-dependent checks (q0 inside the limits, per-joint gain lengths) come
+in a second pass when the Runner has the robot.
+"""
+
+from __future__ import annotations
+
+import math
+import typing
+from typing import Any, Literal
+
+import msgspec
+import numpy as np
+
+from .controllers import CONTROLLERS
+from .errors import KukaLabError
+from .sim import SimOptions
+from .user_controller import UserCode
+
+COURSE_GOALS = [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]
+
+
+class Event(msgspec.Struct, forbid_unknown_fields=True):
+    """A change applied at the start of control tick `step` (t = step·dt).
+
+    kind: "gains" (data = gain changes), "switches" (data = gravity_comp / joint_damping /
+    saturate / rotor_inertia booleans), "goals" (data = {"goals": [[x,y,z],…], "segment_time": s} to go there
+    from the current state, or {"goals": …, "due": [t1, …]} to keep a task's due times),
+    "controller" (data = {"name": …, "gains": {…}}), "force" (data = {"force": [fx,fy,fz]} N),
+    "dt" (data = {"dt": s}, a new control period from this tick on).
+    """
+
+    step: int
+    kind: Literal["gains", "switches", "goals", "controller", "force", "dt"]
+    data: dict[str, Any] = {}
+
+
+class ScenarioError(KukaLabError, ValueError):
+    """A scenario (from Python, the CLI or a session file) that cannot run; one sentence."""
+
+
+_FIELD_HINTS = {
+    "goals": "a list of [x, y, z] goals in metres, e.g. [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]",
+    "events": "a list of events {\"step\": tick, \"kind\": ..., \"data\": {...}}",
+    "q0": "one joint angle per joint [rad], or null for home",
+}
+
+
+def schema_sentence(exc: msgspec.ValidationError, raw: Any) -> str:
+    """msgspec's "Expected `float | null`, got `str` - at `$.dt`" as a user's sentence:
+    "dt: expected a number or null, got 'fast'"."""
+    text = str(exc)
+    expected, _, where = text.partition(" - at `")
+    path = where.rstrip("`") or "$"
+    field = path[2:] if path.startswith("$.") else path
+    value: Any = raw
+    for part in field.replace("[", ".[").split("."):
+        try:
+            value = value[int(part[1:-1])] if part.startswith("[") else (value[part] if part else value)
+        except (KeyError, IndexError, TypeError, ValueError):
+            value = None
+            break
+    top = field.split(".")[0].split("[")[0]
+    if expected.startswith("Invalid enum value"):
+        allowed = typing.get_args(typing.get_type_hints(Scenario).get(top, type(None)))
+        if allowed and field == top:
+            return f"unknown {field.replace('_', ' ')} {value!r}; choose one of: {', '.join(map(str, allowed))}"
+    expected = expected.split(", got `")[0]
+    words = (expected.replace("Expected `", "expected ").replace("`", "").replace("float", "a number")
+             .replace("int", "an integer").replace("null", "null").replace("array", "a list")
+             .replace("str", "text").replace("object", "an object").replace(" | ", " or "))
+    hint = f" ({top} is {_FIELD_HINTS[top]})" if top in _FIELD_HINTS else ""
+    got = "" if value is None else f", got {value!r}"
+    return f"{field}: {words}{got}{hint}" if field != "$" else f"scenario: {words}"
+
+
+class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """Everything that determines a run (SI units). `dt=None` picks a stable period."""
+
+    robot: str = "iiwa14"
+    controller: str = "pd"
+    gains: dict[str, Any] = {}
+    goals: list[list[float]] = msgspec.field(default_factory=lambda: [list(g) for g in COURSE_GOALS])
+    segment_time: float | list[float] = 5.0
+    hold_time: float = 2.0  # simulated after the last goal is due [s]
+    duration: float | None = None  # total simulated time [s]; None: segments + hold_time
+    dt: float | None = None
+    substeps: int = 1
+    integrator: str = "semi_implicit_euler"
+    gravity_comp: bool | None = None  # None: the controller's course default
+    joint_damping: bool = False
+    saturate: bool = True
+    joint_limits: str = "clamp"
+    q0: list[float] | None = None
+    events: list[Event] = []
+    # "auto": the compiled tick when it is built and supports the controller and robot,
+    # else the Python one. A session records the engine it used (re-runs are bit for bit
+    # only on the same engine; the two agree to rounding).
+    engine: Literal["auto", "native", "python"] = "auto"
+    # The motors' reflected rotor inertia in the plant (Pinocchio's model.armature). None: the
+    # robot's default (on for iiwa14, off for iiwa14-course and arms without rotor data).
+    rotor_inertia: bool | None = None
+    # The armature applied when the rotor inertia is on [kg·m², one per joint]; None: the
+    # robot's data (Drake's figures for the iiwa). Sessions record it, so a re-run does not
+    # depend on a later version's figures.
+    armature: list[float] | None = None
+    # The model the controller computes with (computed torque's M, osc's M⁻¹, impedance's g):
+    # "plant" = the simulated arm as it is now (follows the rotor switch), "links_only" = the
+    # plant without rotor inertia, "course" = the iiwa14-course inertias (iiwa arms only).
+    controller_model: Literal["plant", "links_only", "course"] = "plant"
+    # Users' own controllers available in this run (`controller` may name one by its label,
+    # e.g. "my_pd.py"). The source travels in the session: running it is code execution,
+    # so `kuka-lab run --session` asks for --allow-code (see user_controller.py).
+    user_code: list[UserCode] = []
+
+    def user_controller(self, label: str) -> UserCode | None:
+        """The embedded user controller named `label`, if any."""
+        return next((c for c in self.user_code if c.label == label), None)
+
+    def segment_times(self) -> list[float]:
+        seg = np.broadcast_to(np.asarray(self.segment_time, dtype=float), (len(self.goals),))
+        return [float(s) for s in seg]
+
+    def total_time(self) -> float:
+        """Simulated time of the run [s]: `duration`, or the segments plus the hold time."""
+        if self.duration is not None:
+            return float(self.duration)
+        return float(sum(self.segment_times()) + self.hold_time)
+
+    def typed(self) -> Scenario:
+        """This scenario decoded through its own schema: types checked (a `Scenario(dt="fast")`
+        or `goals=[0.7, 0.2, 0.7]` made in Python is refused here with a sentence, as the same
+        in a session file is), events given as dicts become `Event`s. ScenarioError if not."""
+        raw = msgspec.to_builtins(self)
+        try:
+            return msgspec.convert(raw, type(self))
+        except msgspec.ValidationError as exc:
+            raise ScenarioError(schema_sentence(exc, raw)) from None
+
+    def validate(self) -> None:
+        """Raise ValueError with a sentence naming the first bad field."""
+        self.typed()
+        if self.controller not in CONTROLLERS and self.user_controller(self.controller) is None:
+            raise ValueError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)} "
+                             f"or a file path/to/controller.py")
+        for code in self.user_code:
+            code.check_hash()
+        if not self.goals:
+            raise ValueError("at least one goal is needed")
+        for k, g in enumerate(self.goals):
+            if len(g) != 3 or not all(math.isfinite(v) for v in g):
+                raise ValueError(f"goal {k + 1} must be three finite numbers x y z [m], got {g}")
+        seg = np.asarray(self.segment_time, dtype=float).reshape(-1)
+        if seg.size not in (1, len(self.goals)) or not np.all(np.isfinite(seg)) or np.any(seg <= 0):
+            raise ValueError(f"segment time must be positive seconds (one, or one per goal), got {self.segment_time}")
+        if not (math.isfinite(self.hold_time) and self.hold_time >= 0):
+            raise ValueError(f"hold time must be ≥ 0 s, got {self.hold_time}")
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {self.duration}")
+        if self.dt is not None:
+            SimOptions(dt=self.dt).validate()
+        if self.armature is not None and not all(isinstance(a, (int, float)) and math.isfinite(a) and a >= 0
+                                                 for a in self.armature):
+            raise ValueError(f"armature must be finite values ≥ 0 [kg·m²], got {self.armature}")
+        if self.controller_model == "course" and not self.robot.startswith("iiwa14"):
+            raise ValueError(f"controller_model 'course' needs an iiwa14 arm (the course's inertias are the "
+                             f"iiwa's), got robot {self.robot!r}")
+        SimOptions(substeps=self.substeps, integrator=self.integrator, joint_limits=self.joint_limits).validate()
+
+
+__all__ = ["COURSE_GOALS", "Event", "Scenario", "ScenarioError", "schema_sentence"]
