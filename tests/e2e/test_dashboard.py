@@ -237,7 +237,7 @@ def test_out_of_range_gains_are_reported_and_the_loop_survives(page, dash):
     assert dash.loop.runner.controller.gains.P == before
     assert sim_advances(dash)
 
-    type_number(gain_field(page, "D (joint velocity gain)", "joint 7"), "9999")  # far unstable: the guard stops the run
+    type_number(gain_field(page, "D (joint velocity gain)", "joint 7"), "1e6")  # far unstable even at 1/16 ms: the guard stops it
     wait_until(lambda: dash.loop.status().diverged is not None, what="the guard", page=page)
     page.get_by_text("Stopped:").first.wait_for()
     page.get_by_text("DIVERGED").first.wait_for()  # the status line
