@@ -184,7 +184,15 @@ def _declared_gains(gains: Any, code: UserCode) -> dict[str, Any]:
 # -- what user code sees -------------------------------------------------------------------------
 
 def _frozen(a: np.ndarray) -> np.ndarray:
+    """A read-only copy (user code may keep it; it must never alias the simulator's state)."""
     a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def _seal(a: np.ndarray) -> np.ndarray:
+    """Make a fresh array read-only in place (arrays the compiled loop just created for this
+    call: no copy needed, nothing else holds them)."""
     a.setflags(write=False)
     return a
 
@@ -235,8 +243,8 @@ class Reference:
     def __init__(self, owner: UserController, t: float, tracked: tuple[Any, Any, Any] | None = None) -> None:
         object.__setattr__(self, "_owner", owner)
         object.__setattr__(self, "_t", t)
-        # The tracked plan's sample when the compiled loop already has it (p, v, a rows).
-        pre = None if tracked is None else tuple(_frozen(a) for a in tracked)
+        # The tracked plan's sample when the compiled loop already has it (fresh p, v, a rows).
+        pre = None if tracked is None else tuple(_seal(a) for a in tracked)
         object.__setattr__(self, "_joint", pre if owner.space == "joint" else None)
         object.__setattr__(self, "_task", pre if owner.space == "task" else None)
 
@@ -285,6 +293,7 @@ class UserController(Controller):
         self.gains_type = _gains_type(code.label, self.file.gains)  # type: ignore[misc]
         self.dt = 0.0
         self.error: UserCodeError | None = None
+        self._shape = (robot.nq,)
         self._fn = self.file.function("probe" if probing else "real")
         super().__init__(robot, gains)
         self.model_view = ModelView(self.robot)
@@ -327,20 +336,23 @@ class UserController(Controller):
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """τ [N·m] from the user's function; raises UserCodeError (file:line) on any failure."""
-        return self._call(t, q, dq, None)
+        return self._call(t, _frozen(q), _frozen(dq), None)
 
     def _call(self, t: float, q: np.ndarray, dq: np.ndarray, tracked: tuple[Any, Any, Any] | None) -> np.ndarray:
+        """The user's call with q, q̇ already read-only and not aliasing any state."""
         n = self.n
         if self.file.n_args == 3:  # the course's notebook: (n, 1) columns
-            qa, dqa = _frozen(q).reshape(n, 1), _frozen(dq).reshape(n, 1)
-            args: tuple[Any, ...] = (t, qa, dqa)
+            args: tuple[Any, ...] = (t, q.reshape(n, 1), dq.reshape(n, 1))
         else:
-            args = (t, _frozen(q), _frozen(dq), Reference(self, t, tracked), self.gains_view)
+            args = (t, q, dq, Reference(self, t, tracked), self.gains_view)
         try:
             out = self._fn(*args)
         except Exception as exc:
             raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {type(exc).__name__} in "
                              f"{self.code.function}(t = {t:.4f} s): {exc}") from None
+        if type(out) is np.ndarray and out.dtype == np.float64 and out.shape == self._shape:
+            if math.isfinite(float(out @ out)):  # the common case, checked in one dot product
+                return out
         try:
             tau = np.asarray(out, dtype=float)
         except (TypeError, ValueError):
@@ -369,7 +381,9 @@ class UserController(Controller):
         nan = np.full(self.n, np.nan)
 
         def call(t: float, q: np.ndarray, dq: np.ndarray, p: Any, v: Any, a: Any) -> np.ndarray:
-            try:
+            try:  # q, dq, p, v, a are fresh arrays made for this call: sealed, not copied
+                q.setflags(write=False)
+                dq.setflags(write=False)
                 return self._call(t, q, dq, (p, v, a))
             except UserCodeError:
                 return nan

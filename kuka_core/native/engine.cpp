@@ -334,8 +334,10 @@ class Engine {
         py::gil_scoped_acquire gil;
         const long d = ref_dim_;
         try {
-          py::object out = user_fn_(t, q, dq, Eigen::Map<const Vec>(p, d), Eigen::Map<const Vec>(v, d),
-                                    Eigen::Map<const Vec>(acc, d));
+          // Fresh copies (rvalues: pybind11 moves each into a new numpy array it owns), so what
+          // the user's code keeps never aliases the engine's state or a freed reference block.
+          py::object out = user_fn_(t, Vec(q), Vec(dq), Vec(Eigen::Map<const Vec>(p, d)),
+                                    Vec(Eigen::Map<const Vec>(v, d)), Vec(Eigen::Map<const Vec>(acc, d)));
           Vec tau = py::cast<Vec>(out);
           if (tau.size() == n) return tau;
         } catch (py::error_already_set &) {  // the wrapper's own bug: NaN stops the run
