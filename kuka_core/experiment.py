@@ -26,6 +26,7 @@ from .controllers import (
     stability_margin,
 )
 from .controllers.base import DAMPING_FD_EPS, margin_from_damping
+from .budget import check_log_budget
 from .robot import Robot, load_robot
 from .sim import Diverged, SimOptions, Simulator
 
@@ -233,7 +234,9 @@ class Runner:
     """Owns a Simulator and a Controller for one scenario; `tick()` advances one control period."""
 
     def __init__(self, scenario: Scenario, robot: Robot | None = None, log_capacity: int | None = None,
-                 ring: bool = False) -> None:
+                 ring: bool = False, max_log_bytes: int | None = None) -> None:
+        """`max_log_bytes`: the cap on a headless run's log (default `budget.DEFAULT_MAX_LOG_BYTES`,
+        2 GB); a scenario that needs more is refused with `budget.LogBudgetError` before allocating."""
         scenario.validate()
         self.scenario = scenario
         self.robot = robot if robot is not None and robot.name == scenario.robot else load_robot(scenario.robot, with_visuals=False)
@@ -253,6 +256,9 @@ class Runner:
         self.goal_times = list(self.plan.times[1:])
         self.scenario_dt = self.dt
         self.n_steps = int(round(scenario.total_time() / self.dt))
+        if not ring:  # a ring's size is fixed by its caller; a headless log grows with the ticks
+            check_log_budget(scenario.total_time(), min([self.dt, *_event_dts(scenario)]), self.robot.nq,
+                             max_log_bytes)
         self.log = Log(self.robot.nq, log_capacity or self.n_steps, ring=ring)
         self.events = sorted(scenario.events, key=lambda e: e.step)
         self._next_event = 0
@@ -608,9 +614,19 @@ def compute_metrics(runner: Runner) -> dict[str, Any]:
     return metrics
 
 
-def run_scenario(scenario: Scenario) -> RunResult:
-    """Build a Runner and run it to the end."""
-    return Runner(scenario).run()
+def _event_dts(scenario: Scenario) -> list[float]:
+    """The positive control periods that "dt" events switch to (a shorter one means more ticks)."""
+    out = []
+    for e in scenario.events:
+        dt = e.data.get("dt") if e.kind == "dt" else None
+        if isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0:
+            out.append(float(dt))
+    return out
+
+
+def run_scenario(scenario: Scenario, max_log_bytes: int | None = None) -> RunResult:
+    """Build a Runner and run it to the end (`max_log_bytes`: see `Runner`)."""
+    return Runner(scenario, max_log_bytes=max_log_bytes).run()
 
 
 __all__ = ["COURSE_GOALS", "Event", "GainError", "Log", "RunResult", "Runner", "Scenario", "Snapshot",

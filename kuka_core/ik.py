@@ -15,6 +15,7 @@ closest position reached and its distance.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -24,6 +25,7 @@ from .robot import COURSE_POSTURE as _COURSE_POSTURE
 from .robot import Robot
 
 STALL_WINDOW = 20
+FAR_ERROR_M = 1e3  # task errors beyond this are scaled down for the step (no arm reaches 1 km)
 COURSE_POSTURE = np.array(_COURSE_POSTURE)
 """The course's null-space posture θ0 [rad] for the iiwa."""
 
@@ -99,6 +101,13 @@ def ik_step(J: np.ndarray, error: np.ndarray, q: np.ndarray, damping: float,
     return dq
 
 
+def _norm(e: np.ndarray) -> float:
+    """‖e‖ [m]; math.hypot where the plain sum of squares would overflow (|e| ≳ 1e154)."""
+    if float(np.max(np.abs(e))) < 1e150:
+        return float(np.linalg.norm(e))
+    return math.hypot(*e)
+
+
 def _check_inputs(robot: Robot, target: np.ndarray, tol: float, step: float, max_iters: int) -> np.ndarray:
     target = np.asarray(target, dtype=float).reshape(-1)
     if target.shape != (3,):
@@ -144,7 +153,7 @@ def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None,
         for k in range(int(max_iters)):
             x, J = robot.position_and_jacobian(q)
             e = target - x
-            err = float(np.linalg.norm(e))
+            err = _norm(e)
             if err < best_err:
                 best_q, best_x, best_err = q, x, err
             if err < tol:
@@ -159,7 +168,10 @@ def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None,
                     # course's goals): finish with plain steps, which barely move the posture.
                     use_posture = False
                 err_window_start = err
-            dq = step * ik_step(J, e, q, damping, posture if use_posture else None, nullspace_gain)
+            # A target kilometres away (1e200 is a finite number) would overflow J⁺e; the
+            # step is capped below anyway, so only the error's direction matters there.
+            e_step = e if err <= FAR_ERROR_M else e * (FAR_ERROR_M / err)
+            dq = step * ik_step(J, e_step, q, damping, posture if use_posture else None, nullspace_gain)
             peak = np.max(np.abs(dq))
             if peak > max_step_rad:
                 dq *= max_step_rad / peak
@@ -167,7 +179,7 @@ def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None,
             iterations += 1
         else:
             x = robot.ee_position(q)
-            err = float(np.linalg.norm(target - x))
+            err = _norm(target - x)
             if err < best_err:
                 best_q, best_x, best_err = q, x, err
         if best_err < tol:
