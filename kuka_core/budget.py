@@ -31,17 +31,28 @@ LOG_FLAG_BYTES = 2  # saturated, at_limit
 REFERENCE_FLOATS_PER_JOINT = 3  # tabulated joint reference: position, velocity, acceleration
 
 
+API_HINT = "use a larger dt or a shorter segment_time / hold_time / duration"
+
+
 class LogBudgetError(ValueError):
     """A run whose log would exceed the cap; the message says how much, the cap and how to shorten.
 
-    Attributes: needed_bytes, max_bytes, n_ticks, dt [s], total_time [s].
+    Attributes: needed_bytes, max_bytes, n_ticks, dt [s], total_time [s], n_joints;
+    `sentence(hint, cap_name)` words the same refusal for another interface (the CLI's flags).
     """
 
-    def __init__(self, message: str, needed_bytes: int, max_bytes: int, n_ticks: int, dt: float,
-                 total_time: float) -> None:
-        super().__init__(message)
+    def __init__(self, needed_bytes: int, max_bytes: int, n_ticks: int, dt: float, total_time: float,
+                 n_joints: int, hint: str = API_HINT, cap_name: str = "max_log_bytes") -> None:
         self.needed_bytes, self.max_bytes, self.n_ticks = needed_bytes, max_bytes, n_ticks
-        self.dt, self.total_time = dt, total_time
+        self.dt, self.total_time, self.n_joints = dt, total_time, n_joints
+        super().__init__(self.sentence(hint, cap_name))
+
+    def sentence(self, hint: str = API_HINT, cap_name: str = "max_log_bytes") -> str:
+        per_tick = bytes_per_tick(self.n_joints)
+        fit_s = self.max_bytes // per_tick * self.dt
+        return (f"the log of this run would need {format_bytes(self.needed_bytes)} ({self.n_ticks:.3g} ticks of "
+                f"{self.dt:g} s over {self.total_time:g} s, {per_tick} B each), over the "
+                f"{format_bytes(self.max_bytes)} cap ({cap_name}); {hint} (at this dt, {fit_s:.4g} s fit)")
 
 
 def bytes_per_tick(n_joints: int) -> int:
@@ -70,24 +81,20 @@ def ticks_for(total_time: float, dt: float) -> int:
 
 
 def check_log_budget(total_time: float, dt: float, n_joints: int, max_bytes: int | None = None,
-                     hint: str = "use a larger dt or a shorter segment_time / hold_time / duration",
-                     cap_name: str = "max_log_bytes") -> int:
+                     hint: str = API_HINT, cap_name: str = "max_log_bytes") -> int:
     """Raise LogBudgetError unless the log of a `total_time`-second run at `dt` fits in `max_bytes`.
 
-    Returns the bytes needed. `hint` says how to shorten (the CLI names its flags), `cap_name`
-    how to raise the cap. Checked before allocating, so a refusal costs nothing.
+    needed = round(total_time / dt) × `bytes_per_tick(n_joints)`; returns it [bytes]. `hint`
+    says how to shorten (the CLI names its flags), `cap_name` how to raise the cap. Checked
+    before allocating, so a refusal costs nothing.
     """
     cap = DEFAULT_MAX_LOG_BYTES if max_bytes is None else int(max_bytes)
     n_ticks = ticks_for(total_time, dt)
     needed = log_bytes(n_ticks, n_joints)
     if needed > cap:
-        fit_s = cap // bytes_per_tick(n_joints) * dt
-        raise LogBudgetError(
-            f"the log of this run would need {format_bytes(needed)} ({n_ticks:.3g} ticks of {dt:g} s over "
-            f"{total_time:g} s, {bytes_per_tick(n_joints)} B each), over the {format_bytes(cap)} cap ({cap_name}); "
-            f"{hint} (at this dt at most {fit_s:.4g} s fit)", needed, cap, n_ticks, dt, total_time)
+        raise LogBudgetError(needed, cap, n_ticks, dt, total_time, int(n_joints), hint, cap_name)
     return needed
 
 
-__all__ = ["DEFAULT_MAX_LOG_BYTES", "LogBudgetError", "bytes_per_tick", "check_log_budget", "format_bytes",
-           "log_bytes", "ticks_for"]
+__all__ = ["API_HINT", "DEFAULT_MAX_LOG_BYTES", "LogBudgetError", "bytes_per_tick", "check_log_budget",
+           "format_bytes", "log_bytes", "ticks_for"]

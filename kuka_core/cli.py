@@ -26,15 +26,16 @@ from .targets import TargetsError, read_targets
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 EXIT_CODES = """exit codes:
-  0    done (compare: all runs finished, diverged or not; see the diverged column)
-  1    the input was accepted but not everything could be delivered: --out could not be
-       written after the run (the metrics and JSON are still printed, with "export_error"),
-       stdout could not be written ("could not write output: …"), or an internal error
-  2    refused before simulating: bad input, one line on stderr naming the field, the value
-       and what is allowed (nothing is written or overwritten)
-  3    run: the run started and was stopped (diverged); the JSON still has "diverged": true
-       with the time and reason, and --out still writes the log up to the last finite state
-  130  interrupted (Ctrl-C); one line says what was kept"""
+  0  done (compare: every run finished, diverged or not; see its diverged column)
+  1  the input was accepted but not all could be delivered: --out could not be written
+     after the run (the results are still printed; the JSON has "export_error"), stdout
+     could not be written ("could not write output: …"), or an internal error (a bug)
+  2  refused before simulating: bad input, one line on stderr naming the field, the value
+     and what is allowed; nothing is written or overwritten
+  3  run: the simulation diverged, i.e. the run started and was stopped; the JSON still
+     has "diverged": true with the time and reason, and --out keeps the log up to the
+     last finite state
+  130  interrupted (Ctrl-C); one line on stderr says what was kept"""
 
 class UsageError(Exception):
     """A user mistake; printed as one line, exit code 2."""

@@ -1,48 +1,48 @@
 """`kuka-lab run` and `kuka-lab compare`: headless experiments from the command line.
 
-Registered into `cli._EXTRA_COMMANDS`; user errors end as one line on stderr and exit 2, a
-diverged `run` exits 3 (its JSON still printed, its partial log still written with --out).
+Registered into `cli._EXTRA_COMMANDS`. Everything that can be checked is checked before
+simulating (the scenario, the log's memory budget, the --out folder and its file names),
+so a refusal (exit 2) costs nothing; once a run has started nothing it computed is lost: a
+diverged run exits 3 with its JSON and partial log, a failed --out write still prints the
+results (with "export_error"), Ctrl-C keeps the partial log when --out was given.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import json
+import math
 import sys
+import time
 from typing import Any
 
 import msgspec
 
-from . import native
-from .cli import UsageError
+from . import native, progress, strict_json
+from .budget import DEFAULT_MAX_LOG_BYTES, LogBudgetError, check_log_budget
+from .cli import EXIT_CODES, EXIT_FAILED, Interrupted, UsageError, _robot, emit, emit_json, note
 from .controllers import CONTROLLERS
-from .experiment import Runner, RunResult, Scenario
+from .experiment import Runner, RunResult, Scenario, _event_dts
 from .export import (
+    RUN_FILES,
     ExportError,
     check_out_dir,
     export_bundle,
-    json_safe,
     run_object,
     write_files,
 )
 from .report import compare_report, metric_rows, summary_cells, summary_columns
-from .session import SessionError, check_scenario, read_session
+from .session import SessionError, check_scenario, read_session, scenario_label
 from .sim import INTEGRATORS
 
 EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
+AUTO_DT_MAX = 1e-3  # the longest control period the automatic choice takes [s]
+PROGRESS_EVERY_S = 0.5  # simulated time between progress updates [s]
 
 # compare's rows: (controller, gains); labels come from session.scenario_label.
 COMPARE_RUNS: list[tuple[str, dict[str, Any]]] = [
     ("pd", {}), ("rrc", {}), ("impedance", {}), ("impedance", {"joint_damping": False}),
     ("computed_torque", {}), ("osc", {})]
-
-EXIT_CODES = """exit codes:
-  0  the run finished (compare: all runs finished, diverged or not; see the diverged column)
-  2  bad input: unknown controller or robot, NaN/negative gains, dt <= 0, substeps < 1,
-     malformed or newer session file, unwritable --out (nothing is written or overwritten)
-  3  run: the simulation diverged; the JSON still has "diverged": true with the time and
-     reason, and --out still writes the log up to the last finite state"""
 
 RUN_EPILOG = f"""--no-damping: "damping not allowed", the seed's second case: impedance drops its joint
 damping term -D*dq (gains joint_damping=false); for every controller it also keeps the
@@ -103,37 +103,72 @@ def _add_task_args(p: argparse.ArgumentParser, out_help: str) -> None:
                    help="control loop: compiled (native), Python, or auto (native when built; default)")
     p.add_argument("--out", metavar="DIR", help=out_help)
     p.add_argument("--json", action="store_true", help="print JSON (a run object; compare: a list)")
+    p.add_argument("--max-log-gb", type=float, metavar="GB",
+                   help=f"cap on the memory of a run's log [GB = 1e9 bytes] (default {DEFAULT_MAX_LOG_BYTES / 1e9:g}; "
+                        "compare shares it among its runs); a longer run is refused before it starts")
+    p.add_argument("--progress", action="store_true", help="show progress on stderr even when it is not a terminal "
+                   "(on a terminal it appears after 2 s)")
 
 
-def _one_line_errors(func):
-    """Print a UsageError as one line and return 2 here rather than in cli.main: under
-    `python -m kuka_core.cli` that module is `__main__`, whose UsageError is another class."""
+class RunInterrupted(Exception):
+    """Ctrl-C during a simulation; carries what was computed up to then."""
 
-    @functools.wraps(func)
-    def wrapper(args: argparse.Namespace) -> int:
-        try:
-            return func(args)
-        except UsageError as exc:
-            print(f"kuka-lab: error: {exc}", file=sys.stderr)
-            return EXIT_USAGE
-
-    return wrapper
+    def __init__(self, result: RunResult) -> None:
+        super().__init__("interrupted")
+        self.result = result
 
 
 # -- run --------------------------------------------------------------------------------------
-@_one_line_errors
 def cmd_run(args: argparse.Namespace) -> int:
     scenario = _run_scenario(args)
-    _check_out(args.out)
-    result = _simulate(scenario)
-    obj = run_object(result)
+    cap = _max_log_bytes(args)
+    _check_budget(scenario, cap)
+    _check_out(args.out, RUN_FILES)
+    try:
+        result = _simulate(scenario, cap, args.progress)
+    except RunInterrupted as stop:
+        raise Interrupted(_keep_partial(stop.result, args.out)) from None
+    obj = run_json(result)
+    export_error = None
     if args.out:
-        obj["files"] = [str(p) for p in _write(export_bundle(result), args.out)]
+        try:
+            obj["files"] = [str(p) for p in write_files(export_bundle(result), args.out)]
+        except ExportError as exc:
+            obj["export_error"] = export_error = str(exc)
+        except KeyboardInterrupt:
+            raise Interrupted(f"while writing {args.out}, after the run had finished: nothing was written there "
+                              "and the metrics were not printed") from None
     if args.json:
-        print(json.dumps(obj, allow_nan=False))
+        emit_json(obj)
     else:
-        _print_run(obj, result)
-    return EXIT_DIVERGED if result.diverged else EXIT_OK
+        _print_run({**run_object(result), "files": obj.get("files")}, result)
+    if export_error:  # after the results: they are printed, only the files are missing
+        print(f"kuka-lab: error: {export_error} (the results above were printed)", file=sys.stderr)
+    if result.diverged:
+        return EXIT_DIVERGED
+    return EXIT_FAILED if export_error else EXIT_OK
+
+
+def run_json(result: RunResult) -> dict[str, Any]:
+    """The run object for --json: as `export.run_object`, but a non-finite number is null
+    with a "<key>_reason" beside it (`strict_json`)."""
+    return strict_json.strict({"label": scenario_label(result.scenario), **result.to_json()})
+
+
+def _keep_partial(result: RunResult, out: str | None) -> str:
+    """After Ctrl-C: write the partial run to `out` if given; the sentence says what was kept."""
+    sim_t, total = result.runner.sim.t, result.scenario.total_time()
+    where = f"stopped at t = {sim_t:.3f} s of {total:g} s"
+    if not out:
+        return f"{where}; nothing was written (with --out DIR the partial log is kept)"
+    try:
+        write_files(export_bundle(result), out)
+    except ExportError as exc:
+        return f"{where}; the partial log could not be written: {exc}"
+    except KeyboardInterrupt:
+        return f"{where}; interrupted again while writing {out}: nothing was written there"
+    return (f"{where}; the partial log ({len(result.log)} ticks) was written to {out} "
+            f"({', '.join(RUN_FILES)}; its session.json re-runs the whole run)")
 
 
 def _run_scenario(args: argparse.Namespace) -> Scenario:
@@ -143,8 +178,8 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
             session = read_session(args.session)
         except SessionError as exc:
             raise UsageError(str(exc)) from None
-        for note in session.version_notes():
-            print(f"kuka-lab: note: {note}; the log may differ in the last bits", file=sys.stderr)
+        for text in session.version_notes():
+            note(f"{text}; the log may differ in the last bits")
         if session.resolved.engine == "native" and not native.available() and args.engine is None:
             print("kuka-lab: note: the session ran on the native engine, which is not built here; running it on "
                   "the Python engine (same physics, the log differs in the last bits)", file=sys.stderr)
@@ -205,10 +240,16 @@ def _parse_gains(text: str) -> dict[str, Any]:
     try:
         gains = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise UsageError(f"--gains is not valid JSON ({exc.msg} at character {exc.pos}): {text!r}") from None
+        raise UsageError(f"--gains is not valid JSON ({exc.msg} at character {exc.pos}): {_short(text)}") from None
+    except RecursionError:
+        raise UsageError("--gains is nested too deeply to be gains; give an object such as '{\"P\": 100}'") from None
     if not isinstance(gains, dict):
-        raise UsageError(f'--gains must be a JSON object such as \'{{"P": 100}}\', got {text!r}')
+        raise UsageError(f'--gains must be a JSON object such as \'{{"P": 100}}\', got {_short(text)}')
     return gains
+
+
+def _short(text: str, limit: int = 60) -> str:
+    return repr(text if len(text) <= limit else text[:limit] + "…")
 
 
 def _checked(scenario: Scenario) -> Scenario:
@@ -219,43 +260,86 @@ def _checked(scenario: Scenario) -> Scenario:
     return scenario
 
 
-def _simulate(scenario: Scenario) -> RunResult:
+CLI_HINT = "use a larger --dt or a shorter --segment-time / --hold-time / --duration, or raise --max-log-gb"
+AUTO_DT_HINT = ("use a shorter --segment-time / --hold-time / --duration (the automatic control period is 1 ms or "
+                "shorter), or raise --max-log-gb")
+
+
+def _max_log_bytes(args: argparse.Namespace, share: int = 1) -> int:
+    """The log cap [bytes] from --max-log-gb (default 2 GB), divided among `share` runs."""
+    gb = args.max_log_gb
+    if gb is None:
+        return DEFAULT_MAX_LOG_BYTES // share
+    if not (math.isfinite(gb) and gb > 0):
+        raise UsageError(f"--max-log-gb must be a positive number of gigabytes, got {gb:g}")
+    return int(gb * 1e9) // share
+
+
+def _check_budget(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb") -> None:
+    """Refuse a run whose log cannot fit in `cap` before any planning: exactly with an explicit
+    --dt, and as a lower bound (dt = 1 ms, the longest automatic period) without one. The
+    Runner checks again once the automatic period is known."""
+    dt = scenario.dt if scenario.dt is not None else AUTO_DT_MAX
     try:
-        runner = Runner(scenario)
+        check_log_budget(scenario.total_time(), min([dt, *_event_dts(scenario)]), _robot(scenario.robot).nq, cap,
+                         hint=CLI_HINT if scenario.dt is not None else AUTO_DT_HINT, cap_name=cap_name)
+    except LogBudgetError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _runner(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb") -> Runner:
+    try:
+        return Runner(scenario, max_log_bytes=cap)
+    except LogBudgetError as exc:  # the automatic period turned out shorter than 1 ms
+        raise UsageError(exc.sentence(CLI_HINT, cap_name)) from None
     except ValueError as exc:  # e.g. a q0 of the wrong length for this robot
         raise UsageError(str(exc)) from None
-    return runner.run()
 
 
-def _check_out(out: str | None) -> None:
+def _simulate(scenario: Scenario, cap: int, show_progress: bool, desc: str = "run",
+              cap_name: str = "--max-log-gb") -> RunResult:
+    """Run `scenario` to its end with a progress bar (see `progress`); RunInterrupted on Ctrl-C.
+
+    The ticks are the ones `Runner.run` does, in chunks of `PROGRESS_EVERY_S` simulated
+    seconds (the log is the same, bit for bit).
+    """
+    runner = _runner(scenario, cap, cap_name)
+    chunk = max(1, int(round(PROGRESS_EVERY_S / runner.dt)))
+    t0 = time.perf_counter()
+    with progress.bar(round(scenario.total_time(), 6), desc, "s sim", forced=show_progress,
+                      bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} s simulated "
+                                 "[{elapsed}<{remaining}]") as bar:
+        try:
+            while not runner.done:
+                runner.advance(chunk)
+                bar.update(round(runner.sim.t, 6) - bar.n)
+        except KeyboardInterrupt:
+            raise RunInterrupted(RunResult(runner, time.perf_counter() - t0)) from None
+    return RunResult(runner, time.perf_counter() - t0)
+
+
+def _check_out(out: str | None, names) -> None:
     if out:
         try:
-            check_out_dir(out)
+            check_out_dir(out, names)
         except ExportError as exc:
             raise UsageError(str(exc)) from None
 
 
-def _write(files: dict[str, bytes], out: str) -> list:
-    try:
-        return write_files(files, out)
-    except ExportError as exc:
-        raise UsageError(str(exc)) from None
-
-
 def _print_run(obj: dict[str, Any], result: RunResult) -> None:
     sim_s = len(result.log) * result.runner.dt
-    print(f"{obj['label']} on {obj['robot']} · dt {obj['dt'] * 1e3:g} ms · {sim_s:g} s simulated in "
-          f"{obj['sim_wall_s']:.2f} s ({obj['engine']} engine)")
+    emit(f"{obj['label']} on {obj['robot']} · dt {obj['dt'] * 1e3:g} ms · {sim_s:g} s simulated in "
+         f"{obj['sim_wall_s']:.2f} s ({obj['engine']} engine)")
     rows = metric_rows(obj["metrics"])
     width = max(len(k) for k, _ in rows)
     for name, value in rows:
-        print(f"  {name:<{width}}  {value}")
+        emit(f"  {name:<{width}}  {value}")
     for w in obj["warnings"]:
-        print(f"warning: {w}")
+        emit(f"warning: {w}")
     if obj["diverged"]:
-        print(f"DIVERGED at t = {obj['diverged_at_s']:.4f} s: {obj['diverged_reason']}")
+        emit(f"DIVERGED at t = {obj['diverged_at_s']:.4f} s: {obj['diverged_reason']}")
     if obj.get("files"):
-        print("wrote " + ", ".join(obj["files"]))
+        emit("wrote " + ", ".join(obj["files"]))
 
 
 # -- compare ----------------------------------------------------------------------------------
@@ -264,27 +348,56 @@ def compare_scenarios(changes: dict[str, Any]) -> list[Scenario]:
     return [_checked(Scenario(controller=name, gains=dict(gains), **changes)) for name, gains in COMPARE_RUNS]
 
 
-@_one_line_errors
+def compare_files(scenarios: list[Scenario]) -> list[str]:
+    """The files compare --out writes: label/<each run file> and compare.html."""
+    return [f"{scenario_label(s)}/{name}" for s in scenarios for name in RUN_FILES] + ["compare.html"]
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     scenarios = compare_scenarios(_task_changes(args))
-    _check_out(args.out)
-    results = [_simulate(s) for s in scenarios]
-    objs = [run_object(r) for r in results]
+    # compare holds every run's log until the table and files are made: they share the cap.
+    cap = _max_log_bytes(args, share=len(scenarios))
+    cap_name = f"--max-log-gb, shared by compare's {len(scenarios)} runs"
+    for s in scenarios:
+        _check_budget(s, cap, cap_name)
+    _check_out(args.out, compare_files(scenarios))
+    results = []
+    for k, s in enumerate(scenarios, start=1):
+        try:
+            results.append(_simulate(s, cap, args.progress, f"{scenario_label(s)} {k}/{len(scenarios)}", cap_name))
+        except RunInterrupted:
+            raise Interrupted(f"stopped during run {k} of {len(scenarios)} ({scenario_label(s)}); nothing was written"
+                              + (f" to {args.out}" if args.out else "")) from None
+    objs = [run_json(r) for r in results]
+    export_error, written = None, []
     if args.out:
         files: dict[str, bytes] = {}
         for obj, result in zip(objs, results):
             files.update({f"{obj['label']}/{name}": data for name, data in export_bundle(result).items()})
         files["compare.html"] = compare_report(results).encode()
-        written = _write(files, args.out)
+        try:
+            written = write_files(files, args.out)
+        except ExportError as exc:
+            export_error = str(exc)
+        except KeyboardInterrupt:
+            raise Interrupted(f"while writing {args.out}, after every run had finished: nothing was written there "
+                              "and the table was not printed") from None
     if args.json:
-        print(json.dumps(json_safe(objs), allow_nan=False))
-        return EXIT_OK
-    print(format_table(objs))
-    for obj in objs:
-        for w in obj["warnings"]:
-            print(f"warning: {obj['label']}: {w}")
-    if args.out:
-        print(f"wrote {len(written)} files to {args.out} (compare.html, one folder per run)")
+        if export_error:
+            for obj in objs:
+                obj["export_error"] = export_error
+        emit_json(objs)
+    else:
+        text_objs = [run_object(r) for r in results]
+        emit(format_table(text_objs))
+        for obj in text_objs:
+            for w in obj["warnings"]:
+                emit(f"warning: {obj['label']}: {w}")
+        if written:
+            emit(f"wrote {len(written)} files to {args.out} (compare.html, one folder per run)")
+    if export_error:
+        print(f"kuka-lab: error: {export_error} (the results above were printed)", file=sys.stderr)
+        return EXIT_FAILED
     return EXIT_OK
 
 
@@ -298,4 +411,5 @@ def format_table(objs: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["COMPARE_RUNS", "EXIT_DIVERGED", "cmd_compare", "cmd_run", "compare_scenarios", "format_table", "register"]
+__all__ = ["COMPARE_RUNS", "EXIT_DIVERGED", "cmd_compare", "cmd_run", "compare_files", "compare_scenarios",
+           "format_table", "register", "run_json"]

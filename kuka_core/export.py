@@ -20,7 +20,7 @@ import shutil
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -109,8 +109,14 @@ def write_run(result: RunResult, out_dir: str | Path) -> list[Path]:
     return write_files(export_bundle(result), out_dir)
 
 
-def check_out_dir(out_dir: str | Path) -> None:
-    """Raise ExportError now if `out_dir` clearly cannot be written (before a long run)."""
+def check_out_dir(out_dir: str | Path, names: Iterable[str] = ()) -> None:
+    """Raise ExportError now if `out_dir`, or the files `names` in it, clearly cannot be
+    written — before a long run, so that nothing computed is lost to a foreseeable failure.
+
+    Checks: `out_dir` is (or can be made as) a folder we may write in; no `name` is taken by
+    a folder, and no folder a name needs is taken by a file. What cannot be foreseen (a full
+    disk, a change while the run goes on) is still caught, and rolled back, by `write_files`.
+    """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ExportError(f"cannot write to {out}: it exists and is not a directory")
@@ -119,6 +125,21 @@ def check_out_dir(out_dir: str | Path) -> None:
         raise ExportError(f"cannot create {out}: {ancestor} is a file, not a directory")
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise ExportError(f"cannot write to {out}: no write permission in {ancestor}")
+    for name in names:
+        rel = Path(name)
+        if rel.is_absolute() or ".." in rel.parts:
+            raise ExportError(f"refusing to write {rel} outside {out}")
+        target = out / rel
+        if target.is_dir():
+            raise ExportError(f"cannot write {target}: a directory is in the way")
+        for parent in list(rel.parents)[:-1]:  # the subfolders the name needs, e.g. pd/ of pd/log.csv
+            if (out / parent).exists() and not (out / parent).is_dir():
+                raise ExportError(f"cannot write {target}: {out / parent} is a file, not a directory")
+        existing = target if target.exists() else _existing_ancestor(target.parent)
+        if target.exists() and not os.access(target.parent, os.W_OK | os.X_OK):
+            raise ExportError(f"cannot replace {target}: no write permission in {target.parent}")
+        if not target.exists() and existing.is_dir() and not os.access(existing, os.W_OK | os.X_OK):
+            raise ExportError(f"cannot write {target}: no write permission in {existing}")
 
 
 def write_files(files: Mapping[str, bytes], out_dir: str | Path) -> list[Path]:
@@ -130,13 +151,8 @@ def write_files(files: Mapping[str, bytes], out_dir: str | Path) -> list[Path]:
     this call created are removed, and ExportError says why. Returns the written paths.
     """
     out = Path(out_dir)
-    check_out_dir(out)
+    check_out_dir(out, files)
     names = [Path(n) for n in files]
-    for rel in names:
-        if rel.is_absolute() or ".." in rel.parts:
-            raise ExportError(f"refusing to write {rel} outside {out}")
-        if (out / rel).is_dir():
-            raise ExportError(f"cannot write {out / rel}: a directory is in the way")
     created: list[Path] = []
     stage: Path | None = None
     done: list[tuple[Path, Path | None]] = []  # (target, backup of its old content or None)
@@ -163,12 +179,29 @@ def write_files(files: Mapping[str, bytes], out_dir: str | Path) -> list[Path]:
     except OSError as exc:
         _roll_back(done, created)
         detail = exc.strerror or str(exc)
-        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        # A failed rename names source and target: the target is the file the user asked for.
+        failed = getattr(exc, "filename2", None) or getattr(exc, "filename", None)
+        where = f" ({_target_of(failed, stage, out)})" if failed else ""
         raise ExportError(f"cannot write to {out}: {detail}{where}; nothing was changed") from None
+    except BaseException:  # Ctrl-C (or another exit) half way: the same all-or-nothing
+        _roll_back(done, created)
+        raise
     finally:
         if stage is not None:
             shutil.rmtree(stage, ignore_errors=True)
     return [out / rel for rel in names]
+
+
+def _target_of(filename: str, stage: Path | None, out: Path) -> str:
+    """The file a user asked for, for an error naming a staging path (.kuka-lab-export-…/new/x → out/x)."""
+    path = Path(filename)
+    if stage is not None:
+        for sub in ("new", "old"):
+            try:
+                return str(out / path.relative_to(stage / sub))
+            except ValueError:
+                pass
+    return str(path)
 
 
 def _keep_copy(src: Path, dst: Path) -> None:
