@@ -50,9 +50,11 @@ class LogBudgetError(ValueError):
     def sentence(self, hint: str = API_HINT, cap_name: str = "max_log_bytes") -> str:
         per_tick = bytes_per_tick(self.n_joints)
         fit_s = self.max_bytes // per_tick * self.dt
-        return (f"the log of this run would need {format_bytes(self.needed_bytes)} ({self.n_ticks:.3g} ticks of "
+        ticks = f"{self.n_ticks:,}" if self.n_ticks < 10 ** 15 else f"{float(self.n_ticks):.3g}"
+        return (f"the log of this run would need {format_bytes(self.needed_bytes)} ({ticks} ticks of "
                 f"{self.dt:g} s over {self.total_time:g} s, {per_tick} B each), over the "
-                f"{format_bytes(self.max_bytes)} cap ({cap_name}); {hint} (at this dt, {fit_s:.4g} s fit)")
+                f"{format_bytes(self.max_bytes)} cap ({cap_name}); {hint} (at this dt at most {fit_s:.4g} s of "
+                "simulated time fit)")
 
 
 def bytes_per_tick(n_joints: int) -> int:

@@ -9,6 +9,7 @@ warning — is also said in one line, never as a traceback.
 from __future__ import annotations
 
 import argparse
+import functools
 import ipaddress
 import math
 import os
@@ -126,11 +127,13 @@ def load_targets(path: str) -> np.ndarray:
     return arr
 
 
+@functools.lru_cache(maxsize=None)
 def _robot(name: str):
+    """The robot `name`, loaded once per process (main() may be called many times in one)."""
     from .robot import RobotLoadError, load_robot
 
     try:
-        return load_robot(name)
+        return load_robot(name, with_visuals=False)
     except RobotLoadError as exc:
         raise UsageError(str(exc)) from None
 
@@ -194,7 +197,10 @@ def _fmt(v: Sequence[float]) -> str:
     return "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
 
 
+@functools.lru_cache(maxsize=1)
 def build_parser() -> argparse.ArgumentParser:
+    """The kuka-lab parser (built once: argparse parsers can be reused, and building one
+    costs more than a whole fk)."""
     from .robot import ROBOTS
 
     def command(name: str, **kwargs: Any) -> argparse.ArgumentParser:
