@@ -306,7 +306,8 @@ def _one_line(text: str) -> str:
 def _warning_summary(caught: list[warnings.WarningMessage]) -> str:
     """Numerical (and other) warnings as one line: the first one and how many more."""
     first = caught[0]
-    origin = "numpy" if "numpy" in str(first.filename) else first.category.__name__
+    # numpy's floating-point warnings are RuntimeWarnings (overflow, invalid value, …).
+    origin = "numerical" if issubclass(first.category, RuntimeWarning) else first.category.__name__
     more = f" (and {len(caught) - 1} more warning{'s' if len(caught) > 2 else ''})" if len(caught) > 1 else ""
     return f"kuka-lab: warning: {origin}: {_one_line(first.message)}{more}"
 

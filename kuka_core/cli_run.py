@@ -37,6 +37,7 @@ from .sim import INTEGRATORS
 
 EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
 AUTO_DT_MAX = 1e-3  # the longest control period the automatic choice takes [s]
+MAX_SUBSTEPS = 10_000  # --substeps above this would run for hours (and overflow the native engine's int)
 PROGRESS_EVERY_S = 0.5  # simulated time between progress updates [s]
 
 # compare's rows: (controller, gains); labels come from session.scenario_label.
@@ -228,6 +229,10 @@ def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
         changes["hold_time"] = args.hold_time
     if args.duration is not None:
         changes["duration"] = args.duration
+    if args.substeps is not None and args.substeps > MAX_SUBSTEPS:
+        # Not a memory risk but a time one: every sub-step is an ABA call (and the native
+        # engine takes a C int).
+        raise UsageError(f"--substeps must be 1…{MAX_SUBSTEPS} physics steps per control tick, got {args.substeps}")
     for name in ("dt", "integrator", "substeps", "engine"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
@@ -306,15 +311,15 @@ def _simulate(scenario: Scenario, cap: int, show_progress: bool, desc: str = "ru
     runner = _runner(scenario, cap, cap_name)
     chunk = max(1, int(round(PROGRESS_EVERY_S / runner.dt)))
     t0 = time.perf_counter()
-    with progress.bar(round(scenario.total_time(), 6), desc, "s sim", forced=show_progress,
-                      bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} s simulated "
-                                 "[{elapsed}<{remaining}]") as bar:
-        try:
+    try:
+        with progress.bar(round(scenario.total_time(), 6), desc, "s sim", forced=show_progress,
+                          bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} s simulated "
+                                     "[{elapsed}<{remaining}]") as bar:
             while not runner.done:
                 runner.advance(chunk)
                 bar.update(round(runner.sim.t, 6) - bar.n)
-        except KeyboardInterrupt:
-            raise RunInterrupted(RunResult(runner, time.perf_counter() - t0)) from None
+    except KeyboardInterrupt:
+        raise RunInterrupted(RunResult(runner, time.perf_counter() - t0)) from None
     return RunResult(runner, time.perf_counter() - t0)
 
 

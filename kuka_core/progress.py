@@ -29,7 +29,7 @@ def wanted(forced: bool) -> bool:
 def bar(total: float, desc: str, unit: str, forced: bool = False, **kwargs: Any) -> tqdm:
     """A tqdm bar on stderr, disabled (every call a no-op) unless `wanted(forced)`."""
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=not wanted(forced),
-                delay=0.0 if forced else AUTO_DELAY_S, leave=False, dynamic_ncols=True, **kwargs)
+                delay=0.0 if forced else AUTO_DELAY_S, leave=forced, dynamic_ncols=True, **kwargs)
 
 
 __all__ = ["AUTO_DELAY_S", "bar", "wanted"]
