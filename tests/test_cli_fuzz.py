@@ -1,0 +1,234 @@
+"""A property-based search for tracebacks and unclear failures at the CLI (issue 10, item 5).
+
+Hypothesis mutates valid argument lists (numbers → words, NaN, ±inf, huge, negative; values
+missing, extra, options inserted), targets files (rows, separators, headers, random bytes,
+.npy arrays of any dtype/shape) and --gains JSON, and drives `kuka_core.cli.main(argv)` in
+process. Every case must end with: no exception but SystemExit, no traceback or internal
+error, exit code 0, 2 or 3; on exit 2 exactly one stderr line and no stdout; with --json and
+exit 0/3 stdout that a strict parser reads; an --out folder complete after exit 0/3 and
+absent after exit 2 (nothing half-written). Simulated durations are tiny and the log cap is
+lowered, so ~2 000 cases take well under a minute. Outcome counts are printed at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import shutil
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from kuka_core.cli import main
+from kuka_core.export import RUN_FILES
+
+OUTCOMES: Counter = Counter()
+FUZZ = settings(database=None, deadline=None, print_blob=True,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large])
+TMP = Path(tempfile.mkdtemp(prefix="kuka-lab-fuzz-"))
+_counter = iter(range(10 ** 9))
+
+# -- the pool a mutation draws from ------------------------------------------------------------
+WEIRD_NUMBERS = ["nan", "-nan", "NaN", "inf", "-inf", "Infinity", "-Infinity", "1e400", "-1e400", "1e308", "-1e308",
+                 "1e200", "1e-320", "-0", "0", "-1", "1e6", "1e-9", "0x10", "1_0", "1e", ".", "", " ", "abc", "O.7",
+                 "١", "½", "\x00", "--", "-", "9" * 40]
+OPTIONS = ["--json", "--robot", "--dt", "--goal", "--segment-time", "--hold-time", "--duration", "--gains", "--tol",
+           "--step", "--max-iters", "--posture", "--q-init", "--targets", "--substeps", "--integrator", "--engine",
+           "--controller", "--max-log-gb", "--no-damping", "--joint-damping", "--no-gravity-comp", "--progress",
+           "--session", "--out", "--nope"]
+NAMES = ["pd", "rrc", "impedance", "computed_torque", "osc", "iiwa14", "iiwa14-course", "rk4", "python", "native",
+         "warp_drive", "fk", "ik", "run"]
+plain_number = st.floats(-2.5, 2.5).map(repr)
+token = st.one_of(
+    plain_number, plain_number, plain_number,  # often a mutation keeps the case valid: a correct result
+    st.sampled_from(WEIRD_NUMBERS),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-10 ** 25, 10 ** 25).map(str),
+    st.sampled_from(OPTIONS),
+    st.sampled_from(NAMES),
+    st.text(max_size=6),
+)
+
+
+@st.composite
+def mutated(draw, bases: list[list[str]]) -> list[str]:
+    """A valid argument list with 0–3 mutations: replace, delete, insert or duplicate a token."""
+    argv = list(draw(st.sampled_from(bases)))
+    for _ in range(draw(st.integers(0, 3))):
+        op = draw(st.sampled_from(["replace", "replace", "delete", "insert", "duplicate"]))
+        i = draw(st.integers(0, max(len(argv) - 1, 0)))
+        if op == "replace" and argv:
+            argv[i] = draw(token)
+        elif op == "delete" and argv:
+            del argv[i]
+        elif op == "insert":
+            argv.insert(i, draw(token))
+        elif argv:
+            argv.insert(i, argv[i])
+    return argv
+
+
+def fresh(name: str) -> Path:
+    """A path that does not exist yet, in this module's temp folder."""
+    return TMP / f"{next(_counter)}-{name}"
+
+
+def check(suite: str, argv: list[str]) -> int:
+    """Run the CLI in process and assert the invariants of the module docstring."""
+    argv = [str(fresh("out")) if a == "<OUT>" else a for a in argv]
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse's --help/-h (our parser never exits on errors)
+            OUTCOMES[(suite, "help")] += 1
+            assert exc.code == 0, (argv, err.getvalue())
+            return 0
+    stdout, stderr = out.getvalue(), err.getvalue()
+    where = f"argv={argv!r}\nstderr={stderr!r}"
+    assert "Traceback" not in stderr and "internal error" not in stderr, where
+    assert code in (0, 2, 3), where
+    if code == 2:
+        lines = stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("kuka-lab: error: "), where
+        assert stdout == "", where
+    else:
+        assert stdout, where
+        if "--json" in argv:
+            json.loads(stdout, parse_constant=lambda name: pytest.fail(f"{name} in --json output\n{where}"))
+    if "--out" in argv[:-1]:
+        out_dir = Path(argv[argv.index("--out") + 1])
+        if out_dir.parent == TMP:  # ours (a mutation may have moved it)
+            if code == 2:
+                assert not out_dir.exists(), where
+            else:
+                names = sorted(p.name for p in out_dir.iterdir())
+                assert not any(n.startswith(".kuka-lab-export") for n in names), where
+                if argv[0] == "run":
+                    assert names == sorted(RUN_FILES), where
+            shutil.rmtree(out_dir, ignore_errors=True)
+    OUTCOMES[(suite, {0: "result", 2: "refused", 3: "diverged"}[code])] += 1
+    return code
+
+
+@pytest.fixture(scope="module", autouse=True)
+def report_outcomes(request):
+    yield
+    shutil.rmtree(TMP, ignore_errors=True)
+    capture = request.config.pluginmanager.get_plugin("capturemanager")
+    total = sum(OUTCOMES.values())
+    lines = [f"cli fuzz: {total} cases"] + [
+        f"  {suite:8s} " + ", ".join(f"{kind} {n}" for (s, kind), n in sorted(OUTCOMES.items()) if s == suite)
+        for suite in sorted({s for s, _ in OUTCOMES})]
+    with capture.global_and_fixture_disabled() if capture else contextlib.nullcontext():
+        print("\n" + "\n".join(lines))
+
+
+# -- fk / ik -------------------------------------------------------------------------------------
+Q = ["0.1", "-0.2", "0.3", "-0.4", "0.5", "-0.6", "0.7"]
+FK_BASES = [["fk", *Q, "--json"], ["fk", *Q], ["fk", *Q, "--robot", "iiwa14-course", "--json"]]
+IK_BASES = [["ik", "0.5", "0.1", "0.6", "--max-iters", "10", "--json"],
+            ["ik", "0.5", "0.1", "0.6", "--max-iters", "10", "--posture", "1", "1", "-1", "-1", "1", "1", "1", "--json"],
+            ["ik", "0.4", "-0.2", "0.8", "--max-iters", "10", "--q-init", *Q, "--tol", "1e-4", "--step", "0.5"]]
+
+
+@settings(FUZZ, max_examples=660)
+@given(argv=mutated(FK_BASES))
+def test_fk_arguments(argv):
+    check("fk", argv)
+
+
+@settings(FUZZ, max_examples=450)
+@given(argv=mutated(IK_BASES))
+def test_ik_arguments(argv):
+    check("ik", argv)
+
+
+# -- targets files -------------------------------------------------------------------------------
+cell = st.one_of(st.floats(-1.5, 1.5).map(repr), st.sampled_from(WEIRD_NUMBERS), st.text(max_size=4))
+good_cells = st.lists(st.floats(-1.2, 1.2).map(repr), min_size=3, max_size=3)
+row = st.tuples(st.one_of(good_cells, good_cells, good_cells, st.lists(cell, min_size=0, max_size=5)),
+                st.sampled_from([",", ";", " ", "\t", ", "]),
+                st.sampled_from([False, False, False, True]))  # a trailing separator
+text_file = st.tuples(
+    st.sampled_from(["", "x,y,z\n", "X; Y; Z\n", "# targets\n", "\n", "a,b,c\n"]),
+    st.lists(st.one_of(row, st.sampled_from(["", "# c", "   "])), max_size=6),
+).map(lambda t: t[0] + "\n".join(
+    r if isinstance(r, str) else r[1].join(r[0]) + (r[1] if r[2] else "") for r in t[1]))
+good_npy = st.integers(1, 4).flatmap(lambda n: hnp.arrays(np.float64, st.sampled_from([(n, 3), (3, n)]),
+                                                              elements=st.floats(-1.2, 1.2)))
+any_npy = hnp.arrays(dtype=st.sampled_from([np.float64, np.float32, np.int64, np.bool_, np.complex128, "U3"]),
+                     shape=hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=5))
+npy_array = st.one_of(good_npy, any_npy)
+
+
+@settings(FUZZ, max_examples=450)
+@given(kind=st.sampled_from(["text", "text", "text", "bytes", "npy", "npy"]), text=text_file, data=st.binary(max_size=120),
+       array=npy_array, extra=st.lists(st.sampled_from(["--json", "--progress", "--tol", "1e-2", "0.5"]), max_size=2))
+def test_targets_files(kind, text, data, array, extra):
+    path = fresh("targets.npy" if kind == "npy" else "targets.csv")
+    if kind == "npy":
+        np.save(path, array)
+    else:
+        path.write_bytes(text.encode("utf-8", "surrogatepass") if kind == "text" else data)
+    check("targets", ["ik", "--targets", str(path), "--max-iters", "10", *extra, "--json"])
+    path.unlink()
+
+
+# -- --gains JSON --------------------------------------------------------------------------------
+number = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10 ** 20, 10 ** 20),
+                   st.floats(0, 500))
+json_value = st.recursive(st.none() | st.booleans() | number | st.text(max_size=4),
+                          lambda inner: st.lists(inner, max_size=8) | st.dictionaries(st.text(max_size=3), inner,
+                                                                                        max_size=3),
+                          max_leaves=8)
+gain_value = st.one_of(st.floats(0, 300), st.lists(st.floats(0, 300), min_size=0, max_size=8), json_value)
+gains = st.dictionaries(st.sampled_from(["P", "D", "K", "d", "Kp", "Kd", "k", "joint_damping", "damping"])
+                        | st.text(max_size=4), gain_value, max_size=3)
+
+
+@st.composite
+def gains_text(draw) -> str:
+    text = json.dumps(draw(gains))  # may hold NaN / Infinity tokens, which JSON does not allow
+    if draw(st.integers(0, 4)) == 0 and text:  # corrupt it: cut or insert a character
+        i = draw(st.integers(0, len(text) - 1))
+        text = text[:i] + draw(st.sampled_from(["", "{", "]", ",", "x", "\\"])) + text[i + 1:]
+    return text
+
+
+@settings(FUZZ, max_examples=250)
+@given(controller=st.sampled_from(["pd", "rrc", "impedance", "computed_torque", "osc"]), text=gains_text(),
+       engine=st.sampled_from(["auto", "python"]))
+def test_gains_json(controller, text, engine):
+    check("gains", ["run", "--controller", controller, "--gains", text, "--engine", engine, "--segment-time", "0.05",
+                    "--hold-time", "0.02", "--dt", "0.001", "--max-log-gb", "0.05", "--json"])
+
+
+# -- run / compare -------------------------------------------------------------------------------
+TASK = ["--segment-time", "0.05", "--hold-time", "0.02", "--dt", "0.001", "--max-log-gb", "0.05"]
+RUN_BASES = [["run", "--controller", "pd", *TASK, "--json"],
+             ["run", "--controller", "impedance", "--no-damping", *TASK, "--goal", "0.5", "0.2", "0.6", "--json"],
+             ["run", "--controller", "rrc", "--gains", '{"P": 20, "D": 20}', *TASK, "--engine", "python"],
+             ["run", "--controller", "computed_torque", "--integrator", "rk4", "--substeps", "2", *TASK, "--json"],
+             ["run", "--controller", "osc", "--duration", "0.05", "--dt", "0.001", "--max-log-gb", "0.05", "--json"],
+             ["run", "--controller", "pd", *TASK, "--out", "<OUT>", "--json"]]
+COMPARE_BASES = [["compare", "--goal", "0.5", "0.2", "0.6", *TASK, "--json"], ["compare", *TASK, "--out", "<OUT>"]]
+
+
+@settings(FUZZ, max_examples=250)
+@given(argv=mutated(RUN_BASES))
+def test_run_arguments(argv):
+    check("run", argv)
+
+
+@settings(FUZZ, max_examples=6)
+@given(argv=mutated(COMPARE_BASES))
+def test_compare_arguments(argv):
+    check("compare", argv)
