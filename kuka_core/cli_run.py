@@ -37,6 +37,8 @@ from .sim import INTEGRATORS
 
 EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
 AUTO_DT_MAX = 1e-3  # the longest control period the automatic choice takes [s]
+MAX_GOAL_M = 1e3  # --goal coordinates beyond this are typos, not experiments (the arms reach ~1.3 m) [m]
+MIN_SEGMENT_S = 1e-6  # shorter min-jerk segments overflow (1/T⁵ for T ≲ 1e-62) and mean a jump anyway [s]
 MAX_SUBSTEPS = 10_000  # --substeps above this would run for hours (and overflow the native engine's int)
 PROGRESS_EVERY_S = 0.5  # simulated time between progress updates [s]
 
@@ -222,8 +224,17 @@ def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
     if args.robot:
         changes["robot"] = args.robot
     if args.goal:
+        for k, goal in enumerate(args.goal, start=1):
+            far = [v for v in goal if not abs(v) <= MAX_GOAL_M]  # also catches NaN
+            if far:
+                raise UsageError(f"--goal {k}: {far[0]:g} m is not a position to send an arm to (each of x y z "
+                                 f"must be finite, within ±{MAX_GOAL_M:g} m)")
         changes["goals"] = [list(g) for g in args.goal]
     if args.segment_time:
+        short = [v for v in args.segment_time if not v >= MIN_SEGMENT_S]
+        if short and all(math.isfinite(v) and v > 0 for v in short):  # ≤ 0 and NaN: the scenario's own sentence
+            raise UsageError(f"--segment-time {short[0]:g} s is too short to plan (at least {MIN_SEGMENT_S:g} s: "
+                             "min-jerk divides by its fifth power)")
         changes["segment_time"] = args.segment_time[0] if len(args.segment_time) == 1 else list(args.segment_time)
     if args.hold_time is not None:
         changes["hold_time"] = args.hold_time
@@ -294,11 +305,16 @@ def _check_budget(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb") 
 
 def _runner(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb") -> Runner:
     try:
-        return Runner(scenario, max_log_bytes=cap)
+        runner = Runner(scenario, max_log_bytes=cap)
     except LogBudgetError as exc:  # the automatic period turned out shorter than 1 ms
         raise UsageError(exc.sentence(CLI_HINT, cap_name)) from None
     except ValueError as exc:  # e.g. a q0 of the wrong length for this robot
         raise UsageError(str(exc)) from None
+    if runner.n_steps < 1:
+        raise UsageError(f"the run lasts {scenario.total_time():g} s, less than one control period "
+                         f"(dt = {runner.dt:g} s): nothing would be simulated; give a longer --duration or "
+                         "--hold-time")
+    return runner
 
 
 def _simulate(scenario: Scenario, cap: int, show_progress: bool, desc: str = "run",

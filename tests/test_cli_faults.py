@@ -117,7 +117,18 @@ CASES: dict[str, tuple[Callable[[Path], list[str]], int, str | None, object]] = 
         2, r"--max-log-gb must be a positive number of gigabytes, got -inf", EMPTY),
     "run-dt-minus-inf": (lambda t: ["run", "--controller", "pd", "--dt", "-inf"], 2, r"dt", EMPTY),
     "run-goal-minus-inf": (
-        lambda t: ["run", "--controller", "pd", "--goal", "-inf", "0", "0"], 2, r"goal 1 must be three finite", EMPTY),
+        lambda t: ["run", "--controller", "pd", "--goal", "-inf", "0", "0"], 2, r"--goal 1: -inf m is not a position",
+        EMPTY),
+    "run-goal-1e200": (
+        lambda t: ["run", "--controller", "pd", "--goal", "0.5", "0", "0.5", "--goal", "1e200", "0", "0", "--json"],
+        2, r"--goal 2: 1e\+200 m is not a position to send an arm to \(each of x y z must be finite, within ±1000 m\)",
+        EMPTY),
+    "run-segment-time-1e-70": (
+        lambda t: ["run", "--controller", "pd", "--segment-time", "1e-70", "--json"],
+        2, r"--segment-time 1e-70 s is too short to plan \(at least 1e-06 s", EMPTY),
+    "run-shorter-than-one-tick": (
+        lambda t: ["run", "--controller", "pd", "--duration", "1e-12", "--dt", "0.001", "--json"],
+        2, r"the run lasts 1e-12 s, less than one control period \(dt = 0.001 s\): nothing would be simulated", EMPTY),
     "run-substeps-huge": (
         lambda t: ["run", "--controller", "pd", "--substeps", str(10 ** 20)],
         2, r"--substeps must be 1…10000 physics steps per control tick", EMPTY),

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
 import shutil
 import tempfile
 from collections import Counter
@@ -84,13 +85,17 @@ def check(suite: str, argv: list[str]) -> int:
     """Run the CLI in process and assert the invariants of the module docstring."""
     argv = [str(fresh("out")) if a == "<OUT>" else a for a in argv]
     out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
+    cwd = os.getcwd()
+    os.chdir(TMP)  # a mutation may turn any token into a relative --out folder
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             code = main(argv)
-        except SystemExit as exc:  # argparse's --help/-h (our parser never exits on errors)
-            OUTCOMES[(suite, "help")] += 1
-            assert exc.code == 0, (argv, err.getvalue())
-            return 0
+    except SystemExit as exc:  # argparse's --help/-h (our parser never exits on errors)
+        OUTCOMES[(suite, "help")] += 1
+        assert exc.code == 0, (argv, err.getvalue())
+        return 0
+    finally:
+        os.chdir(cwd)
     stdout, stderr = out.getvalue(), err.getvalue()
     where = f"argv={argv!r}\nstderr={stderr!r}"
     assert "Traceback" not in stderr and "internal error" not in stderr, where
