@@ -32,7 +32,8 @@ EXIT_CODES = """exit codes:
      after the run (the results are still printed; the JSON has "export_error"), stdout
      could not be written ("could not write output: …"), or an internal error (a bug)
   2  refused before simulating: bad input, one line on stderr naming the field, the value
-     and what is allowed; nothing is written or overwritten
+     and what is allowed; nothing is written or overwritten (a session event that proves
+     invalid only when it is due is refused the same way, when it is due)
   3  run: the simulation diverged, i.e. the run started and was stopped; the JSON still
      has "diverged": true with the time and reason, and --out keeps the log up to the
      last finite state

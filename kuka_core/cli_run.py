@@ -181,6 +181,8 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
             session = read_session(args.session)
         except SessionError as exc:
             raise UsageError(str(exc)) from None
+        except RecursionError:  # msgspec's decoder stops at its depth limit this way
+            raise UsageError(f"session file {args.session} is nested too deeply to be a session") from None
         for text in session.version_notes():
             note(f"{text}; the log may differ in the last bits")
         if session.resolved.engine == "native" and not native.available() and args.engine is None:
@@ -336,7 +338,19 @@ def _simulate(scenario: Scenario, cap: int, show_progress: bool, desc: str = "ru
                 bar.update(round(runner.sim.t, 6) - bar.n)
     except KeyboardInterrupt:
         raise RunInterrupted(RunResult(runner, time.perf_counter() - t0)) from None
+    except ValueError as exc:  # GainError too: an event whose data check_scenario could not judge
+        raise UsageError(_event_failure(runner, exc)) from None
     return RunResult(runner, time.perf_counter() - t0)
+
+
+def _event_failure(runner: Runner, exc: ValueError) -> str:
+    """The sentence for an event that could not be applied mid-run (bad input found late:
+    e.g. per-joint gains of the wrong length, which need the robot to judge)."""
+    k = runner._next_event  # not advanced past the event that raised
+    what = "an event"
+    if k < len(runner.events):
+        what = f"the event at step {runner.events[k].step} ({runner.events[k].kind})"
+    return f"{what} cannot be applied: {exc}; the run was stopped at t = {runner.sim.t:.3f} s and nothing was written"
 
 
 def _check_out(out: str | None, names) -> None:

@@ -176,6 +176,29 @@ def test_issue_cases(case, tmp_path, capsys):
         assert len(list(Path(args[args.index("--out") + 1]).iterdir())) == 1
 
 
+def session_with(tmp: Path, **scenario) -> str:
+    """A valid session file (from a real run) with some scenario fields replaced."""
+    assert main(["run", "--controller", "pd", *SHORT, "--out", str(tmp / "S")]) == 0
+    session = json.loads((tmp / "S" / "session.json").read_text())
+    session["scenario"].update(scenario)
+    return write(tmp, "s.json", json.dumps(session))
+
+
+def test_session_event_that_fails_when_due_is_one_line(tmp_path, capsys):
+    path = session_with(tmp_path, events=[{"step": 10, "kind": "gains", "data": {"P": [1, 2]}}])
+    capsys.readouterr()
+    assert main(["run", "--session", path, "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err == ("kuka-lab: error: the event at step 10 (gains) cannot be applied: gain P needs 1 or 7 "
+                                 "values, got 2; the run was stopped at t = 0.010 s and nothing was written\n")
+
+
+def test_session_nested_10000_deep_is_one_line(tmp_path, capsys):
+    path = write(tmp_path, "deep.json", "[" * 10000 + "]" * 10000)
+    assert main(["run", "--session", path, "--json"]) == 2
+    assert capsys.readouterr().err == f"kuka-lab: error: session file {path} is nested too deeply to be a session\n"
+
+
 # -- stdout that cannot be written ----------------------------------------------------------------
 def test_full_disk_on_stdout_is_one_line_and_exit_1():
     with open("/dev/full", "w") as full:
