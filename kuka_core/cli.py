@@ -24,6 +24,7 @@ import numpy as np
 from . import strict_json
 from .targets import TargetsError, read_targets
 
+MAX_IK_STEP = 2.0  # the IK step size α: above 2 the linearised iteration diverges
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 EXIT_CODES = """exit codes:
@@ -160,8 +161,9 @@ def cmd_ik(args: argparse.Namespace) -> int:
         raise UsageError("give either X Y Z or --targets FILE, not both")
     if not (math.isfinite(args.tol) and args.tol > 0):
         raise UsageError(f"--tol must be a positive number of metres, got {args.tol:g}")
-    if not (math.isfinite(args.step) and args.step > 0):
-        raise UsageError(f"--step must be a positive number, got {args.step:g}")
+    if not (0 < args.step <= MAX_IK_STEP):
+        # The linearised error is scaled by (1 − α) per step: beyond 2 it grows (and 1e308 overflows).
+        raise UsageError(f"--step must be in (0, {MAX_IK_STEP:g}], got {args.step:g}")
     if args.max_iters < 1:
         raise UsageError(f"--max-iters must be at least 1, got {args.max_iters}")
     posture = _joint_vector(args.posture, "--posture", robot)
@@ -225,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     ik.add_argument("--posture", nargs="+", metavar="Q", help="null-space posture θ0 [rad], inside the joint limits")
     ik.add_argument("--q-init", nargs="+", metavar="Q", help="initial joint angles (default: home, zeros)")
     ik.add_argument("--tol", type=float, default=1e-3, help="error threshold [m] (default 1e-3)")
-    ik.add_argument("--step", type=float, default=1.0, help="step size α (default 1.0)")
+    ik.add_argument("--step", type=float, default=1.0, help="step size α, 0 < α ≤ 2 (default 1.0)")
     ik.add_argument("--max-iters", type=int, default=200, help="iterations per start (default 200)")
     ik.add_argument("--robot", default="iiwa14", choices=list(ROBOTS))
     ik.add_argument("--json", action="store_true")

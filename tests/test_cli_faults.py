@@ -95,6 +95,8 @@ CASES: dict[str, tuple[Callable[[Path], list[str]], int, str | None, object]] = 
     "ik-q-init-huge": (
         lambda t: ["ik", "0.7", "0.2", "0.7", "--q-init", "1e308", *HOME[1:], "--json"],
         2, r"--q-init: joint 1 value 1e\+308 rad is outside its limits", EMPTY),
+    "ik-step-huge": (lambda t: ["ik", "0.5", "0", "0.5", "--step", "1e308", "--json"], 2,
+                     r"--step must be in \(0, 2\], got 1e\+308", EMPTY),
     "fk-minus-inf-is-a-value-then-refused": (
         lambda t: ["fk", "0", "0", "0", "-inf", "0", "0", "0"], 2, r"joint angles: '-inf' is not a finite number", EMPTY),
     "fk-minus-nan": (lambda t: ["fk", "-NaN", *HOME[1:], "--json"], 2, r"'-NaN' is not a finite number", EMPTY),
