@@ -18,6 +18,7 @@ import msgspec
 import numpy as np
 
 from . import native
+from .budget import check_log_budget
 from .controllers import (
     CONTROLLERS,
     Controller,
@@ -26,7 +27,6 @@ from .controllers import (
     stability_margin,
 )
 from .controllers.base import DAMPING_FD_EPS, margin_from_damping
-from .budget import check_log_budget
 from .robot import Robot, load_robot
 from .sim import Diverged, SimOptions, Simulator
 

@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -223,11 +224,16 @@ def test_closed_pipe_in_process_is_one_line(monkeypatch, capsys):
 
 # -- Ctrl-C ---------------------------------------------------------------------------------------
 def interrupt_after(monkeypatch, calls: int) -> None:
-    """Make Runner.advance raise KeyboardInterrupt on its `calls`-th call (as SIGINT would)."""
+    """Make Runner.advance raise KeyboardInterrupt on its `calls`-th call (as SIGINT would).
+
+    Only in the main thread, where the CLI runs (a dashboard of the e2e tests may be running
+    its own sim thread in this process)."""
     real = Runner.advance
     count = {"n": 0}
 
     def advance(self, max_ticks):
+        if threading.current_thread() is not threading.main_thread():
+            return real(self, max_ticks)
         count["n"] += 1
         if count["n"] == calls:
             raise KeyboardInterrupt
@@ -470,3 +476,16 @@ def test_every_help_lists_the_exit_codes(command, capsys):
         main([*command, "--help"])
     out = capsys.readouterr().out
     assert "exit codes:" in out and "2  refused before simulating" in out and "130  interrupted" in out
+
+
+def test_solve_ik_far_target_gives_finite_numbers_without_warnings(iiwa):
+    import warnings
+
+    from kuka_core.ik import solve_ik
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an overflow warning would fail here
+        far = solve_ik(iiwa, np.array([1e200, 0.0, 0.0]))
+        near = solve_ik(iiwa, np.array([-1.7e308, 1.0, 0.0]))
+    assert far.success is False and far.error == 1e200 and np.all(np.isfinite(far.q))
+    assert near.error == pytest.approx(1.7e308) and np.all(np.isfinite(near.closest))
