@@ -21,6 +21,7 @@ import numpy as np
 from .metrics import SETTLE_TOL_M
 from .runner import RunResult
 from .robot import ROBOTS
+from .run_json import run_object
 from .session import package_versions
 
 MAX_POINTS = 5000
@@ -122,8 +123,6 @@ def _unit(text: str, unit: str) -> str:
 # -- pages -----------------------------------------------------------------------------------
 def run_report(result: RunResult, created: str = "") -> str:
     """The HTML report of one run (see the module docstring)."""
-    from .export import run_object
-
     run = run_object(result)
     runner, sc = result.runner, result.scenario
     data = _plot_data(result)
@@ -168,8 +167,6 @@ def run_report(result: RunResult, created: str = "") -> str:
 
 def compare_report(results: Sequence[RunResult], created: str = "") -> str:
     """One page for several runs of the same task: a metrics row per run and overlaid errors."""
-    from .export import run_object
-
     runs = [run_object(r) for r in results]
     n_goals = max(len(r["metrics"]["error_at_goal_m"]) for r in runs)
     cols = summary_columns(n_goals)

@@ -35,6 +35,7 @@ from typing import Any, Literal
 import msgspec
 
 from .errors import KukaLabError
+from .files import write_files
 from .controllers import CONTROLLERS, GainError, make_controller
 from .controllers.base import validate_gains
 from .runner import Runner
@@ -151,8 +152,6 @@ def session_bytes(runner: Runner) -> bytes:
 
 def save_session(path: str | Path, runner: Runner) -> Path:
     """Write the session file of `runner` to `path` (atomically; see export.write_files)."""
-    from .export import write_files
-
     path = Path(path)
     write_files({path.name: session_bytes(runner)}, path.parent)
     return path

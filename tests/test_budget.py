@@ -14,7 +14,7 @@ from kuka_core.budget import (
     format_bytes,
     log_bytes,
 )
-from kuka_core.experiment import Event, Log, Runner, Scenario, run_scenario
+from kuka_core import Event, Log, Runner, Scenario, run_scenario
 
 SHORT = dict(segment_time=0.2, hold_time=0.1, dt=1e-3)
 

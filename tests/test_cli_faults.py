@@ -17,9 +17,12 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from kuka_core import cli, cli_run
+from kuka_core import cli
+from kuka_core.cli import _task
+from kuka_core.cli import compare as cli_compare
+from kuka_core.cli import run as cli_run
 from kuka_core.cli import main
-from kuka_core.experiment import Runner, Scenario
+from kuka_core import Runner, Scenario
 from kuka_core.export import RUN_FILES, log_csv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -187,13 +190,14 @@ def session_with(tmp: Path, **scenario) -> str:
     return write(tmp, "s.json", json.dumps(session))
 
 
-def test_session_event_that_fails_when_due_is_one_line(tmp_path, capsys):
+def test_session_event_with_per_joint_gains_of_the_wrong_length_is_refused_before_simulating(tmp_path, capsys):
+    # The Runner's second pass (with the robot) applies every gains event to a spare
+    # controller first: the refusal comes before the first tick, not at step 10.
     path = session_with(tmp_path, events=[{"step": 10, "kind": "gains", "data": {"P": [1, 2]}}])
     capsys.readouterr()
     assert main(["run", "--session", path, "--json"]) == 2
     out, err = capsys.readouterr()
-    assert out == "" and err == ("kuka-lab: error: the event at step 10 (gains) cannot be applied: gain P needs 1 or 7 "
-                                 "values, got 2; the run was stopped at t = 0.010 s and nothing was written\n")
+    assert out == "" and err == "kuka-lab: error: event at step 10 (gains): gain P needs 1 or 7 values, got 2\n"
 
 
 def test_session_nested_10000_deep_is_one_line(tmp_path, capsys):
@@ -295,7 +299,7 @@ def test_ctrl_c_during_ik_targets_counts_what_was_done(monkeypatch, tmp_path, ca
 
 
 def test_ctrl_c_while_writing_out_changes_nothing(monkeypatch, tmp_path, capsys):
-    import kuka_core.export as export
+    import kuka_core.files as export  # (the atomic writer)
 
     out = tmp_path / "D"
     out.mkdir()
@@ -339,7 +343,7 @@ def test_real_sigint_exits_130_with_one_line(tmp_path):
 # -- --out that fails after the run ---------------------------------------------------------------
 def block_out_after_precheck(monkeypatch, make_obstacle: Callable[[], None]) -> None:
     """Let the pre-check pass, then put an obstacle in --out while the simulation runs."""
-    real = cli_run._simulate
+    real = _task._simulate
 
     def simulate(*args, **kwargs):
         result = real(*args, **kwargs)
@@ -347,6 +351,7 @@ def block_out_after_precheck(monkeypatch, make_obstacle: Callable[[], None]) -> 
         return result
 
     monkeypatch.setattr(cli_run, "_simulate", simulate)
+    monkeypatch.setattr(cli_compare, "_simulate", simulate)
 
 
 def test_failed_out_after_run_still_prints_the_json(monkeypatch, tmp_path, capsys):
@@ -381,7 +386,7 @@ def test_diverged_run_with_failed_out_exits_3_and_says_both(monkeypatch, tmp_pat
 def test_full_disk_while_writing_names_the_file_not_the_staging_folder(monkeypatch, tmp_path, capsys):
     import errno
 
-    import kuka_core.export as export
+    import kuka_core.files as export  # (the atomic writer)
 
     real = export.os.replace
 
@@ -437,7 +442,7 @@ def test_the_cli_loop_in_chunks_gives_the_same_log_as_runner_run(engine):
     if engine == "native" and not native.available():
         pytest.skip("native engine not built")
     scenario = Scenario(controller="impedance", segment_time=0.4, hold_time=0.3, dt=1e-3, engine=engine)
-    chunked = cli_run._simulate(scenario, 10 ** 9, False)
+    chunked = _task._simulate(scenario, 10 ** 9, False)
     assert chunked.runner.engine == engine
     assert log_csv(chunked.log) == log_csv(Runner(scenario).run().log)
 

@@ -13,7 +13,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from kuka_core import export
+from kuka_core import export, files
 from kuka_core import Log, Scenario, run_scenario
 from kuka_core.export import ExportError, export_bundle, json_safe, log_columns, log_csv, write_files, write_run, zip_bundle
 from kuka_core.report import compare_report, run_report
@@ -181,7 +181,7 @@ def test_failed_write_restores_old_files_and_removes_new_ones(tmp_path, monkeypa
             raise OSError(28, "No space left on device")
         return real_replace(src, dst)
 
-    monkeypatch.setattr(export.os, "replace", flaky_replace)
+    monkeypatch.setattr(files.os, "replace", flaky_replace)
     with pytest.raises(ExportError, match="nothing was changed"):
         write_files({"a.txt": b"new a", "b.txt": b"new b", "c/d.txt": b"new d"}, out)
     assert (out / "a.txt").read_text() == "old a"
@@ -192,7 +192,7 @@ def test_failed_write_into_a_new_folder_leaves_no_folder(tmp_path, monkeypatch):
     def no_space(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(export.os, "fsync", no_space)
+    monkeypatch.setattr(files.os, "fsync", no_space)
     with pytest.raises(ExportError):
         write_files({"a.txt": b"x"}, tmp_path / "new" / "deeper")
     assert not (tmp_path / "new").exists()
@@ -241,6 +241,6 @@ def test_compare_report_has_a_row_per_run(result, diverged):
 
 
 def test_importing_kuka_core_does_not_import_plotly():
-    code = ("import sys, kuka_core.export, kuka_core.report, kuka_core.session, kuka_core.cli_run, kuka_core.cli; "
+    code = ("import sys, kuka_core.export, kuka_core.report, kuka_core.session, kuka_core.cli.run, kuka_core.cli; "
             "assert 'plotly' not in sys.modules and 'viser' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,0 +1,258 @@
+"""What `run` and `compare` share: the task flags, the scenario checks, the log budget,
+the simulation with progress and Ctrl-C, and the run's JSON object.
+
+Everything that can be checked is checked before simulating (the scenario, the log's memory
+budget, the --out folder and its file names), so a refusal (exit 2) costs nothing; once a run
+has started nothing it computed is lost: a diverged run exits 3 with its JSON and partial
+log, a failed --out write still prints the results (with "export_error"), Ctrl-C keeps the
+partial log when --out was given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from typing import Any
+
+from .. import progress, strict_json
+from ..budget import DEFAULT_MAX_LOG_BYTES, LogBudgetError, check_log_budget
+from ..export import (
+    RUN_FILES,
+    ExportError,
+    check_out_dir,
+    export_bundle,
+    write_files,
+)
+from ..runner import Runner, RunResult, _event_dts
+from ..scenario import Scenario
+from ..session import check_scenario, scenario_label
+from ..sim import INTEGRATORS
+from ..user_controller import UserCode, UserCodeError
+from ._common import UsageError, _robot
+
+AUTO_DT_MAX = 1e-3  # the longest control period the automatic choice takes [s]
+MAX_GOAL_M = 1e3  # --goal coordinates beyond this are typos, not experiments (the arms reach ~1.3 m) [m]
+MIN_SEGMENT_S = 1e-6  # shorter min-jerk segments overflow (1/T⁵ for T ≲ 1e-62) and mean a jump anyway [s]
+MAX_SUBSTEPS = 10_000  # --substeps above this would run for hours (and overflow the native engine's int)
+PROGRESS_EVERY_S = 0.5  # simulated time between progress updates [s]
+
+
+def _add_task_args(p: argparse.ArgumentParser, out_help: str) -> None:
+    from ..robot import ROBOTS
+
+    p.add_argument("--robot", choices=list(ROBOTS), help="robot model (default iiwa14)")
+    p.add_argument("--goal", nargs=3, action="append", metavar=("X", "Y", "Z"), type=float,
+                   help="an ee goal [m], repeat for several (default: the course's two goals)")
+    p.add_argument("--segment-time", nargs="+", type=float, metavar="S",
+                   help="seconds to reach each goal: one for all, or one per goal (default 5)")
+    end = p.add_mutually_exclusive_group()
+    end.add_argument("--hold-time", type=float, metavar="S", help="simulated after the last goal is due (default 2)")
+    end.add_argument("--duration", type=float, metavar="S", help="total simulated time instead")
+    p.add_argument("--dt", type=float, metavar="S", help="control period [s] (default: chosen per controller for stability)")
+    p.add_argument("--integrator", choices=list(INTEGRATORS), help="default semi_implicit_euler (the course's)")
+    p.add_argument("--substeps", type=int, metavar="N", help="physics steps per control tick (default 1)")
+    p.add_argument("--joint-damping", action="store_true", help="model viscous joint damping on (0.5 N·m·s/rad on the iiwa)")
+    rotor = p.add_mutually_exclusive_group()
+    rotor.add_argument("--rotor-inertia", dest="rotor_inertia", action="store_const", const=True,
+                       help="the motors' reflected rotor inertia in the plant (Drake's iiwa14 figures; default on "
+                            "for iiwa14, off for iiwa14-course; other arms have no rotor data)")
+    rotor.add_argument("--no-rotor-inertia", dest="rotor_inertia", action="store_const", const=False,
+                       help="links only: no rotor inertia in the plant")
+    p.add_argument("--controller-model", choices=["plant", "links_only", "course"],
+                   help="the model the controller computes with (M, g): the plant as simulated (default), "
+                        "the plant links only, or the course's iiwa14 inertias (a model-mismatch experiment)")
+    p.add_argument("--engine", choices=["auto", "native", "python"],
+                   help="control loop: compiled (native), Python, or auto (native when built; default)")
+    p.add_argument("--out", metavar="DIR", help=out_help)
+    p.add_argument("--json", action="store_true", help="print JSON (a run object; compare: a list)")
+    p.add_argument("--max-log-gb", type=float, metavar="GB",
+                   help=f"cap on the memory of a run's log [GB = 1e9 bytes] (default {DEFAULT_MAX_LOG_BYTES / 1e9:g}; "
+                        "compare shares it among its runs); a longer run is refused before it starts")
+    p.add_argument("--progress", action="store_true", help="show progress on stderr even when it is not a terminal "
+                   "(on a terminal it appears after 2 s)")
+
+
+class RunInterrupted(Exception):
+    """Ctrl-C during a simulation; carries what was computed up to then."""
+
+    def __init__(self, result: RunResult) -> None:
+        super().__init__("interrupted")
+        self.result = result
+
+
+# -- run --------------------------------------------------------------------------------------
+def run_json(result: RunResult) -> dict[str, Any]:
+    """The run object for --json: as `export.run_object`, but a non-finite number is null
+    with a "<key>_reason" beside it (`strict_json`)."""
+    return strict_json.strict({"label": scenario_label(result.scenario), **result.to_json()})
+
+
+def _keep_partial(result: RunResult, out: str | None) -> str:
+    """After Ctrl-C: write the partial run to `out` if given; the sentence says what was kept."""
+    sim_t, total = result.runner.sim.t, result.scenario.total_time()
+    where = f"stopped at t = {sim_t:.3f} s of {total:g} s"
+    if not out:
+        return f"{where}; nothing was written (with --out DIR the partial log is kept)"
+    try:
+        write_files(export_bundle(result), out)
+    except ExportError as exc:
+        return f"{where}; the partial log could not be written: {exc}"
+    except KeyboardInterrupt:
+        return f"{where}; interrupted again while writing {out}: nothing was written there"
+    return (f"{where}; the partial log ({len(result.log)} ticks) was written to {out} "
+            f"({', '.join(RUN_FILES)}; its session.json re-runs the whole run)")
+
+
+def user_code_arg(value: str) -> UserCode | None:
+    """A --controller value that names a file (`x.py`, `x.py:fn`), read now; None for a name."""
+    if not (value.endswith(".py") or ".py:" in value):
+        return None
+    try:
+        return UserCode.from_file(value)
+    except UserCodeError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
+    """Scenario fields given explicitly by the task flags shared by run and compare."""
+    changes: dict[str, Any] = {}
+    if args.robot:
+        changes["robot"] = args.robot
+    if args.goal:
+        for k, goal in enumerate(args.goal, start=1):
+            far = [v for v in goal if not abs(v) <= MAX_GOAL_M]  # also catches NaN
+            if far:
+                raise UsageError(f"--goal {k}: {far[0]:g} m is not a position to send an arm to (each of x y z "
+                                 f"must be finite, within ±{MAX_GOAL_M:g} m)")
+        changes["goals"] = [list(g) for g in args.goal]
+    if args.segment_time:
+        short = [v for v in args.segment_time if not v >= MIN_SEGMENT_S]
+        if short and all(math.isfinite(v) and v > 0 for v in short):  # ≤ 0 and NaN: the scenario's own sentence
+            raise UsageError(f"--segment-time {short[0]:g} s is too short to plan (at least {MIN_SEGMENT_S:g} s: "
+                             "min-jerk divides by its fifth power)")
+        changes["segment_time"] = args.segment_time[0] if len(args.segment_time) == 1 else list(args.segment_time)
+    if args.hold_time is not None:
+        changes["hold_time"] = args.hold_time
+    if args.duration is not None:
+        changes["duration"] = args.duration
+    if args.substeps is not None and args.substeps > MAX_SUBSTEPS:
+        # Not a memory risk but a time one: every sub-step is an ABA call (and the native
+        # engine takes a C int).
+        raise UsageError(f"--substeps must be 1…{MAX_SUBSTEPS} physics steps per control tick, got {args.substeps}")
+    for name in ("dt", "integrator", "substeps", "engine", "rotor_inertia", "controller_model"):
+        if getattr(args, name) is not None:
+            changes[name] = getattr(args, name)
+    if args.joint_damping:
+        changes["joint_damping"] = True
+    return changes
+
+
+def _parse_gains(text: str) -> dict[str, Any]:
+    try:
+        gains = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"--gains is not valid JSON ({exc.msg} at character {exc.pos}): {_short(text)}") from None
+    except RecursionError:
+        raise UsageError("--gains is nested too deeply to be gains; give an object such as '{\"P\": 100}'") from None
+    if not isinstance(gains, dict):
+        raise UsageError(f'--gains must be a JSON object such as \'{{"P": 100}}\', got {_short(text)}')
+    return gains
+
+
+def _short(text: str, limit: int = 60) -> str:
+    return repr(text if len(text) <= limit else text[:limit] + "…")
+
+
+def _checked(scenario: Scenario) -> Scenario:
+    try:
+        check_scenario(scenario)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return scenario
+
+
+CLI_HINT = "use a larger --dt or a shorter --segment-time / --hold-time / --duration, or raise --max-log-gb"
+AUTO_DT_HINT = ("use a shorter --segment-time / --hold-time / --duration (the automatic control period is 1 ms or "
+                "shorter), or raise --max-log-gb")
+
+
+def _max_log_bytes(args: argparse.Namespace, share: int = 1) -> int:
+    """The log cap [bytes] from --max-log-gb (default 2 GB), divided among `share` runs."""
+    gb = args.max_log_gb
+    if gb is None:
+        return DEFAULT_MAX_LOG_BYTES // share
+    if not (math.isfinite(gb) and gb > 0):
+        raise UsageError(f"--max-log-gb must be a positive number of gigabytes, got {gb:g}")
+    return int(gb * 1e9) // share
+
+
+def _check_budget(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb") -> None:
+    """Refuse a run whose log cannot fit in `cap` before any planning: exactly with an explicit
+    --dt, and as a lower bound (dt = 1 ms, the longest automatic period) without one. The
+    Runner checks again once the automatic period is known."""
+    dt = scenario.dt if scenario.dt is not None else AUTO_DT_MAX
+    try:
+        check_log_budget(scenario.total_time(), min([dt, *_event_dts(scenario)]), _robot(scenario.robot).nq, cap,
+                         hint=CLI_HINT if scenario.dt is not None else AUTO_DT_HINT, cap_name=cap_name)
+    except LogBudgetError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _runner(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb") -> Runner:
+    try:
+        runner = Runner(scenario, max_log_bytes=cap)
+    except LogBudgetError as exc:  # the automatic period turned out shorter than 1 ms
+        raise UsageError(exc.sentence(CLI_HINT, cap_name)) from None
+    except ValueError as exc:  # e.g. a q0 of the wrong length for this robot
+        raise UsageError(str(exc)) from None
+    if runner.n_steps < 1:
+        raise UsageError(f"the run lasts {scenario.total_time():g} s, less than one control period "
+                         f"(dt = {runner.dt:g} s): nothing would be simulated; give a longer --duration or "
+                         "--hold-time")
+    return runner
+
+
+def _simulate(scenario: Scenario, cap: int, show_progress: bool, desc: str = "run",
+              cap_name: str = "--max-log-gb") -> RunResult:
+    """Run `scenario` to its end with a progress bar (see `progress`); RunInterrupted on Ctrl-C.
+
+    The ticks are the ones `Runner.run` does, in chunks of `PROGRESS_EVERY_S` simulated
+    seconds (the log is the same, bit for bit).
+    """
+    runner = _runner(scenario, cap, cap_name)
+    chunk = max(1, int(round(PROGRESS_EVERY_S / runner.dt)))
+    t0 = time.perf_counter()
+    try:
+        with progress.bar(round(scenario.total_time(), 6), desc, "s sim", forced=show_progress,
+                          bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} s simulated "
+                                     "[{elapsed}<{remaining}]") as bar:
+            while not runner.done:
+                runner.advance(chunk)
+                bar.update(round(runner.sim.t, 6) - bar.n)
+    except KeyboardInterrupt:
+        raise RunInterrupted(RunResult(runner, time.perf_counter() - t0)) from None
+    except ValueError as exc:  # GainError too: an event whose data check_scenario could not judge
+        raise UsageError(_event_failure(runner, exc)) from None
+    return RunResult(runner, time.perf_counter() - t0)
+
+
+def _event_failure(runner: Runner, exc: ValueError) -> str:
+    """The sentence for an event that could not be applied mid-run (bad input found late:
+    e.g. per-joint gains of the wrong length, which need the robot to judge)."""
+    k = runner._next_event  # not advanced past the event that raised
+    what = "an event"
+    if k < len(runner.events):
+        what = f"the event at step {runner.events[k].step} ({runner.events[k].kind})"
+    return f"{what} cannot be applied: {exc}; the run was stopped at t = {runner.sim.t:.3f} s and nothing was written"
+
+
+def _check_out(out: str | None, names) -> None:
+    if out:
+        try:
+            check_out_dir(out, names)
+        except ExportError as exc:
+            raise UsageError(str(exc)) from None
+
+

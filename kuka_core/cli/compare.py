@@ -1,0 +1,134 @@
+"""`kuka-lab compare [--controller FILE.py]…`: every controller on the same task, one table."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from ..export import (
+    RUN_FILES,
+    ExportError,
+    export_bundle,
+    run_object,
+    write_files,
+)
+from ..report import compare_report, summary_cells, summary_columns
+from ..scenario import Scenario
+from ..session import scenario_label
+from ..user_controller import UserCode
+from ._common import EXIT_CODES, EXIT_FAILED, Interrupted, UsageError, emit, emit_json
+from ._task import (
+    RunInterrupted,
+    _add_task_args,
+    _check_budget,
+    _check_out,
+    _checked,
+    _max_log_bytes,
+    _simulate,
+    _task_changes,
+    run_json,
+    user_code_arg,
+)
+
+EXIT_OK = 0
+
+# compare's rows: (controller, gains); labels come from session.scenario_label.
+COMPARE_RUNS: list[tuple[str, dict[str, Any]]] = [
+    ("pd", {}), ("rrc", {}), ("impedance", {}), ("impedance", {"joint_damping": False}),
+    ("computed_torque", {}), ("osc", {})]
+
+COMPARE_EPILOG = f"""Rows: pd, rrc, impedance, impedance_no_damping (impedance without its joint damping
+term), computed_torque, osc, each with its default gains on the same task and its own
+automatic control period unless --dt is given. --out DIR writes one folder per run (as
+run --out) and compare.html, all or nothing.
+
+{EXIT_CODES}"""
+
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `compare` to the kuka-lab parser."""
+    cmp = sub.add_parser("compare", help="run every controller on the same task and tabulate the metrics",
+                         description="Run every controller on the same task and print one row per run.",
+                         epilog=COMPARE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    cmp.add_argument("--controller", metavar="FILE.py[:fn]", action="append", default=[],
+                     help="add your own controller file as a row (repeatable)")
+    _add_task_args(cmp, "write a folder per run and compare.html there")
+    cmp.set_defaults(func=cmd_compare)
+
+
+
+
+def compare_scenarios(changes: dict[str, Any], user_code: list[UserCode] | None = None) -> list[Scenario]:
+    """One scenario per compare row, all with the same task `changes` (then one per user file)."""
+    rows = [_checked(Scenario(controller=name, gains=dict(gains), **changes)) for name, gains in COMPARE_RUNS]
+    return rows + [_checked(Scenario(controller=c.label, user_code=[c], **changes)) for c in user_code or []]
+
+
+def compare_files(scenarios: list[Scenario]) -> list[str]:
+    """The files compare --out writes: label/<each run file> and compare.html."""
+    return [f"{scenario_label(s)}/{name}" for s in scenarios for name in RUN_FILES] + ["compare.html"]
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    codes = [user_code_arg(v) for v in args.controller]
+    bad = [v for v, c in zip(args.controller, codes) if c is None]
+    if bad:
+        raise UsageError(f"compare --controller takes a controller file (FILE.py or FILE.py:fn), got {bad[0]!r}; "
+                         f"the built-in controllers are always in the table")
+    scenarios = compare_scenarios(_task_changes(args), [c for c in codes if c is not None])
+    # compare holds every run's log until the table and files are made: they share the cap.
+    cap = _max_log_bytes(args, share=len(scenarios))
+    cap_name = f"--max-log-gb, shared by compare's {len(scenarios)} runs"
+    for s in scenarios:
+        _check_budget(s, cap, cap_name)
+    _check_out(args.out, compare_files(scenarios))
+    results = []
+    for k, s in enumerate(scenarios, start=1):
+        try:
+            results.append(_simulate(s, cap, args.progress, f"{scenario_label(s)} {k}/{len(scenarios)}", cap_name))
+        except RunInterrupted:
+            raise Interrupted(f"stopped during run {k} of {len(scenarios)} ({scenario_label(s)}); nothing was written"
+                              + (f" to {args.out}" if args.out else "")) from None
+    objs = [run_json(r) for r in results]
+    export_error, written = None, []
+    if args.out:
+        files: dict[str, bytes] = {}
+        for obj, result in zip(objs, results):
+            files.update({f"{obj['label']}/{name}": data for name, data in export_bundle(result).items()})
+        files["compare.html"] = compare_report(results).encode()
+        try:
+            written = write_files(files, args.out)
+        except ExportError as exc:
+            export_error = str(exc)
+        except KeyboardInterrupt:
+            raise Interrupted(f"while writing {args.out}, after every run had finished: nothing was written there "
+                              "and the table was not printed") from None
+    if args.json:
+        if export_error:
+            for obj in objs:
+                obj["export_error"] = export_error
+        emit_json(objs)
+    else:
+        text_objs = [run_object(r) for r in results]
+        emit(format_table(text_objs))
+        for obj in text_objs:
+            for w in obj["warnings"]:
+                emit(f"warning: {obj['label']}: {w}")
+        if written:
+            emit(f"wrote {len(written)} files to {args.out} (compare.html, one folder per run)")
+    if export_error:
+        print(f"kuka-lab: error: {export_error} (the results above were printed)", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def format_table(objs: list[dict[str, Any]]) -> str:
+    """The compare table as aligned text (label left, numbers right)."""
+    n_goals = max(len(o["metrics"]["error_at_goal_m"]) for o in objs)
+    rows = [summary_columns(n_goals)] + [summary_cells(o, n_goals) for o in objs]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

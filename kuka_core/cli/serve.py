@@ -1,0 +1,33 @@
+"""`kuka-lab serve [--host] [--port] [--robot]`: the browser dashboard (binds 127.0.0.1)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ._common import EXIT_CODES, UsageError, check_host
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    # Imported here: kuka_core never imports viser at import time (DESIGN.md).
+    from app.server import PortInUse, serve
+
+    if not (0 <= args.port <= 65535):
+        raise UsageError(f"--port must be 0…65535, got {args.port}")
+    check_host(args.host)
+    try:
+        return serve(args.host, args.port, args.robot, args.run_seconds)
+    except PortInUse as exc:
+        raise UsageError(str(exc)) from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `serve` to the kuka-lab parser."""
+    from ..robot import ROBOTS
+
+    sv = sub.add_parser("serve", help="start the browser dashboard", epilog=EXIT_CODES,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sv.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1, this machine only)")
+    sv.add_argument("--port", type=int, default=8080)
+    sv.add_argument("--robot", default="iiwa14", choices=list(ROBOTS))
+    sv.add_argument("--run-seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests and benchmarks
+    sv.set_defaults(func=cmd_serve)

@@ -1,0 +1,30 @@
+"""A run as the CLI's JSON object (DESIGN's run object), always valid strict JSON."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from .runner import RunResult
+from .session import scenario_label
+
+
+def run_object(result: RunResult) -> dict[str, Any]:
+    """The CLI's run object: `RunResult.to_json()` plus a "label" (see `scenario_label`),
+    with non-finite numbers as null so it is always valid JSON."""
+    obj = {"label": scenario_label(result.scenario), **result.to_json()}
+    return json_safe(obj)
+
+
+def json_safe(value: Any) -> Any:
+    """Replace NaN/±inf floats (anywhere in dicts/lists) by None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+__all__ = ["json_safe", "run_object"]
