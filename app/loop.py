@@ -21,7 +21,7 @@ import math
 import threading
 import time
 import traceback
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -37,6 +37,7 @@ MAX_SLEEP_S = 0.002
 FAST_BATCH_S = 0.004  # in "as fast as possible" mode, yield the GIL this often
 FAST_BLOCK_TICKS = 100  # most ticks per Runner.advance call (~0.5 ms natively; the mailbox is read between)
 AUTO_DT_EVERY_S = 0.02  # at most this often a gain change re-checks the stable period [s]
+ROBOT_CACHE_SIZE = 2  # robots kept loaded for quick switching (the current one and the last one)
 
 
 @dataclass
@@ -140,7 +141,7 @@ class SimLoop:
         self.latencies: deque[tuple[float, float]] = deque(maxlen=10000)  # (latency s, dt s)
         self.errors: deque[str] = deque(maxlen=50)
         self._rtf_samples: deque[tuple[float, float]] = deque(maxlen=400)
-        self._robots: dict[str, Robot] = {}
+        self._robots: OrderedDict[str, Robot] = OrderedDict()  # least recently used first
         self._auto_dt_pending: tuple[str, dict[str, Any]] | None = None
         self._auto_dt_last = 0.0
         self.runner = self._new_runner(task=False)
@@ -215,11 +216,27 @@ class SimLoop:
         return float((t1 - t0) / (w1 - w0)) if w1 > w0 else 0.0
 
     def robot(self, name: str | None = None) -> Robot:
-        """A cached Robot (with visuals) — the UI's scene uses its own clone."""
+        """A cached Robot (with visuals) — the UI's scene uses its own clone.
+
+        At most `ROBOT_CACHE_SIZE` robots stay loaded (least recently used go first, never
+        the current one): a robot with meshes costs tens of MB, and a student switching
+        through every arm must not keep them all (issue 12, item 10)."""
         name = name or self.settings.robot
-        if name not in self._robots:
+        if name in self._robots:
+            self._robots.move_to_end(name)
+        else:
             self._robots[name] = load_robot(name)
+            for old in list(self._robots):
+                if len(self._robots) <= ROBOT_CACHE_SIZE:
+                    break
+                if old not in (name, self.settings.robot):
+                    del self._robots[old]
         return self._robots[name]
+
+    @property
+    def cached_robots(self) -> list[str]:
+        """Names of the robots kept loaded, least recently used first."""
+        return list(self._robots)
 
     def session_scenario(self) -> Scenario:
         """The scenario that replays what was run (task run + recorded events), or the
@@ -324,19 +341,25 @@ class SimLoop:
                         setattr(self.settings, key, bool(d[key]))
                 self._record(Event(step=r.ticks, kind="switches", data=dict(d)))
             elif k == "goals":
+                # `goals` is always every goal shown (the next Run task runs them all).
                 # mode "settings": only remembered for the next Run; "task": a running task's
-                # goals moved (keep due times); "follow": go there now from the current state.
+                # goals moved (keep due times); "follow": go to goals[target] now from the
+                # current state; "restore" (Follow switched off): a running task goes back
+                # to its schedule — the goals not yet due, at their due times.
                 goals = [list(map(float, g)) for g in d["goals"]]
-                if not all(len(g) == 3 and all(math.isfinite(v) for v in g) for g in goals):
+                if not goals or not all(len(g) == 3 and all(math.isfinite(v) for v in g) for g in goals):
                     raise ValueError(f"goals must be finite x y z triples, got {goals}")
                 mode = d.get("mode", "settings")
                 self.settings.goals = goals
-                if mode == "task" and self.task_running and not r.holding:
+                if mode in ("task", "restore") and self.task_running and (mode == "restore" or not r.holding):
                     due = [(k + 1) * float(self.task_scenario.segment_time) for k in range(len(goals))]
                     self._record(Event(step=r.ticks, kind="goals", data={"goals": goals, "due": due}))
                 elif mode == "follow":
+                    target = int(d.get("target", len(goals) - 1))
+                    if not 0 <= target < len(goals):
+                        raise ValueError(f"follow target must be a goal number 1…{len(goals)}, got {target + 1}")
                     self._record(Event(step=r.ticks, kind="goals",
-                                       data={"goals": goals[-1:], "segment_time": float(d.get("segment_time", 1.0))}))
+                                       data={"goals": [goals[target]], "segment_time": float(d.get("segment_time", 1.0))}))
             elif k == "force":
                 self._record(Event(step=r.ticks, kind="force", data={"force": [float(v) for v in d["force"]]}))
             else:

@@ -19,6 +19,7 @@ import viser
 from kuka_core.controllers import CONTROLLERS, GainError, make_controller
 from kuka_core.robot import Robot, available_robots
 
+from .goals_panel import GoalsPanel
 from .loop import SimLoop
 
 # Slider ranges per gain name (min, max, step); other numeric gains get number fields.
@@ -76,6 +77,7 @@ class ControlPanel:
             with gui.add_folder("Task"):
                 self.follow = gui.add_checkbox("Follow dragged goal", False,
                                                hint="The arm tracks a goal gizmo continuously (min-jerk from where it is)")
+                self.goals_panel = GoalsPanel(gui, s.goals, self.notify)
                 self.segment_time = gui.add_number("Segment time [s]", s.segment_time, min=0.2, max=60.0, step=0.1)
                 self.dt = gui.add_dropdown("Control period", tuple(DT_CHOICES), initial_value="auto (stable)")
                 self.robot = gui.add_dropdown("Robot", tuple(available_robots()), initial_value=s.robot)
@@ -90,9 +92,9 @@ class ControlPanel:
             self.saturate = gui.add_checkbox("Torque saturation at effort limits", s.saturate)
             gui.add_markdown("Controller switches (null-space term, impedance damping term) are in *Gains*.")
         with tabs.add_tab("Push", viser.Icon.HAND_FINGER):
-            gui.add_markdown("Enable, then drag the gizmo that appears at the end effector: a spring pulls "
-                             "the end effector toward it "
-                             "(f = k·(handle − x), applied through Jᵀ).")
+            gui.add_markdown("Enable, then drag the blue cube that appears next to the end effector: a spring "
+                             "pulls the end effector along with it (f = k·Δ, Δ = how far you moved the cube; "
+                             "applied through Jᵀ). *Release* removes the spring.")
             self.push_enable = gui.add_checkbox("Push the arm", False)
             self.push_stiffness = gui.add_slider("Spring k [N/m]", 0.0, 2000.0, 10.0, 300.0)
             self.push_release = gui.add_button("Release")

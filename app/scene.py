@@ -10,14 +10,18 @@ Layout of the scene tree (names are stable, tests and other modules may rely on 
     /lights/key                  directional light (viser's default lights stay on)
     /robot/<joint>/<geometry>    one frame per joint, posed by `RobotScene.set_q`
     /goals/<name>                transform gizmo; /goals/<name>/marker its sphere
+    /goals/<name>/unreachable    red diamond shown instead of the sphere when out of reach
+    /goals/<name>/label          "goal 1" (and "unreachable" when it is)
     /goals/<name>_closest        grey "closest reachable" sphere; /goals/<name>_gap the dashes
+    /push                        the push handle's gizmo; /push/marker its blue cube
+    /push_tether                 dashed line from the end effector to the push handle
     /desired                     green sphere at the desired ee point
     /trail                       the ee trail
     /force                       the push-force arrow
 
 `RobotScene` owns the robot and the dashboard helpers; `set_robot` swaps the arm and keeps
-goals, trail and markers. The helper classes (`GoalHandle`, `PointMarker`, `Trail`,
-`ForceArrow`) also work alone on any `viser.SceneApi`.
+goals, trail and markers. The helper classes (`GoalHandle`, `PushHandle`, `PointMarker`,
+`Trail`, `ForceArrow`) also work alone on any `viser.SceneApi`.
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ log = logging.getLogger(__name__)
 SceneTarget = Union[viser.ViserServer, viser.ClientHandle, viser.SceneApi]
 Rgb = tuple[int, int, int]
 PointLike = Union[Sequence[float], np.ndarray]
+Box = tuple[tuple[float, float], tuple[float, float], tuple[float, float]]  # (lo, hi) per axis [m]
+NO_LIMITS: Box = ((-1000.0, 1000.0), (-1000.0, 1000.0), (-1000.0, 1000.0))  # viser's default
 
 
 # ----------------------------------------------------------------------------- utilities
@@ -73,6 +79,16 @@ def _xyz_wxyz(placement: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
     """(position, wxyz quaternion) of an SE3 placement."""
     v = pin.SE3ToXYZQUAT(placement)  # x y z qx qy qz qw
     return np.array(v[:3]), np.array((v[6], v[3], v[4], v[5]))
+
+
+def _corner_up_wxyz() -> tuple[float, float, float, float]:
+    """The rotation that stands a cube on a corner: 45° about x, then atan(1/√2) about y."""
+    R = pin.utils.rotate("y", float(np.arctan(1 / np.sqrt(2)))) @ pin.utils.rotate("x", np.pi / 4)
+    q = pin.Quaternion(R)
+    return float(q.w), float(q.x), float(q.y), float(q.z)
+
+
+_CORNER_UP_WXYZ = _corner_up_wxyz()
 
 
 def _safe_name(name: str) -> str:
@@ -109,6 +125,37 @@ def set_initial_camera(server: viser.ViserServer, position: PointLike = (1.8, 1.
     server.initial_camera.look_at = tuple(float(v) for v in look_at)
     server.initial_camera.up = (0.0, 0.0, 1.0)
     server.initial_camera.fov = float(np.deg2rad(fov_deg))
+
+
+def workspace_box(robot: Robot, margin: float = 0.2) -> Box:
+    """The box goals may be dragged in: the arm's reach sphere plus `margin` [m], cut at
+    the floor (z ≥ 0).
+
+    The sphere is centred on the shoulder (the origin of the second joint, where the first
+    axis that moves the end effector off the base axis sits) with radius R = the sum of the
+    distances between consecutive joint origins from there on, plus the last joint to the
+    ee frame, at home — an upper bound of the reach. A goal outside the box cannot be
+    reached by any pose, and a gizmo dragged there would leave the picture.
+    """
+    model, data = robot.model, robot.model.createData()
+    q = robot.home()
+    pin.forwardKinematics(model, data, q)
+    pin.updateFramePlacements(model, data)
+    origins = [np.array(data.oMi[j].translation) for j in range(1, model.njoints)]
+    origins.append(np.array(data.oMf[robot.ee_id].translation))
+    shoulder = origins[1] if len(origins) > 2 else origins[0]
+    reach = float(sum(np.linalg.norm(b - a) for a, b in zip(origins[1:-1], origins[2:])))
+    r = reach + float(margin)
+    return ((float(shoulder[0] - r), float(shoulder[0] + r)), (float(shoulder[1] - r), float(shoulder[1] + r)),
+            (0.0, float(shoulder[2] + r)))
+
+
+def clamp_to_box(p: PointLike, box: Box) -> np.ndarray:
+    """`p` [m] moved onto the nearest point of `box` (unchanged when inside)."""
+    arr = np.asarray(p, dtype=float).reshape(3)
+    lo = np.array([b[0] for b in box])
+    hi = np.array([b[1] for b in box])
+    return np.clip(arr, lo, hi)
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -248,25 +295,39 @@ class PointMarker:
 
 
 class GoalHandle:
-    """A draggable goal: a translation-only gizmo carrying a sphere in the goal colour.
+    """A draggable goal: a translation-only gizmo carrying a sphere in the goal colour and
+    a "goal 1" label.
 
-    When `set_reachable(False, closest)` is called the sphere turns red and a small grey
-    sphere at the closest reachable point appears, joined to the goal by a dashed line.
+    When `set_reachable(False, closest)` is called the goal says so three ways — colour,
+    shape and text (a colour alone is lost on a colour-blind student and next to goal 1's
+    pink): the sphere is replaced by a red diamond, the label reads "goal 1 · unreachable",
+    and a small grey sphere at the closest reachable point appears, joined to the goal by
+    a dashed line. `limits` keeps the gizmo in a box (see `workspace_box`): the browser
+    stops the drag at its faces, and any position set from Python is clamped to it.
     """
 
     def __init__(self, scene: viser.SceneApi, name: str, position: PointLike, color: Rgb,
-                 *, gizmo_scale: float = 0.15, radius: float = 0.03) -> None:
+                 *, gizmo_scale: float = 0.15, radius: float = 0.03, limits: Box = NO_LIMITS) -> None:
         self.name = name
         self.color: Rgb = tuple(int(c) for c in color)  # type: ignore[assignment]
+        self.limits: Box = limits
         p = _finite_point(position)
         if p is None:
             raise ValueError(f"goal {name!r} needs a finite 3D position, got {position!r}")
+        p = clamp_to_box(p, limits)
         base = f"/goals/{_safe_name(name)}"
         self._scene = scene
         self._lock = threading.Lock()
         self._controls = scene.add_transform_controls(
-            base, scale=gizmo_scale, disable_rotations=True, position=p, line_width=2.0)
+            base, scale=gizmo_scale, disable_rotations=True, position=p, line_width=2.0,
+            translation_limits=limits)
         self._marker = scene.add_icosphere(f"{base}/marker", radius=radius, color=self.color, cast_shadow=True)
+        # A diamond (a cube on its corner): a different outline from the sphere at a glance.
+        self._unreachable_marker = scene.add_box(
+            f"{base}/unreachable", color=theme.UNREACHABLE_RED, dimensions=(1.5 * radius,) * 3,
+            wxyz=_CORNER_UP_WXYZ, visible=False, cast_shadow=True)
+        self._label = scene.add_label(f"{base}/label", name, position=(0.0, 0.0, 1.6 * radius),
+                                      anchor="bottom-center", font_screen_scale=0.9)
         self._closest_marker = scene.add_icosphere(f"{base}_closest", radius=radius * 0.55,
                                                    color=theme.CLOSEST_GREY, visible=False, cast_shadow=False)
         self._gap = scene.add_line_segments(f"{base}_gap", points=np.zeros((1, 2, 3), np.float32),
@@ -286,8 +347,27 @@ class GoalHandle:
         p = _finite_point(value)
         if p is None:
             return
-        self._controls.position = p
+        self._controls.position = clamp_to_box(p, self.limits)
         self._refresh_gap()
+
+    @property
+    def label_text(self) -> str:
+        """What the goal's label in the 3D view says."""
+        return self._label.text
+
+    @property
+    def marker_shape(self) -> str:
+        """"sphere" while reachable, "diamond" while not."""
+        return "sphere" if self._marker.visible else "diamond"
+
+    def set_limits(self, limits: Box) -> None:
+        """Keep the gizmo in `limits` from now on (moves it inside if it is out)."""
+        self.limits = limits
+        self._controls.translation_limits = limits
+        inside = clamp_to_box(self.position, limits)
+        if not np.allclose(inside, self.position):
+            self._controls.position = inside
+            self._refresh_gap()
 
     @property
     def reachable(self) -> bool:
@@ -308,6 +388,10 @@ class GoalHandle:
         p = _finite_point(self._controls.position)
         if p is None:
             return
+        inside = clamp_to_box(p, self.limits)
+        if not np.array_equal(inside, p):  # the browser clamps a drag; this catches anything else
+            p = inside
+            self._controls.position = p
         self._refresh_gap()
         for callback, final_only in list(self._callbacks):
             if final_only and phase != "end":
@@ -327,7 +411,15 @@ class GoalHandle:
                 return
             self._reachable = bool(ok)
             self._closest = c
-        self._marker.color = self.color if ok else theme.UNREACHABLE_RED
+        self._marker.visible = ok
+        self._unreachable_marker.visible = not ok
+        if ok:
+            self._label.text = self.name
+        elif c is None:
+            self._label.text = f"{self.name} · unreachable"
+        else:
+            gap_mm = 1e3 * float(np.linalg.norm(c - self.position))
+            self._label.text = f"{self.name} · unreachable ({gap_mm:.0f} mm out)"
         if c is None:
             self._closest_marker.visible = False
             self._gap.visible = False
@@ -361,15 +453,104 @@ class GoalHandle:
 
     def set_visible(self, visible: bool) -> None:
         """Show or hide the goal with its gizmo and reachability hints."""
-        self._controls.visible = visible
+        self._controls.visible = visible  # the markers and the label are its children
         self._closest_marker.visible = visible and self._closest is not None and not self._reachable
         self._gap.visible = self._closest_marker.visible
 
     def remove(self) -> None:
         """Delete the goal, its gizmo and its hints from the scene."""
         self._callbacks.clear()
-        for handle in (self._gap, self._closest_marker, self._marker, self._controls):
+        for handle in (self._gap, self._closest_marker, self._label, self._unreachable_marker, self._marker,
+                       self._controls):
             handle.remove()
+
+
+class PushHandle:
+    """The push handle: a small translation gizmo carrying a blue cube, kept `offset` [m]
+    away from the end effector, and a dashed tether from the end effector to it.
+
+    It is deliberately unlike a goal (a cube, not a sphere; blue, not pink/yellow; smaller
+    arrows; never on a goal — the dashboard picks the offset), so grabbing it never drags
+    a goal by mistake. The spring's anchor is `position − offset`: with the handle at rest
+    next to the end effector the spring force is zero.
+    """
+
+    def __init__(self, scene: viser.SceneApi, name: str = "/push", *, gizmo_scale: float = 0.1,
+                 size: float = 0.04, color: Rgb = theme.FORCE_COLOR) -> None:
+        self._controls = scene.add_transform_controls(name, scale=gizmo_scale, disable_rotations=True,
+                                                      line_width=2.0, visible=False)
+        self._marker = scene.add_box(f"{name}/marker", color=color, dimensions=(size, size, size), cast_shadow=False)
+        self._tether = scene.add_line_segments(f"{name}_tether", points=np.zeros((1, 2, 3), np.float32),
+                                               colors=color, thickness=0.002, visible=False)
+        self.offset = np.array([0.0, 0.0, 0.2])
+
+    @property
+    def controls(self) -> viser.TransformControlsHandle:
+        """The gizmo (for `on_update` callbacks)."""
+        return self._controls
+
+    @property
+    def position(self) -> np.ndarray:
+        """Where the handle is [m] (a copy)."""
+        return np.array(self._controls.position, dtype=float)
+
+    @position.setter
+    def position(self, value: PointLike) -> None:
+        p = _finite_point(value)
+        if p is not None:
+            self._controls.position = p
+
+    @property
+    def visible(self) -> bool:
+        return bool(self._controls.visible)
+
+    @visible.setter
+    def visible(self, on: bool) -> None:
+        self._controls.visible = bool(on)
+        if not on:
+            self._tether.visible = False
+
+    def anchor(self) -> np.ndarray:
+        """The spring's anchor: the handle position minus the offset [m]."""
+        return self.position - self.offset
+
+    def set_tether(self, ee: PointLike | None) -> None:
+        """Dashes from the end effector `ee` [m] to the handle (None hides them)."""
+        e = _finite_point(ee)
+        if e is None or not self.visible:
+            self._tether.visible = False
+            return
+        delta = self.position - e
+        length = float(np.linalg.norm(delta))
+        n = max(1, min(40, int(length / 0.02)))
+        t0 = np.arange(n) / n
+        pts = np.stack([e + t0[:, None] * delta, e + (t0 + 0.5 / n)[:, None] * delta], axis=1)
+        self._tether.points = pts.astype(np.float32)
+        self._tether.visible = True
+
+    def remove(self) -> None:
+        for handle in (self._tether, self._marker, self._controls):
+            handle.remove()
+
+
+def push_offset(ee: PointLike, goals: Sequence[PointLike], length: float = 0.2, clearance: float = 0.18) -> np.ndarray:
+    """Where to put the push handle relative to the end effector `ee` [m]: the first of
+    up, left, right, front, back, down (each `length` long) whose handle point is at least
+    `clearance` from every goal; if none is, the one farthest from the nearest goal.
+
+    After a task the end effector sits on the last goal, so a handle placed on the end
+    effector would sit on that goal's gizmo (issue 12, item 6)."""
+    e = np.asarray(ee, dtype=float).reshape(3)
+    g = np.asarray(goals, dtype=float).reshape(-1, 3)
+    best, best_gap = None, -1.0
+    for d in ((0, 0, 1), (0, 1, 0), (0, -1, 0), (1, 0, 0), (-1, 0, 0), (0, 0, -1)):
+        off = length * np.asarray(d, dtype=float)
+        gap = float(np.min(np.linalg.norm(g - (e + off), axis=1))) if len(g) else np.inf
+        if gap >= clearance:
+            return off
+        if gap > best_gap:
+            best, best_gap = off, gap
+    return best  # type: ignore[return-value]
 
 
 class Trail:
@@ -506,6 +687,7 @@ class RobotScene:
         if robot.visual_model is None:
             raise ValueError(f"robot {robot.name!r} was loaded without visuals (with_visuals=False)")
         self.robot = robot
+        self.workspace: Box = workspace_box(robot)
         self._model = robot.model
         self._data = robot.model.createData()  # own Data: set_q runs on the UI thread
         self._visual_model = robot.visual_model
@@ -528,10 +710,12 @@ class RobotScene:
         self.set_q(self._q)
 
     def set_robot(self, robot: Robot) -> None:
-        """Replace the arm (goals, trail and markers stay)."""
+        """Replace the arm (goals, trail and markers stay; the goals' box follows the arm)."""
         with self._lock:
             self._remove_robot()
             self._build(robot)
+        for goal in self.goals.values():
+            goal.set_limits(self.workspace)
 
     def set_q(self, q: PointLike) -> bool:
         """Pose every link for joint vector `q` [rad]; returns False (and changes nothing)
@@ -576,13 +760,14 @@ class RobotScene:
     # -- dashboard helpers ---------------------------------------------------
 
     def add_goal(self, name: str, position: PointLike, color: Rgb | None = None) -> GoalHandle:
-        """A draggable goal (replaces one of the same name). Default colours: the first
-        goal pink, the second yellow (`theme.GOAL_COLORS`)."""
+        """A draggable goal (replaces one of the same name), kept inside the robot's
+        `workspace_box`. Default colours: the first goal pink, the second yellow
+        (`theme.GOAL_COLORS`)."""
         if name in self.goals:
             self.goals.pop(name).remove()
         if color is None:
             color = theme.GOAL_COLORS[len(self.goals) % len(theme.GOAL_COLORS)]
-        goal = GoalHandle(self.scene, name, position, color)
+        goal = GoalHandle(self.scene, name, position, color, limits=self.workspace)
         self.goals[name] = goal
         return goal
 

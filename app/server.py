@@ -28,7 +28,8 @@ from kuka_core.robot import Robot
 from .loop import Settings, SimLoop
 from .panel import ControlPanel
 from .plots import LivePlots
-from .scene import RobotScene, set_initial_camera
+from .push import unmovable_fraction
+from .scene import PushHandle, RobotScene, push_offset, set_initial_camera
 from .theme import GOAL_COLORS, apply_theme
 
 SCENE_HZ = 40.0
@@ -86,13 +87,19 @@ class Dashboard:
         self.stats = UiStats()
         self._ik_robot = self.loop.robot().clone()  # IK in GUI callbacks: own Data
         self.scene = RobotScene(self.server, self.loop.robot())
+        self._default_goals = [list(map(float, g)) for g in settings.goals]  # what "Reset goals" restores
         self.goals = [self.scene.add_goal(f"goal {k + 1}", g, GOAL_COLORS[k % len(GOAL_COLORS)])
                       for k, g in enumerate(settings.goals)]
         for k, goal in enumerate(self.goals):
             goal.on_move(lambda p, k=k: self._goal_moved(k, p))
-        self.push_handle = self.server.scene.add_transform_controls(
-            "/push", scale=0.12, disable_rotations=True, visible=False, position=(0.0, 0.0, 1.301))
+        # The push spring: engaged from the first drag until Release (or Push off). While
+        # not engaged the handle rides along next to the end effector with zero force.
+        self.push = PushHandle(self.server.scene, "/push")
+        self.push_handle = self.push.controls
         self._push_dragging = False
+        self._push_engaged = False
+        self._push_warned = False  # one "cannot move that way" notice per drag
+        self._push_robot = self.loop.robot().clone()  # Jacobians on the UI thread: own Data
         self.push_handle.on_update(self._push_phase)
 
         self.plot_panel, self.plots = self._build_plot_panel(self.loop.robot())
@@ -100,6 +107,12 @@ class Dashboard:
         self.panel = ControlPanel(self.server, self.loop, self._export, self._change_robot)
         self.panel.push_release.on_click(lambda _e: self._release_push())
         self.panel.push_enable.on_update(lambda _e: self._push_toggled())
+        self.panel.follow.on_update(lambda e: self._follow_toggled(e.client is not None))
+        goals_panel = self.panel.goals_panel
+        goals_panel.on_submit(self._goal_typed)
+        goals_panel.on_reset(self._reset_goals)
+        for k, goal in enumerate(self.goals):
+            goals_panel.show(k, goal.position, True)
         self._last_force = np.zeros(3)
         self._generation = self.loop.generation
         self._stop = threading.Event()
@@ -111,7 +124,7 @@ class Dashboard:
         """The left-docked panel of live plots (rebuilt when the joint count changes)."""
         panel = self.server.gui.add_panel()
         with panel.add_tab("Live plots", viser.Icon.CHART_LINE):
-            plots = LivePlots(self.server, robot.nq, robot.tau_max)
+            plots = LivePlots(self.server, robot.nq, robot.tau_max, joint_names=robot.joint_names)
         panel.dock_left()
         panel.set_width(440)
         return panel, plots
@@ -138,40 +151,95 @@ class Dashboard:
         self.panel.notify(level, message)
 
     def _goal_moved(self, k: int, p: np.ndarray) -> None:
-        """Gizmo callback: reachability by IK at once, then tell the sim thread."""
+        """Gizmo callback (or a typed position): reachability by IK at once, then tell the
+        sim thread. The command always carries every goal shown, so the next Run task runs
+        them all from where they are now; with Follow on the arm also goes to goal k now."""
         res = solve_ik(self._ik_robot, p, q_init=None, tol=1e-3, max_iters=100, restarts=2)
         self.goals[k].set_reachable(res.success, None if res.success else res.closest)
+        self.panel.goals_panel.show(k, self.goals[k].position, res.success,
+                                    None if res.success else float(np.linalg.norm(res.closest - p)))
         goals = [g.position.tolist() for g in self.goals]
         if self.panel.follow.value:
-            mode = "follow"
-            goals = [p.tolist()]
+            self.loop.post("goals", {"goals": goals, "mode": "follow", "target": k, "segment_time": 1.0},
+                           key="goals")
         else:
-            mode = "task"
-        self.loop.post("goals", {"goals": goals, "mode": mode, "segment_time": 1.0}, key="goals")
+            self.loop.post("goals", {"goals": goals, "mode": "task"}, key="goals")
 
+    def _goal_typed(self, k: int, p: np.ndarray) -> str | None:
+        """A position typed into goal k's field: refused with a sentence when outside the
+        workspace box, else applied like a drag. Returns the refusal or None."""
+        box = self.goals[k].limits
+        for axis, v, (lo, hi) in zip("xyz", p, box):
+            if not lo <= v <= hi:
+                return (f"goal {k + 1} {axis} must be between {lo:.2f} and {hi:.2f} m "
+                        f"(the arm's reach plus a margin, above the floor), got {v:g}")
+        self.goals[k].position = p
+        self._goal_moved(k, self.goals[k].position)
+        return None
+
+    def _reset_goals(self) -> None:
+        """Put every goal back where the dashboard started (the course's goals)."""
+        for k, g in enumerate(self._default_goals[:len(self.goals)]):
+            self.goals[k].position = g
+            res = solve_ik(self._ik_robot, self.goals[k].position, q_init=None, tol=1e-3, max_iters=100, restarts=2)
+            self.goals[k].set_reachable(res.success, None if res.success else res.closest)
+            self.panel.goals_panel.show(k, self.goals[k].position, res.success,
+                                        None if res.success else float(np.linalg.norm(res.closest - self.goals[k].position)))
+        goals = [g.position.tolist() for g in self.goals]
+        self.loop.post("goals", {"goals": goals, "mode": "task"}, key="goals")
+
+    def _refresh_goals(self) -> None:
+        """After a robot switch: reachability on the new arm, and the goals as the new
+        workspace box left them (it may have moved a goal inside)."""
+        for k, goal in enumerate(self.goals):
+            res = solve_ik(self._ik_robot, goal.position, q_init=None, tol=1e-3, max_iters=100, restarts=2)
+            goal.set_reachable(res.success, None if res.success else res.closest)
+            self.panel.goals_panel.show(k, goal.position, res.success,
+                                        None if res.success else float(np.linalg.norm(res.closest - goal.position)))
+        self.loop.post("goals", {"goals": [g.position.tolist() for g in self.goals], "mode": "settings"}, key="goals")
+
+    def _follow_toggled(self, by_user: bool) -> None:
+        """Leaving Follow puts a running task back on its schedule (the goals not yet due,
+        at their due times, from where the goals are now)."""
+        if by_user and not self.panel.follow.value:
+            goals = [g.position.tolist() for g in self.goals]
+            self.loop.post("goals", {"goals": goals, "mode": "restore"}, key="goals")
+
+    # -- the push spring -----------------------------------------------------------------------
     def _push_phase(self, event) -> None:
         phase = getattr(event, "phase", "update")
         if phase == "start":
             self._push_dragging = True
+            self._push_engaged = True
+            self._push_warned = False
         elif phase == "end":
             self._push_dragging = False
+        elif self.panel.push_enable.value:
+            self._push_engaged = True  # an update without a start (a scripted move) engages too
 
     def _push_toggled(self) -> None:
         on = bool(self.panel.push_enable.value)
-        snap = self.loop.snapshot()
-        if snap is not None:
-            self.push_handle.position = tuple(float(v) for v in snap["x"])
-        self.push_handle.visible = on
-        if not on:
-            self._release_push()
+        self._release_push()
+        self.push.visible = on
+
+    def _park_push_handle(self, x: np.ndarray) -> None:
+        """Put the handle next to the end effector `x`, clear of every goal (zero force)."""
+        self.push.offset = push_offset(x, [g.position for g in self.goals])
+        target = x + self.push.offset
+        if np.linalg.norm(self.push.position - target) > 1e-3:  # a resting arm sends nothing
+            self.push.position = target
 
     def _release_push(self) -> None:
-        snap = self.loop.snapshot()
-        if snap is not None:
-            self.push_handle.position = tuple(float(v) for v in snap["x"])
+        """Release: no spring (zero force), the handle back next to the end effector."""
+        self._push_engaged = False
+        self._push_dragging = False
         self._last_force = np.zeros(3)
         self.loop.post("force", {"force": [0.0, 0.0, 0.0]}, key="force")
         self.scene.set_force(None, None)
+        snap = self.loop.snapshot()
+        if snap is not None:
+            self._park_push_handle(np.asarray(snap["x"], dtype=float))
+        self.push.set_tether(None)
 
     def _change_robot(self, name: str) -> None:
         self.loop.post("robot", {"name": name})
@@ -215,25 +283,50 @@ class Dashboard:
     def _rebuild_for_robot(self) -> None:
         robot = self.loop.robot()
         self._ik_robot = robot.clone()
+        self._push_robot = robot.clone()
         self.scene.set_robot(robot)
         self.scene.trail.clear()
+        self._refresh_goals()
         self.plot_panel.remove()
         self.plot_panel, self.plots = self._build_plot_panel(robot)
         self.panel.rebuild_gains(robot)
 
     def _update_push(self, snap: dict[str, np.ndarray]) -> None:
+        """The spring force f = k·(anchor − x) [N], anchor = handle − offset, while engaged;
+        otherwise the handle follows the end effector with no force."""
         if not self.panel.push_enable.value:
             return
-        x = snap["x"]
-        anchor = np.array(self.push_handle.position, dtype=float)
-        k = float(self.panel.push_stiffness.value)
-        force = k * (anchor - x)
-        if not self._push_dragging and np.linalg.norm(force) < 1e-9:
+        x = np.asarray(snap["x"], dtype=float)
+        if not self._push_engaged:
+            self._park_push_handle(x)
+            self.push.set_tether(None)
             return
+        k = float(self.panel.push_stiffness.value)
+        force = k * (self.push.anchor() - x)
         if np.linalg.norm(force - self._last_force) > 0.05:
             self._last_force = force
             self.loop.post("force", {"force": force.tolist()}, key="force")
         self.scene.set_force(x, force)
+        self.push.set_tether(x)
+        self._warn_if_unmovable(snap["q"], force)
+
+    def _warn_if_unmovable(self, q: np.ndarray, force: np.ndarray) -> None:
+        """Say so once per drag when most of the push acts along a direction the end
+        effector cannot move in at this pose (a singular direction of J_pos): there the
+        joints feel no torque τ = Jᵀf and nothing happens."""
+        magnitude = float(np.linalg.norm(force))
+        if self._push_warned or magnitude < 1.0:  # < 1 N: still settling on the handle
+            return
+        J = self._push_robot.position_jacobian(np.asarray(q, dtype=float))
+        stuck = unmovable_fraction(J, force)
+        if stuck > 0.7:
+            self._push_warned = True
+            d = force / magnitude
+            self.panel.notify(
+                "warning",
+                f"The arm cannot move its end effector along this push ({d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f}) "
+                f"at this pose: {100 * stuck:.0f} % of the force acts along a singular direction, where the "
+                "joints feel no torque. Push sideways, or move the arm out of the stretched pose first.")
 
     def _ui_loop(self) -> None:
         next_plot = 0.0
