@@ -5,7 +5,7 @@ keystroke: viser's text input sends each keystroke, so typing "0.45" would first
 goal to 0, then 0.4. viser 1.x has no Python option for that; the least intrusive hook it
 supports is a script sent with its own `RunJavascriptMessage` (the mechanism `add_plotly`
 uses to ship plotly.js). The script holds back the `input` events of the goal fields only
-(recognised by their label, "goal N xyz [m]") and releases one when Enter is pressed or the
+(recognised by the label in their row, "goal N xyz [m]") and releases one when Enter is pressed or the
 field loses focus; viser then sends the whole text once. Every other widget is untouched.
 
 Wiring only: the dashboard gives `on_submit(k, xyz)` (returns a refusal sentence or None)
@@ -32,10 +32,15 @@ _SUBMIT_ON_ENTER_JS = r"""
   if (window.__kukaGoalFields) return;
   window.__kukaGoalFields = true;
   const PATTERN = /^goal \d+ xyz/;
+  // viser's text input is not linked to its <label>: the label is in the same row, so the
+  // first ancestor of the input holding a label is that row.
   const isGoalField = (el) => {
-    if (!(el instanceof HTMLInputElement) || !el.id) return false;
-    const label = document.querySelector(`label[for="${CSS.escape(el.id)}"]`);
-    return !!label && PATTERN.test(label.textContent.trim());
+    if (!(el instanceof HTMLInputElement)) return false;
+    for (let p = el.parentElement, i = 0; p && i < 10; p = p.parentElement, i++) {
+      const label = p.querySelector("label");
+      if (label) return PATTERN.test(label.textContent.trim());
+    }
+    return false;
   };
   let releasing = false;
   const release = (el) => {
