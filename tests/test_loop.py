@@ -312,3 +312,33 @@ def test_auto_period_follows_a_gain_that_would_be_unstable_and_comes_back(loop):
     assert loop.recorded[-1].kind in ("gains", "dt")
     loop.post("gains", {"D": [20.0, 40.0, 10.0, 20.0, 2.0, 2.0, 0.5]})
     wait_until(lambda: loop.status().dt == 1e-3, what="the period back at 1 ms")
+
+
+# -- goals and robots (issue 12) ---------------------------------------------------------------
+
+def test_follow_command_keeps_every_goal_for_the_next_run_task(loop):
+    goals = [[0.6, 0.0, 0.8], [0.3, 0.5, 0.9]]
+    loop.post("goals", {"goals": goals, "mode": "follow", "target": 0, "segment_time": 1.0}, key="goals")
+    wait_until(lambda: loop.settings.goals == goals, what="the follow command")
+    start_task(loop)
+    assert loop.status().task_end == pytest.approx(2 * loop.settings.segment_time)
+    assert len(loop.runner.plan.requested) == 2
+
+
+def test_restore_puts_a_running_task_back_on_its_due_times(loop):
+    start_task(loop)
+    goals = [list(g) for g in loop.settings.goals]
+    loop.post("goals", {"goals": goals, "mode": "follow", "target": 0, "segment_time": 1.0}, key="goals")
+    wait_until(lambda: loop.status().task_end is not None and loop.status().task_end < 4.0, what="following")
+    loop.post("goals", {"goals": goals, "mode": "restore"}, key="goals")
+    wait_until(lambda: loop.status().task_end == pytest.approx(2 * loop.settings.segment_time), what="restored")
+
+
+def test_robot_cache_keeps_the_current_and_the_last_robot_only():
+    lp = SimLoop()  # not started: robot() is what the sim thread calls on a switch
+    for name in ("iiwa14-course", "iiwa14", "iiwa14-course"):
+        lp.settings.robot = name
+        lp.robot(name)
+    assert lp.cached_robots == ["iiwa14", "iiwa14-course"]
+    lp.robot("panda")
+    assert lp.cached_robots == ["iiwa14-course", "panda"]  # the current robot is never evicted
