@@ -244,7 +244,7 @@ def test_out_of_range_gains_are_reported_and_the_loop_survives(page, dash):
     type_number(field, "100")
     wait_until(lambda: gains_equal(dash.loop.settings.gains["pd"]["P"], 100.0), what="P = 100", page=page)
     open_tab(page, "Run")
-    page.get_by_role("button", name="Reset").click()
+    page.get_by_role("button", name=re.compile(r"^Reset(?! goals)")).click()  # not "Reset goals"
     wait_until(lambda: dash.loop.status().diverged is None, what="reset", page=page)
     st = dash.loop.status()
     assert not st.paused and math.isfinite(st.t)

@@ -63,6 +63,15 @@ def ee_at(dash, t: float) -> np.ndarray:
     return w["x"][k]
 
 
+def close_notifications(page) -> None:
+    buttons = page.locator(".mantine-Notification-closeButton")
+    for _ in range(buttons.count()):
+        try:
+            buttons.first.click(timeout=5_000)
+        except Exception:  # it closed itself meanwhile
+            pass
+
+
 def status_text(page) -> str:
     return page.locator("[data-testid=kuka-status]").inner_text()
 
@@ -97,6 +106,7 @@ def cpage(cpage_shared, cdash):
     for box in (cdash.panel.follow, cdash.panel.push_enable):
         box.value = False
     cdash.panel.controller.value = "pd"
+    cdash.loop.post("speed", {"speed": 1.0}, key="speed")
     cdash._reset_goals() if hasattr(cdash, "_reset_goals") else [drag(g, p) for g, p in zip(cdash.goals, GOALS)]
     cdash.loop.post("reset")
     wait_until(lambda: not cdash.loop.task_running and cdash.loop.status().t < 1.0, what="reset")
@@ -139,6 +149,9 @@ def test_after_follow_and_untick_run_task_runs_every_goal_from_where_the_goals_a
 def test_leaving_follow_during_a_task_puts_the_task_back_on_its_schedule(cpage, cdash):
     page = cpage
     open_tab(page, "Run")
+    # A quarter of real time while the page is clicked through: software WebGL makes each
+    # click take a second or more, and the task must still have goal 1 ahead when Follow ends.
+    cdash.loop.post("speed", {"speed": 0.25}, key="speed")
     follow = page.get_by_role("checkbox", name="Follow dragged goal")
     follow.check()
     wait_until(lambda: cdash.panel.follow.value, what="Follow on", page=page)
@@ -151,7 +164,8 @@ def test_leaving_follow_during_a_task_puts_the_task_back_on_its_schedule(cpage, 
     # (issue 12 item 9), and Playwright's click waits for the layout to be still.
     follow.dispatch_event("click")
     wait_until(lambda: not cdash.panel.follow.value, what="Follow off", page=page)
-    assert cdash.loop.status().t < 4.5, "too slow to leave the task time to be restored"
+    assert cdash.loop.status().t < 3.0, "too slow to leave the task time to be restored"
+    cdash.loop.post("speed", {"speed": 1.0}, key="speed")
     wait_until(lambda: "last goal due at 10 s" in status_text(page), timeout=10, what="the restored status",
                page=page)
     wait_until(lambda: cdash.loop.status().t > 10.2, what="sim t > 10.2 s", page=page)
@@ -307,6 +321,7 @@ def test_goal_fields_show_the_goals_and_apply_what_is_typed_on_enter_and_on_blur
     field.press("Tab")
     wait_until(lambda: np.allclose(cdash.goals[0].position, [0.5, 0.0, 0.8]), what="blur applies", page=page)
 
+    close_notifications(page)  # Mantine shows five at a time: earlier tests' notes would queue this one
     field.fill("up and left")
     field.press("Enter")
     page.get_by_text("goal 1 needs three numbers x, y, z in metres").first.wait_for()
