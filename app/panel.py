@@ -27,6 +27,7 @@ from kuka_core.controllers.gain_meta import SCALE_RANGE, GainSpec, check_value, 
 from kuka_core.robot import ROBOTS, Robot, available_robots
 
 from .client_hooks import install_client_hooks
+from .goals_panel import GoalsPanel
 from .loop import SimLoop
 
 SPEEDS = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "as fast as possible": math.inf}
@@ -107,6 +108,7 @@ class ControlPanel:
             with gui.add_folder("Task"):
                 self.follow = gui.add_checkbox("Follow dragged goal", False,
                                                hint="The arm tracks a goal gizmo continuously (min-jerk from where it is)")
+                self.goals_panel = GoalsPanel(gui, s.goals, self.notify)
                 with gui.add_form(None) as self.segment_form:
                     self.segment_time = gui.add_text("Segment time [s]", format_number(s.segment_time),
                                                      hint="0.2 … 60 s; press Enter or leave the field to apply")
@@ -136,9 +138,9 @@ class ControlPanel:
             gui.add_markdown("<small>Controller terms (null-space posture, the impedance law's −Dθ̇) are in "
                              "*Gains*.</small>")
         with tabs.add_tab("Push", viser.Icon.HAND_FINGER):
-            gui.add_markdown("Enable, then drag the gizmo that appears at the end effector: a spring pulls "
-                             "the end effector toward it "
-                             "(f = k·(handle − x), applied through Jᵀ).")
+            gui.add_markdown("Enable, then drag the blue cube that appears next to the end effector: a spring "
+                             "pulls the end effector along with it (f = k·Δ, Δ = how far you moved the cube; "
+                             "applied through Jᵀ). *Release* removes the spring.")
             self.push_enable = gui.add_checkbox("Push the arm", False)
             self.push_stiffness = gui.add_slider("Spring k [N/m]", 0.0, 2000.0, 10.0, 300.0)
             self.push_release = gui.add_button("Release", color=SECONDARY)

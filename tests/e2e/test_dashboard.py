@@ -188,7 +188,10 @@ def test_goal_dragged_far_outside_the_workspace_turns_red_and_the_loop_carries_o
     goal.position = far
     goal._on_gizmo(SimpleNamespace(phase="end"))
     assert goal.reachable is False
-    wait_until(lambda: np.allclose(dash.loop.settings.goals[0], far), what="the goal command", page=page)
+    # Kept inside the workspace box (issue 12 item 8): the far corner, still out of reach.
+    inside = np.array([b[1] if v > 0 else b[0] for v, b in zip(far, goal.limits)])
+    assert np.allclose(goal.position, inside)
+    wait_until(lambda: np.allclose(dash.loop.settings.goals[0], inside), what="the goal command", page=page)
     assert dash.loop.alive and dash.loop.status().diverged is None and sim_advances(dash)
     assert np.all(np.isfinite(dash.loop.snapshot()["x_des"]))
 
@@ -257,7 +260,7 @@ def test_out_of_range_gains_are_reported_and_the_loop_survives(page, dash):
     default = make_controller("pd", dash.loop.robot()).gains
     wait_until(lambda: gains_equal(dash.loop.settings.gains["pd"]["D"], default.D), what="pd's defaults", page=page)
     open_tab(page, "Run")
-    page.get_by_role("button", name="Reset").click()
+    page.get_by_role("button", name=re.compile(r"^Reset(?! goals)")).click()  # not "Reset goals"
     wait_until(lambda: dash.loop.status().diverged is None, what="reset", page=page)
     st = dash.loop.status()
     assert not st.paused and math.isfinite(st.t)
