@@ -13,6 +13,7 @@ import functools
 import os
 import sys
 import warnings
+from pathlib import Path
 from typing import Sequence
 
 from . import compare, fk, ik, run, serve
@@ -35,12 +36,51 @@ from ._common import (
 )
 
 
+def engine_line() -> str:
+    """One line saying which engine runs the simulations and why (pip hides build output)."""
+    from .. import native
+
+    if native.available():
+        return "kuka-lab: engine: native (the compiled tick, kuka_core/native/engine.cpp)"
+    return (f"kuka-lab: engine: python (the native engine is not built: {native.IMPORT_ERROR}; every run works, "
+            "about 4× slower; reinstall with a C++ compiler to build it)")
+
+
+def _note_engine_once() -> None:
+    """Where the native engine is missing, say so on the first command after an install
+    (a marker in the user's cache folder); where it is built, stay silent."""
+    from .. import __version__, native
+
+    if native.available():
+        return
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "kuka-lab"
+    marker = cache / f"engine-noted-{__version__}"
+    try:
+        if marker.exists():
+            return
+        cache.mkdir(parents=True, exist_ok=True)
+        marker.touch()
+    except OSError:
+        pass  # a read-only home: say it every time rather than never
+    print(engine_line(), file=sys.stderr)
+
+
+class _VersionAction(argparse.Action):
+    def __call__(self, parser, namespace, values, option_string=None):  # type: ignore[no-untyped-def]
+        from .. import __version__
+
+        print(f"kuka-lab {__version__}")
+        print(engine_line(), file=sys.stderr)
+        parser.exit(0)
+
+
 @functools.lru_cache(maxsize=1)
 def build_parser() -> argparse.ArgumentParser:
     """The kuka-lab parser (built once: argparse parsers can be reused, and building one
     costs more than a whole fk)."""
     p = _Parser(prog="kuka-lab", description="Interactive control experiments on a KUKA LBR iiwa 14.",
                 epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action=_VersionAction, nargs=0, help="print the version (and, on stderr, the engine)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in (fk, ik, run, compare, serve):
         module.register(sub)
@@ -62,6 +102,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one kuka-lab command; returns the exit code (see `EXIT_CODES`)."""
     try:
+        _note_engine_once()
         return _dispatch(build_parser().parse_args(argv))
     except UsageError as exc:
         print(f"kuka-lab: error: {_one_line(exc)}", file=sys.stderr)
