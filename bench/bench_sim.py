@@ -135,8 +135,7 @@ def bench_whole(repeats: int) -> dict:
 def bench_rtf(repeats: int) -> dict:
     """(b): sim time / wall time of Runner.run() per controller and engine (defaults, iiwa14);
     best of repeats."""
-    from kuka_core import native
-    from kuka_core import Runner, Scenario
+    from kuka_core import Runner, Scenario, native
 
     load_before = load()
     engines = ["native", "python"] if native.available() else ["python"]

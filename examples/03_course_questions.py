@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from kuka_core import Scenario, load_robot, run_scenario, solve_ik_nullspace
-from kuka_core.scenario import COURSE_GOALS
 from kuka_core.robot import COURSE_POSTURE
+from kuka_core.scenario import COURSE_GOALS
 
 
 def main() -> dict[str, dict]:

@@ -21,13 +21,13 @@ from .controllers import (
     make_controller,
     register_controller,
 )
-from .errors import KukaLabError
 from .engines import Engine, NativeEngine, PythonEngine, TickResult
+from .errors import KukaLabError
+from .ik import IKResult, solve_ik, solve_ik_nullspace
 from .log import Log
+from .robot import ROBOTS, Robot, RobotLoadError, RotorInertiaError, available_robots, load_robot
 from .runner import Runner, RunResult, run_scenario
 from .scenario import Event, Scenario, ScenarioError
-from .ik import IKResult, solve_ik, solve_ik_nullspace
-from .robot import ROBOTS, Robot, RobotLoadError, RotorInertiaError, available_robots, load_robot
 from .session import SessionError, load_session, read_session, save_session
 from .sim import Diverged, SimOptions, Simulator
 from .stability import choose_control_period, stability_margin
@@ -42,11 +42,48 @@ except Exception:  # a bare checkout on sys.path
     __version__ = "unknown"
 
 __all__ = [
-    "BUILTINS", "CONTROLLERS", "Controller", "Diverged", "Engine", "Event", "NativeEngine", "PythonEngine",
-    "TickResult", "choose_control_period", "GainError", "IKResult", "KukaLabError", "Log",
-    "ROBOTS", "Robot", "RobotLoadError", "RotorInertiaError", "RunResult", "Runner", "Scenario", "ScenarioError",
-    "Schedule", "SessionError", "SimOptions", "Simulator", "UnknownControllerError", "UserCode", "UserCodeError",
-    "UserController", "__version__", "available_robots", "load_robot", "load_session", "make_controller",
-    "min_jerk_profile", "point_to_point", "read_session", "register_controller", "run_scenario", "save_session", "solve_ik",
-    "solve_ik_nullspace", "stability_margin",
+    "BUILTINS",
+    "CONTROLLERS",
+    "ROBOTS",
+    "Controller",
+    "Diverged",
+    "Engine",
+    "Event",
+    "GainError",
+    "IKResult",
+    "KukaLabError",
+    "Log",
+    "NativeEngine",
+    "PythonEngine",
+    "Robot",
+    "RobotLoadError",
+    "RotorInertiaError",
+    "RunResult",
+    "Runner",
+    "Scenario",
+    "ScenarioError",
+    "Schedule",
+    "SessionError",
+    "SimOptions",
+    "Simulator",
+    "TickResult",
+    "UnknownControllerError",
+    "UserCode",
+    "UserCodeError",
+    "UserController",
+    "__version__",
+    "available_robots",
+    "choose_control_period",
+    "load_robot",
+    "load_session",
+    "make_controller",
+    "min_jerk_profile",
+    "point_to_point",
+    "read_session",
+    "register_controller",
+    "run_scenario",
+    "save_session",
+    "solve_ik",
+    "solve_ik_nullspace",
+    "stability_margin",
 ]

@@ -9,10 +9,26 @@ from __future__ import annotations
 from .engines import CHATTER_S
 from .log import LOG_VECTORS, Log
 from .metrics import SETTLE_TOL_M, compute_metrics
-from .runner import MARGIN_EVERY_S, Runner, RunResult, _event_dts, run_scenario
+from .runner import MARGIN_EVERY_S, Runner, RunResult, run_scenario
 from .scenario import COURSE_GOALS, Event, Scenario, ScenarioError
 from .stability import MARGIN_UNSTABLE, MARGIN_WARN, choose_control_period, control_period_at
 
-__all__ = ["CHATTER_S", "COURSE_GOALS", "LOG_VECTORS", "MARGIN_EVERY_S", "MARGIN_UNSTABLE", "MARGIN_WARN", "Event",
-           "Log", "RunResult", "Runner", "Scenario", "ScenarioError", "SETTLE_TOL_M", "choose_control_period",
-           "compute_metrics", "control_period_at", "run_scenario"]
+__all__ = [
+           "CHATTER_S",
+           "COURSE_GOALS",
+           "LOG_VECTORS",
+           "MARGIN_EVERY_S",
+           "MARGIN_UNSTABLE",
+           "MARGIN_WARN",
+           "SETTLE_TOL_M",
+           "Event",
+           "Log",
+           "RunResult",
+           "Runner",
+           "Scenario",
+           "ScenarioError",
+           "choose_control_period",
+           "compute_metrics",
+           "control_period_at",
+           "run_scenario",
+]

@@ -70,5 +70,17 @@ def write_run(result: RunResult, out_dir: str | Path) -> list[Path]:
     return write_files(export_bundle(result), out_dir)
 
 
-__all__ = ["ExportError", "RUN_FILES", "check_out_dir", "export_bundle", "json_safe", "log_columns", "log_csv",
-           "log_npz", "run_object", "write_files", "write_run", "zip_bundle"]
+__all__ = [
+    "RUN_FILES",
+    "ExportError",
+    "check_out_dir",
+    "export_bundle",
+    "json_safe",
+    "log_columns",
+    "log_csv",
+    "log_npz",
+    "run_object",
+    "write_files",
+    "write_run",
+    "zip_bundle",
+]

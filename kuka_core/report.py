@@ -13,15 +13,16 @@ from __future__ import annotations
 
 import html
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import msgspec
 import numpy as np
 
 from .metrics import SETTLE_TOL_M
-from .runner import RunResult
 from .robot import ROBOTS
 from .run_json import run_object
+from .runner import RunResult
 from .session import package_versions
 
 MAX_POINTS = 5000

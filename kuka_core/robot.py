@@ -24,8 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from .errors import KukaLabError
 import pinocchio as pin
+
+from .errors import KukaLabError
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 
@@ -156,7 +157,7 @@ class Robot:
         """Number of joints (all revolute/prismatic with one DOF, so nq == nv)."""
         return int(self.model.nq)
 
-    def clone(self) -> "Robot":
+    def clone(self) -> Robot:
         """An independent Robot: a copy of this model (armature included) and its own `Data`
         (one per thread, and a switch on one never changes another)."""
         return dataclasses.replace(self)
@@ -202,7 +203,7 @@ class Robot:
         self.model.armature = arr
         self.data = self.model.createData()
 
-    def with_rotor_inertia(self, on: bool) -> "Robot":
+    def with_rotor_inertia(self, on: bool) -> Robot:
         """A clone with the rotor inertia switched on or off (this Robot is unchanged)."""
         other = self.clone()
         other.set_rotor_inertia(on)

@@ -58,7 +58,7 @@ def schema_sentence(exc: msgspec.ValidationError, raw: Any) -> str:
     text = str(exc)
     expected, _, where = text.partition(" - at `")
     path = where.rstrip("`") or "$"
-    field = path[2:] if path.startswith("$.") else path
+    field = path.removeprefix("$.")
     value: Any = raw
     for part in field.replace("[", ".[").split("."):
         try:

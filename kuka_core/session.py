@@ -34,13 +34,13 @@ from typing import Any, Literal
 
 import msgspec
 
-from .errors import KukaLabError
-from .files import write_files
 from .controllers import CONTROLLERS, GainError, make_controller
 from .controllers.base import validate_gains
+from .errors import KukaLabError
+from .files import write_files
+from .robot import ROBOTS, Robot
 from .runner import Runner
 from .scenario import Scenario
-from .robot import ROBOTS, Robot
 from .sim import SimOptions
 
 FORMAT = "kuka-lab-session"

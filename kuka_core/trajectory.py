@@ -112,7 +112,7 @@ class Schedule:
 
     @classmethod
     def through(cls, start: np.ndarray, goals: list[np.ndarray] | np.ndarray, segment_time: float | list[float],
-                t_start: float = 0.0) -> "Schedule":
+                t_start: float = 0.0) -> Schedule:
         """Start at `start` at `t_start`, then each goal after `segment_time` seconds more."""
         goals = np.atleast_2d(np.asarray(goals, dtype=float))
         seg = np.broadcast_to(np.asarray(segment_time, dtype=float), (goals.shape[0],))

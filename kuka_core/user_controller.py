@@ -34,14 +34,15 @@ import inspect
 import math
 import traceback
 import types
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, ClassVar
+from typing import Any, ClassVar
 
 import msgspec
 import numpy as np
 
-from .errors import KukaLabError
 from .controllers.base import Controller, Gain, GainError, per_joint
+from .errors import KukaLabError
 from .robot import Robot
 
 
@@ -238,7 +239,7 @@ class Reference:
     """The task's reference at t (read-only): joint plan q, dq, ddq [rad, rad/s, rad/s²],
     task plan x, dx, ddx [m, m/s, m/s²], t [s], dt [s] and the controller's `model`."""
 
-    __slots__ = ("_owner", "_t", "_joint", "_task")
+    __slots__ = ("_joint", "_owner", "_t", "_task")
 
     def __init__(self, owner: UserController, t: float, tracked: tuple[Any, Any, Any] | None = None) -> None:
         object.__setattr__(self, "_owner", owner)

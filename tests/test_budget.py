@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kuka_core import Event, Log, Runner, Scenario, run_scenario
 from kuka_core.budget import (
     DEFAULT_MAX_LOG_BYTES,
     LogBudgetError,
@@ -14,7 +15,6 @@ from kuka_core.budget import (
     format_bytes,
     log_bytes,
 )
-from kuka_core import Event, Log, Runner, Scenario, run_scenario
 
 SHORT = dict(segment_time=0.2, hold_time=0.1, dt=1e-3)
 

@@ -11,18 +11,16 @@ import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pytest
 
-from kuka_core import cli
-from kuka_core.cli import _task
+from kuka_core import Runner, Scenario, cli
+from kuka_core.cli import _task, main
 from kuka_core.cli import compare as cli_compare
 from kuka_core.cli import run as cli_run
-from kuka_core.cli import main
-from kuka_core import Runner, Scenario
 from kuka_core.export import RUN_FILES, log_csv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -281,7 +279,7 @@ def test_ctrl_c_during_compare_names_the_run(monkeypatch, tmp_path, capsys):
 
 
 def test_ctrl_c_during_ik_targets_counts_what_was_done(monkeypatch, tmp_path, capsys):
-    import kuka_core.ik as ik
+    from kuka_core import ik
 
     real, count = ik.solve_ik, {"n": 0}
 
@@ -437,7 +435,7 @@ def test_ik_targets_progress_counts_targets(tmp_path, capsys):
 
 @pytest.mark.parametrize("engine", ["native", "python"])
 def test_the_cli_loop_in_chunks_gives_the_same_log_as_runner_run(engine):
-    import kuka_core.native as native
+    from kuka_core import native
 
     if engine == "native" and not native.available():
         pytest.skip("native engine not built")

@@ -21,11 +21,11 @@ import math
 import numpy as np
 import pytest
 
-from kuka_core.controllers import CONTROLLERS, GainError, UnknownControllerError, make_controller
-from kuka_core.stability import stability_margin
 from kuka_core import Event, Runner, Scenario
-from kuka_core.scenario import COURSE_GOALS
+from kuka_core.controllers import CONTROLLERS, GainError, UnknownControllerError, make_controller
 from kuka_core.robot import load_robot
+from kuka_core.scenario import COURSE_GOALS
+from kuka_core.stability import stability_margin
 
 IK_TOL_M = 1e-4
 GOAL_TOL_M = {"pd": 1.2e-3, "rrc": 5e-4, "impedance": 1e-3, "computed_torque": 2 * IK_TOL_M, "osc": 3e-4}

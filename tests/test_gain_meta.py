@@ -10,8 +10,7 @@ import pytest
 
 from kuka_core.controllers import CONTROLLERS, make_controller
 from kuka_core.controllers.base import Gain
-from kuka_core.controllers.gain_meta import (GainSpec, MissingGainSpec, check_value, gain, gain_specs,
-                                             strict_gain_specs)
+from kuka_core.controllers.gain_meta import GainSpec, MissingGainSpec, check_value, gain, gain_specs, strict_gain_specs
 from kuka_core.robot import available_robots, load_robot
 
 

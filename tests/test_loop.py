@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from app.loop import Command, Mailbox, SimLoop
-from kuka_core.controllers import CONTROLLERS
 from kuka_core import Runner
+from kuka_core.controllers import CONTROLLERS
 
 
 def wait_until(predicate, timeout: float = 5.0, what: str = "condition") -> None:
@@ -177,7 +177,7 @@ def test_gain_change_takes_effect_at_the_next_tick(loop):
         wait_until(lambda: loop.status().ticks == ticks + 1, what="one tick")
         event = loop.recorded[-1]
         assert (event.kind, event.data, event.step) == ("gains", {"P": 100.0 + k}, ticks)
-        assert loop.runner.controller.gains.P == 100.0 + k
+        assert 100.0 + k == loop.runner.controller.gains.P
         # The torque logged for tick `ticks` used the new P: τ = P(θd − θ) + D(θ̇d − θ̇).
         row = loop.window(seconds=1e6, max_points=10**9)
         i = int(np.searchsorted(row["t"], ticks * loop.status().dt - 1e-12))
@@ -223,7 +223,7 @@ def test_slider_spam_collapses_to_the_last_value_and_posting_never_blocks(loop):
     ticks = loop.status().ticks
     loop.post("step", {"n": 1})
     wait_until(lambda: loop.status().ticks == ticks + 1, what="one tick")
-    assert loop.runner.controller.gains.P == values[-1]
+    assert values[-1] == loop.runner.controller.gains.P
     assert loop.settings.gains["pd"]["P"] == values[-1]
     gains_events = [e for e in loop.recorded[n_recorded:] if e.kind == "gains"]
     assert gains_events[-1].data == {"P": values[-1]}

@@ -15,11 +15,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kuka_core.controllers import make_controller
-from kuka_core.stability import stability_margin
 from kuka_core import Runner, Scenario
+from kuka_core.controllers import make_controller
 from kuka_core.robot import load_urdf
 from kuka_core.sim import Diverged, SimOptions, Simulator
+from kuka_core.stability import stability_margin
 
 INERTIA = 0.01  # kg·m² about the joint axis
 DT = 1e-3
@@ -96,7 +96,7 @@ def test_semi_implicit_euler_diverges_exactly_past_margin_2_in_a_p_sweep(one_joi
 def test_velocity_only_margin_missed_the_stiffness(one_joint):
     """The old number dt·λmax(M⁻¹D) sees 0.2 here; the held stiffness makes it 2.2."""
     P, D = 4e4, 2.0
-    assert DT * D / INERTIA == pytest.approx(0.2)
+    assert pytest.approx(0.2) == DT * D / INERTIA
     assert pd_margin(one_joint, P, D) == pytest.approx(2.2, rel=1e-6)
     assert grows(one_joint, P, D, "semi_implicit_euler")
 

@@ -17,9 +17,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from kuka_core import native
+from kuka_core import Event, Runner, Scenario, native
 from kuka_core.controllers.defaults import ROBOT_DEFAULT_GAINS
-from kuka_core import Event, Runner, Scenario
 from kuka_core.robot import IIWA14_ARMATURE, MODELS_DIR, RotorInertiaError, load_robot
 from kuka_core.session import parse_session, session_bytes
 

@@ -15,9 +15,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kuka_core import native
+from kuka_core import Event, Runner, Scenario, native
 from kuka_core.controllers import CONTROLLERS, PD, make_controller
-from kuka_core import Event, Runner, Scenario
 from kuka_core.metrics import compute_metrics
 from kuka_core.robot import load_robot
 from kuka_core.session import make_session

@@ -13,11 +13,27 @@ import msgspec
 import numpy as np
 import pytest
 
-from kuka_core import export, files
-from kuka_core import Log, Scenario, run_scenario
-from kuka_core.export import ExportError, export_bundle, json_safe, log_columns, log_csv, write_files, write_run, zip_bundle
+from kuka_core import Log, Scenario, export, files, run_scenario
+from kuka_core.export import (
+    ExportError,
+    export_bundle,
+    json_safe,
+    log_columns,
+    log_csv,
+    write_files,
+    write_run,
+    zip_bundle,
+)
 from kuka_core.report import compare_report, run_report
-from kuka_core.session import FORMAT, SessionError, load_session, parse_session, read_session, scenario_label, session_bytes
+from kuka_core.session import (
+    FORMAT,
+    SessionError,
+    load_session,
+    parse_session,
+    read_session,
+    scenario_label,
+    session_bytes,
+)
 
 SHORT = dict(segment_time=0.5, hold_time=0.1)
 

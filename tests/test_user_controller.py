@@ -11,11 +11,10 @@ import msgspec
 import numpy as np
 import pytest
 
-from kuka_core import native
+from kuka_core import Runner, Scenario, native
 from kuka_core.cli import main
 from kuka_core.controllers import CONTROLLERS, register_controller
 from kuka_core.controllers.pd import PD
-from kuka_core import Runner, Scenario
 from kuka_core.session import session_bytes
 from kuka_core.user_controller import UserCode, UserCodeError
 

@@ -13,8 +13,8 @@ import functools
 import os
 import sys
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from . import compare, fk, ik, run, serve
 from ._common import (

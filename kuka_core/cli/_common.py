@@ -13,7 +13,8 @@ import re
 import socket
 import sys
 import warnings
-from typing import Any, NoReturn, Sequence
+from collections.abc import Sequence
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -125,7 +126,7 @@ def load_targets(path: str) -> np.ndarray:
     return arr
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _robot(name: str):
     """The robot `name`, loaded once per process (main() may be called many times in one)."""
     from ..robot import RobotLoadError, load_robot

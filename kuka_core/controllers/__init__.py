@@ -60,5 +60,17 @@ def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None 
     return cls(robot, merged)
 
 
-__all__ = ["BUILTINS", "CONTROLLERS", "Controller", "register_controller", "GainError", "UnknownControllerError", "make_controller",
-           "PD", "ResolvedRate", "Impedance", "ComputedTorque", "OperationalSpace"]
+__all__ = [
+    "BUILTINS",
+    "CONTROLLERS",
+    "PD",
+    "ComputedTorque",
+    "Controller",
+    "GainError",
+    "Impedance",
+    "OperationalSpace",
+    "ResolvedRate",
+    "UnknownControllerError",
+    "make_controller",
+    "register_controller",
+]

@@ -209,7 +209,7 @@ class Controller(ABC):
     def __call__(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         return self.compute(t, q, dq)
 
-    def probe_instance(self) -> "Controller":
+    def probe_instance(self) -> Controller:
         """The instance that finite differences call (the margin, the automatic period).
         Built-in laws are pure functions of (t, q, q̇): themselves. A user's file returns a
         second module instance so its own globals see exactly one call per tick."""

@@ -237,7 +237,7 @@ def test_out_of_range_gains_are_reported_and_the_loop_survives(page, dash):
 
     type_number(field, "-5")  # negative: refused with a sentence in words, nothing changes
     page.get_by_text("P of joint 1 must be ≥ 0, got -5").first.wait_for()
-    assert dash.loop.runner.controller.gains.P == before
+    assert before == dash.loop.runner.controller.gains.P
     assert sim_advances(dash)
 
     type_number(gain_field(page, "D (joint velocity gain)", "joint 7"), "1e6")  # far unstable even at 1/16 ms: the guard stops it

@@ -13,9 +13,7 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import TIMEOUT_MS, VIEWPORT, free_port  # tests/e2e/conftest.py (rootdir-relative import)
-
 
 
 def is_orange(css_rgb: str) -> bool:
