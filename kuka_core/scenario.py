@@ -24,6 +24,8 @@ from .sim import SimOptions
 from .user_controller import UserCode
 
 COURSE_GOALS = [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]
+MAX_GOAL_M = 1e3  # |goal coordinate| bound [m]
+MIN_SEGMENT_S = 1e-6  # shortest min-jerk segment [s]
 
 
 class Event(msgspec.Struct, forbid_unknown_fields=True):
@@ -147,29 +149,33 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         """Raise ValueError with a sentence naming the first bad field."""
         self.typed()
         if self.controller not in CONTROLLERS and self.user_controller(self.controller) is None:
-            raise ValueError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)} "
+            raise ScenarioError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)} "
                              f"or a file path/to/controller.py")
         for code in self.user_code:
             code.check_hash()
         if not self.goals:
-            raise ValueError("at least one goal is needed")
+            raise ScenarioError("at least one goal is needed")
         for k, g in enumerate(self.goals):
             if len(g) != 3 or not all(math.isfinite(v) for v in g):
-                raise ValueError(f"goal {k + 1} must be three finite numbers x y z [m], got {g}")
+                raise ScenarioError(f"goal {k + 1} must be three finite numbers x y z [m], got {g}")
+            if max(abs(v) for v in g) > MAX_GOAL_M:  # a typo, not an experiment: the arms reach ~1.3 m
+                raise ScenarioError(f"goal {k + 1} {g} is more than {MAX_GOAL_M:g} m from the base; goals are in metres")
         seg = np.asarray(self.segment_time, dtype=float).reshape(-1)
         if seg.size not in (1, len(self.goals)) or not np.all(np.isfinite(seg)) or np.any(seg <= 0):
-            raise ValueError(f"segment time must be positive seconds (one, or one per goal), got {self.segment_time}")
+            raise ScenarioError(f"segment time must be positive seconds (one, or one per goal), got {self.segment_time}")
+        if np.any(seg < MIN_SEGMENT_S):  # min-jerk's 1/T⁵ overflows, and it would be a jump anyway
+            raise ScenarioError(f"segment time must be at least {MIN_SEGMENT_S:g} s, got {self.segment_time}")
         if not (math.isfinite(self.hold_time) and self.hold_time >= 0):
-            raise ValueError(f"hold time must be ≥ 0 s, got {self.hold_time}")
+            raise ScenarioError(f"hold time must be ≥ 0 s, got {self.hold_time}")
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be a positive number of seconds, got {self.duration}")
+            raise ScenarioError(f"duration must be a positive number of seconds, got {self.duration}")
         if self.dt is not None:
             SimOptions(dt=self.dt).validate()
         if self.armature is not None and not all(isinstance(a, (int, float)) and math.isfinite(a) and a >= 0
                                                  for a in self.armature):
-            raise ValueError(f"armature must be finite values ≥ 0 [kg·m²], got {self.armature}")
+            raise ScenarioError(f"armature must be finite values ≥ 0 [kg·m²], got {self.armature}")
         if self.controller_model == "course" and not self.robot.startswith("iiwa14"):
-            raise ValueError(f"controller_model 'course' needs an iiwa14 arm (the course's inertias are the "
+            raise ScenarioError(f"controller_model 'course' needs an iiwa14 arm (the course's inertias are the "
                              f"iiwa's), got robot {self.robot!r}")
         SimOptions(substeps=self.substeps, integrator=self.integrator, joint_limits=self.joint_limits).validate()
 

@@ -170,6 +170,8 @@ def read_session(path: str | Path) -> Session:
         raise SessionError(f"cannot read session file {p}: {exc.strerror or exc}") from None
     except msgspec.DecodeError as exc:
         raise SessionError(f"session file {p} is not valid JSON ({exc})") from None
+    except RecursionError:  # msgspec's decoder stops at its depth limit this way
+        raise SessionError(f"session file {p} is nested too deeply to be a session") from None
     return parse_session(raw, str(p))
 
 
