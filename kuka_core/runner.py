@@ -25,7 +25,7 @@ from .robot import ROBOTS, Robot, RotorInertiaError, load_robot
 from .scenario import Event, Scenario, ScenarioError
 from .sim import Diverged, SimOptions, Simulator
 from .stability import MARGIN_UNSTABLE, choose_control_period, feedback_margin
-from .user_controller import UserCodeError, UserController
+from .user_controller import UserCodeError, UserController, make_user_controller
 
 MARGIN_EVERY_S = 0.1  # how often the stability margin is evaluated [s of sim time]
 
@@ -147,8 +147,9 @@ class Runner:
         code = self.scenario.user_controller(name)
         if code is None:
             return make_controller(name, self.controller_robot, gains, plant=self.robot)
-        ctrl = UserController(self.controller_robot, code, gains)
-        ctrl.dt = self.dt if hasattr(self, "dt") else (self.scenario.dt or 1e-3)
+        ctrl = make_user_controller(self.controller_robot, code, gains)
+        if isinstance(ctrl, UserController):
+            ctrl.dt = self.dt if hasattr(self, "dt") else (self.scenario.dt or 1e-3)
         return ctrl
 
     def set_rotor_inertia(self, on: bool) -> None:

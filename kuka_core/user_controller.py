@@ -131,6 +131,13 @@ class LoadedFile:
             raise UserCodeError(f"{code.label}: no function {code.function!r} in {Path(code.filename).name}"
                                 + (f" (it defines: {', '.join(defined)}; pick one with {Path(code.filename).name}:NAME)"
                                    if defined else ""))
+        # The richer path: FILE.py:ClassName naming a subclass of kuka_core.Controller.
+        self.controller_class: type[Controller] | None = (
+            fn if isinstance(fn, type) and issubclass(fn, Controller) else None)
+        if self.controller_class is not None:
+            self.n_args, self.gains, self.space, self.gravity_comp = 0, {}, fn.space, fn.sim_gravity_comp
+            self._probe_names = []
+            return
         self.n_args = _arity(fn, code)
         self.gains = _declared_gains(self.real.get("GAINS", {}), code)
         space = self.real.get("SPACE", "joint")
@@ -271,6 +278,21 @@ class Reference:
 
 
 # -- the controller -------------------------------------------------------------------------------
+
+def make_user_controller(robot: Robot, code: UserCode, gains: dict[str, Any] | None = None) -> Controller:
+    """The controller a user's file defines: its function wrapped as a `UserController`, or
+    an instance of the `Controller` subclass it names (FILE.py:ClassName)."""
+    loaded = LoadedFile(code)
+    if loaded.controller_class is not None:
+        try:
+            return loaded.controller_class(robot, gains)
+        except Exception as exc:
+            if isinstance(exc, (GainError, UserCodeError)):
+                raise
+            raise UserCodeError(f"{_where(code.filename, exc.__traceback__)} {type(exc).__name__} while creating "
+                                f"{code.label}: {exc}") from None
+    return UserController(robot, code, gains, loaded)
+
 
 class UserController(Controller):
     """A user's file as a kuka-lab Controller (runs on either engine; natively through a
@@ -421,4 +443,4 @@ def check_per_joint(gains: dict[str, Any], n: int, label: str) -> None:
                 raise GainError(f"{label}: {exc}") from None
 
 
-__all__ = ["LoadedFile", "ModelView", "Reference", "UserCode", "UserCodeError", "UserController", "sha256"]
+__all__ = ["LoadedFile", "make_user_controller", "ModelView", "Reference", "UserCode", "UserCodeError", "UserController", "sha256"]

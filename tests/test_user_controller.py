@@ -167,3 +167,14 @@ def test_a_subclass_registered_under_a_built_in_name_runs_its_own_law():
     ref = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=1e-3, duration=1.0)).run()
     assert soft.metrics["rms_error_m"] > 1.2 * ref.metrics["rms_error_m"]  # not the compiled built-in
     assert soft.runner.engine == ref.runner.engine  # natively through the callback when built
+
+
+def test_class_form_runs_a_controller_subclass_named_in_the_file():
+    code = UserCode.from_file(f"{EXAMPLES / 'damped_pd_class.py'}:DampedPD")
+    common = dict(robot="iiwa14-course", dt=1e-3, duration=2.0)
+    damped = Runner(Scenario(controller=code.label, user_code=[code], gains={"c": 0.0}, **common)).run()
+    plain = Runner(Scenario(controller="pd", gains={"P": 100.0, "D": 2.0}, **common)).run()
+    # c = 0 is the course's PD exactly; the class runs through the native callback when built.
+    np.testing.assert_allclose(damped.log.column("tau"), plain.log.column("tau"), rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="c"):
+        Runner(Scenario(controller=code.label, user_code=[code], gains={"c": -1.0}, **common))
