@@ -7,16 +7,21 @@ any state between ticks. Here: the course's PD plus a joint-velocity damping ter
 τ = P(θd − θ) + D(θ̇d − θ̇) − c·θ̇, tracking the joint plan.
 """
 
+from typing import Annotated
+
 import msgspec
 import numpy as np
 
 from kuka_core import Controller
 
 
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]  # validated when the gains are set
+
+
 class DampedPDGains(msgspec.Struct, forbid_unknown_fields=True):
-    P: float = 100.0  # N·m/rad
-    D: float = 2.0  # N·m·s/rad
-    c: float = 0.5  # N·m·s/rad, extra damping
+    P: NonNegative = 100.0  # N·m/rad
+    D: NonNegative = 2.0  # N·m·s/rad
+    c: NonNegative = 0.5  # N·m·s/rad, extra damping
 
 
 class DampedPD(Controller):
