@@ -119,7 +119,8 @@ class LoadedFile:
     def __init__(self, code: UserCode) -> None:
         self.code = code
         try:
-            self.compiled = compile(code.source, code.filename, "exec")
+            # dont_inherit: the user's file must not get this module's `from __future__ import annotations`.
+            self.compiled = compile(code.source, code.filename, "exec", dont_inherit=True)
         except SyntaxError as exc:
             raise UserCodeError(f"{Path(code.filename).name}:{exc.lineno} syntax error in {code.label}: {exc.msg}") from None
         stem = Path(code.filename).stem
