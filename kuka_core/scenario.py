@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import typing
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 import numpy as np
@@ -41,6 +41,63 @@ class Event(msgspec.Struct, forbid_unknown_fields=True):
     step: int
     kind: Literal["gains", "switches", "goals", "controller", "force", "dt"]
     data: dict[str, Any] = {}
+
+    def typed_data(self) -> msgspec.Struct | dict[str, Any]:
+        """`data` decoded through its kind's schema (`EVENT_DATA`); ScenarioError naming the
+        event and the field if it does not fit. Gains stay a dict: their schema is the
+        controller's, checked when they are applied to it."""
+        schema = EVENT_DATA[self.kind]
+        try:
+            return msgspec.convert(self.data, schema)
+        except msgspec.ValidationError as exc:
+            raise ScenarioError(f"event at step {self.step} ({self.kind}): {schema_sentence(exc, self.data)}") from None
+
+
+Finite = Annotated[float, msgspec.Meta()]  # (finiteness is checked where it matters, with its own sentence)
+Vec3 = tuple[float, float, float]
+
+
+class SwitchesData(msgspec.Struct, forbid_unknown_fields=True, omit_defaults=True):
+    """Simulator switches turned on/off by an event (unset: unchanged)."""
+
+    gravity_comp: bool | None = None
+    joint_damping: bool | None = None
+    saturate: bool | None = None
+    rotor_inertia: bool | None = None
+
+
+class GoalsData(msgspec.Struct, forbid_unknown_fields=True, omit_defaults=True):
+    """New goals [m]: from the current state in `segment_time` [s] each, or at the task's `due` times [s]."""
+
+    goals: Annotated[list[Vec3], msgspec.Meta(min_length=1)]
+    segment_time: float | list[float] = 2.0
+    due: list[float] | None = None
+    target: int | None = None  # (the dashboard's Follow: which goal is being dragged)
+
+
+class ControllerData(msgspec.Struct, forbid_unknown_fields=True, omit_defaults=True):
+    """Switch to the controller `name` (a built-in or an embedded user file's label) with `gains`."""
+
+    name: str
+    gains: dict[str, Any] = {}
+    code: UserCode | None = None  # a reloaded user file: its new source takes over at this tick
+
+
+class ForceData(msgspec.Struct, forbid_unknown_fields=True):
+    """A constant push on the end effector [N] from this tick on."""
+
+    force: Vec3 = (0.0, 0.0, 0.0)
+
+
+class DtData(msgspec.Struct, forbid_unknown_fields=True):
+    """A new control period [s] from this tick on."""
+
+    dt: float
+
+
+EVENT_DATA: dict[str, Any] = {"gains": dict[str, Any], "switches": SwitchesData, "goals": GoalsData,
+                              "controller": ControllerData, "force": ForceData, "dt": DtData}
+"""The schema of each event kind's `data` (the session file's format, version 3)."""
 
 
 class ScenarioError(KukaLabError, ValueError):
@@ -180,4 +237,5 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         SimOptions(substeps=self.substeps, integrator=self.integrator, joint_limits=self.joint_limits).validate()
 
 
-__all__ = ["COURSE_GOALS", "Event", "Scenario", "ScenarioError", "schema_sentence"]
+__all__ = ["COURSE_GOALS", "EVENT_DATA", "ControllerData", "DtData", "Event", "ForceData", "GoalsData",
+           "SwitchesData", "Scenario", "ScenarioError", "schema_sentence"]

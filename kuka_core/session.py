@@ -234,6 +234,7 @@ def _check_event(event, gains_type, gains, scenario_robot: str = "", scenario: S
     d, where = event.data, f"event at step {event.step} ({event.kind})"
     if event.step < 0:
         raise ValueError(f"{where}: step must be ≥ 0")
+    event.typed_data()  # the kind's schema first: types and names of the fields (ScenarioError)
     if event.kind == "gains":
         if gains_type is not None:  # (a user's controller: checked when it is loaded)
             gains = validate_gains(gains_type, d, gains)
@@ -257,7 +258,7 @@ def _check_event(event, gains_type, gains, scenario_robot: str = "", scenario: S
         name = d.get("name")
         if scenario is not None and isinstance(name, str) and scenario.user_controller(name) is not None:
             return None, None
-        if name not in CONTROLLERS:
+        if not isinstance(name, str) or name not in CONTROLLERS:
             raise ValueError(f"{where}: unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
         gains_type = CONTROLLERS[name].gains_type
         gains = validate_gains(gains_type, d.get("gains") or {}, gains_type())

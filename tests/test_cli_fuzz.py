@@ -237,3 +237,64 @@ def test_run_arguments(argv):
 @given(argv=mutated(COMPARE_BASES))
 def test_compare_arguments(argv):
     check("compare", argv)
+
+
+# -- session files ---------------------------------------------------------------------------------
+def _base_session() -> dict:
+    """A valid, tiny session (0.05 s on iiwa14-course) as decoded JSON, with events of every kind."""
+    from kuka_core import Event, Runner, Scenario
+    from kuka_core.session import session_bytes
+
+    scenario = Scenario(robot="iiwa14-course", controller="pd", dt=1e-3, duration=0.05, events=[
+        Event(step=5, kind="gains", data={"P": 120.0}), Event(step=10, kind="switches", data={"joint_damping": True}),
+        Event(step=15, kind="force", data={"force": [1.0, 0.0, 0.0]}), Event(step=20, kind="dt", data={"dt": 5e-4}),
+        Event(step=25, kind="goals", data={"goals": [[0.5, 0.3, 0.8]], "segment_time": 1.0}),
+        Event(step=30, kind="controller", data={"name": "computed_torque", "gains": {}})])
+    return json.loads(session_bytes(Runner(scenario)))
+
+
+BASE_SESSION = _base_session()
+SESSION_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10 ** 20, 10 ** 20),
+                           st.booleans(), st.none(), st.text(max_size=8), st.just([]), st.just({}),
+                           st.lists(st.floats(-5, 5), max_size=8), st.just([[0.7, 0.2]]), st.just("rrc"))
+
+
+def _paths(value, prefix=()):
+    """Every (path) into a JSON value: dict keys and list indices."""
+    yield prefix
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _paths(v, (*prefix, i))
+
+
+SESSION_PATHS = [p for p in _paths(BASE_SESSION) if p]
+
+
+@settings(FUZZ, max_examples=300)
+@given(edits=st.lists(st.tuples(st.sampled_from(SESSION_PATHS), st.sampled_from(["set", "delete"]), SESSION_VALUES),
+                      min_size=1, max_size=3))
+def test_session_files(edits):
+    """A valid session with 1–3 fields replaced by any JSON value or deleted: a correct re-run
+    or one line, never a traceback (exit 0, 2 or 3)."""
+    import copy
+
+    raw = copy.deepcopy(BASE_SESSION)
+    for path, op, value in edits:
+        node = raw
+        try:
+            for key in path[:-1]:
+                node = node[key]
+            if op == "delete" and isinstance(node, dict):
+                node.pop(path[-1], None)
+            elif op == "delete" and isinstance(node, list) and path[-1] < len(node):
+                del node[path[-1]]
+            else:
+                node[path[-1]] = value
+        except (KeyError, IndexError, TypeError):
+            continue  # an earlier edit removed the path
+    session = fresh("session.json")
+    session.write_text(json.dumps(raw))
+    check("session", ["run", "--session", str(session), "--json", "--max-log-gb", "0.01"])
