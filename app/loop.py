@@ -28,7 +28,7 @@ from typing import Any, Callable
 import msgspec
 import numpy as np
 
-from kuka_core.controllers import GainError, make_controller
+from kuka_core.controllers import GainError
 from kuka_core.experiment import (
     MARGIN_UNSTABLE,
     Event,
@@ -38,6 +38,9 @@ from kuka_core.experiment import (
     control_period_at,
 )
 from kuka_core.robot import Robot, RobotLoadError, load_robot
+from kuka_core.user_controller import UserCode, UserController
+
+from .user_code import make_any_controller
 
 MAX_LAG_S = 0.1  # wall seconds behind before re-anchoring the pacing clock
 MAX_SLEEP_S = 0.002
@@ -129,6 +132,9 @@ class Settings:
     saturate: bool = True
     rotor_inertia: bool | None = None  # None: the robot's default (on for iiwa14)
     controller_model: str = "plant"
+    # The user's controller files by label (serve --controller-file), their newest version
+    # that loaded; every run's scenario carries them (sessions embed the source).
+    user_code: dict[str, UserCode] = field(default_factory=dict)
 
 
 class SimLoop:
@@ -249,7 +255,7 @@ class SimLoop:
                         goals=[list(map(float, g)) for g in s.goals], segment_time=float(s.segment_time),
                         dt=s.dt, gravity_comp=s.gravity_comp, joint_damping=s.joint_damping, saturate=s.saturate,
                         rotor_inertia=s.rotor_inertia, controller_model=s.controller_model,  # type: ignore[arg-type]
-                        hold_time=3600.0)
+                        user_code=list(s.user_code.values()), hold_time=3600.0)
 
     def _new_runner(self, task: bool) -> Runner:
         scenario = self._scenario()
@@ -316,11 +322,17 @@ class SimLoop:
             elif k == "controller":
                 name = str(d["name"])
                 gains = self.settings.gains.get(name, {})
-                make_controller(name, r.controller_robot, gains, plant=r.robot)  # validate before recording
+                self._make_controller(name, gains)  # validate before recording
                 if self.settings.dt is None:  # new period first: the margin is never shown over 2 by mistake
                     self._auto_dt(name)
                 self.settings.controller = name
-                self._record(Event(step=r.ticks, kind="controller", data={"name": name, "gains": gains}))
+                data: dict[str, Any] = {"name": name, "gains": gains}
+                code = self.settings.user_code.get(name)
+                if code is not None and r.scenario.user_controller(name) != code:
+                    data["code"] = msgspec.to_builtins(code)  # a version this run has not seen yet
+                self._record(Event(step=r.ticks, kind="controller", data=data))
+            elif k == "user_code":
+                self._user_code_reloaded(d["code"], list(d["gain_names"]))
             elif k == "gains":
                 name = r.controller.name
                 merged = {**self.settings.gains.get(name, {}), **d}
@@ -380,9 +392,44 @@ class SimLoop:
         else:
             self._notify("info", f"Motor rotor inertia {state}; stability margin {r.margin:.3g}.")
 
+    def _make_controller(self, name: str, gains: dict[str, Any]) -> Any:
+        """A spare controller (built-in or user file) on the runner's models, for checks."""
+        r = self.runner
+        ctrl = make_any_controller(name, r.controller_robot, gains, self.settings.user_code, plant=r.robot)
+        if isinstance(ctrl, UserController):
+            ctrl.dt = r.dt
+        return ctrl
+
+    def _user_code_reloaded(self, code: UserCode, gain_names: list[str]) -> None:
+        """A controller file changed and its new version loaded (app/user_code.py): it takes
+        over at this tick as a recorded "controller" event with the code; a run the old
+        version had stopped resumes from the tick that failed."""
+        s, r, label = self.settings, self.runner, code.label
+        s.user_code[label] = code
+        kept = {k: v for k, v in s.gains.get(label, {}).items() if k in gain_names}  # GAINS may have changed
+        s.gains[label] = kept
+        if r.controller.name != label:
+            self._notify("info", f"reloaded {label} (it runs when you select it)")
+            return
+        stopped = r.diverged is not None and r.stopped_by == "user_code"
+        if r.diverged is not None and not stopped:
+            self._notify("info", f"reloaded {label}; the run had stopped: press Reset to run it")
+            return
+        old_gravity, held_gravity = r.controller.sim_gravity_comp, r.sim.options.gravity_comp
+        self._record(Event(step=r.ticks, kind="controller",
+                           data={"name": label, "gains": kept, "code": msgspec.to_builtins(code)}))
+        if r.controller.sim_gravity_comp == old_gravity and r.sim.options.gravity_comp != held_gravity:
+            # GRAVITY_COMP did not change: keep the user's switch (a switch event, so it replays).
+            self._record(Event(step=r.ticks, kind="switches", data={"gravity_comp": held_gravity}))
+        if stopped and r.resume_after_user_code():
+            self.paused = False
+            self._notify("info", f"reloaded {label}: the run goes on from t = {r.sim.t:.3f} s with the new version")
+        else:
+            self._notify("info", f"reloaded {label}: the new version runs from t = {r.sim.t:.3f} s")
+
     def _defaults_event(self, r: Runner) -> Event:
         """A gains event that restores the controller's defaults for the plant as it is now."""
-        gains = make_controller(r.controller.name, r.controller_robot, {}, plant=r.robot).gains
+        gains = self._make_controller(r.controller.name, {}).gains
         return Event(step=r.ticks, kind="gains", data=msgspec.to_builtins(gains))
 
     def _auto_dt(self, controller_name: str, gains: dict[str, Any] | None = None) -> None:
@@ -390,7 +437,7 @@ class SimLoop:
         r = self.runner
         if gains is None:
             gains = self.settings.gains.get(controller_name, {})
-        ctrl = make_controller(controller_name, r.controller_robot, gains, plant=r.robot)
+        ctrl = self._make_controller(controller_name, gains)
         goals = np.asarray(self.settings.goals, dtype=float)
         dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q,
                                    gravity_comp=r.sim.options.gravity_comp)
@@ -415,7 +462,7 @@ class SimLoop:
         """As `_auto_dt`, without IK: the margin at the current pose and at the goals' known
         IK solutions (one evaluation per slider message must fit in a tick or two)."""
         r = self.runner
-        ctrl = make_controller(controller_name, r.controller_robot, gains, plant=r.robot)
+        ctrl = self._make_controller(controller_name, gains)
         ctrl.hold(r.sim.t, r.sim.q)
         poses = [r.sim.q, *(r.plan.q_goals if r.plan is not None else [])]
         dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t, gravity_comp=r.sim.options.gravity_comp)
@@ -446,6 +493,10 @@ class SimLoop:
         if not ok:
             self.paused = True
             d = self.runner.diverged
+            if self.runner.stopped_by == "user_code":  # nothing is lost: the failing tick did nothing
+                self._notify("error", f"Paused at t = {d.t:.3f} s: {d.reason}. Save a fixed file to go on from "
+                                      f"this tick, or press Reset.")
+                return ok
             hint = ""
             if self.runner.margin >= 2.0:
                 hint = (f" The stability margin is {self.runner.margin:.2f} ≥ 2 at dt = {self.runner.dt * 1e3:g} ms: "

@@ -22,12 +22,13 @@ import msgspec
 import numpy as np
 import viser
 
-from kuka_core.controllers import CONTROLLERS, GainError, make_controller
+from kuka_core.controllers import CONTROLLERS, GainError
 from kuka_core.controllers.gain_meta import SCALE_RANGE, GainSpec, check_value, gain_specs
 from kuka_core.robot import ROBOTS, Robot, available_robots
 
 from .client_hooks import install_client_hooks
 from .loop import SimLoop
+from .user_code import make_any_controller, source_markdown, user_gain_specs
 
 SPEEDS = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "as fast as possible": math.inf}
 CONTROLLER_MODELS = {"same as the plant": "plant", "links only (no rotor inertia)": "links_only",
@@ -87,13 +88,14 @@ class ControlPanel:
         self._on_robot_change = on_robot_change
         self._robot = loop.robot()
         self._reset_check: tuple[int, viser.ClientHandle | None] | None = None
+        self._code_shown: tuple[str, str] | None = None  # (controller, sha256) the Code view shows
         install_client_hooks(server)
         gui = server.gui
         s = loop.settings
         self.status = gui.add_html(self._status_html(None))
         tabs = gui.add_tab_group()
         with tabs.add_tab("Run", viser.Icon.PLAYER_PLAY):
-            self.controller = gui.add_dropdown("Controller", tuple(CONTROLLERS), initial_value=s.controller)
+            self.controller = gui.add_dropdown("Controller", self._controller_names(), initial_value=s.controller)
             self.controller_help = gui.add_markdown(self._controller_help(s.controller))
             self.run_button = gui.add_button("Run task (home → goal 1 → goal 2)", icon=viser.Icon.PLAYER_PLAY)
             with gui.add_folder("Playback"):
@@ -147,6 +149,8 @@ class ControlPanel:
                              "(including gain changes, recorded as timed events) as one zip.")
             self.export_button = gui.add_button("Export session", color=SECONDARY, icon=viser.Icon.DOWNLOAD)
             self.export_status = gui.add_markdown("")
+        with tabs.add_tab("Code", viser.Icon.CODE):
+            self.code_view = gui.add_markdown(self._code_markdown(None))
         self._wire()
 
     # -- gains ---------------------------------------------------------------------------
@@ -185,21 +189,42 @@ class ControlPanel:
                                   "then Enter or leave the field to apply. A *× default* slider scales the "
                                   "defaults ×0.1 … ×10 and keeps their ratios.</small>")
         with self.gains_tab:
-            for name in CONTROLLERS:
+            for name in self._controller_names():
                 self.gain_widgets[name] = self._build_gains(name, robot)
         self._show_gains(self.controller.value)
 
+    def _controller_names(self) -> tuple[str, ...]:
+        """The dropdown: the built-ins, then the user's files (serve --controller-file)."""
+        return (*CONTROLLERS, *self.loop.settings.user_code)
+
+    def _make(self, name: str, robot: Robot | None = None, gains: dict[str, Any] | None = None):
+        """A spare controller by name (built-in or user file) for defaults and metadata."""
+        return make_any_controller(name, robot or self._robot, gains, self.loop.settings.user_code)
+
+    def user_code_changed(self, label: str) -> None:
+        """A user file was reloaded: rebuild its gain widgets (its GAINS may have changed)."""
+        old = self.gain_widgets.pop(label, None)
+        if old is not None:
+            old.folder.remove()
+        with self.gains_tab:
+            self.gain_widgets[label] = self._build_gains(label, self._robot)
+        self._show_gains(self.controller.value)
+        if self.controller.value == label:
+            self.controller_help.content = self._controller_help(label)
+
     def _current_gains(self, name: str, robot: Robot) -> dict[str, Any]:
         try:
-            gains = make_controller(name, robot, self.loop.settings.gains.get(name, {})).gains
+            gains = self._make(name, robot, self.loop.settings.gains.get(name, {})).gains
         except (GainError, ValueError):  # overrides for another arm (e.g. 7 values on a 6-DOF arm)
-            gains = make_controller(name, robot).gains
+            gains = self._make(name, robot).gains
         return msgspec.structs.asdict(gains)
 
     def _build_gains(self, name: str, robot: Robot) -> GainWidgets:
         gui = self.server.gui
-        specs = {s.name: s for s in gain_specs(CONTROLLERS[name].gains_type)}
-        defaults = msgspec.structs.asdict(make_controller(name, robot).gains)
+        spare = self._make(name, robot)
+        user = name in self.loop.settings.user_code
+        specs = {s.name: s for s in (user_gain_specs(spare) if user else gain_specs(CONTROLLERS[name].gains_type))}
+        defaults = msgspec.structs.asdict(spare.gains)
         current = self._current_gains(name, robot)
         gw = GainWidgets(gui.add_folder(f"{name} gains", visible=False), specs, defaults)
         with gw.folder:
@@ -224,6 +249,8 @@ class ControlPanel:
                                                    format_number(values[i]), hint=hint) for i in range(size)]
                 gw.forms.append(form)
                 form.on_submit(lambda e, name=name, gw=gw, key=key: self._submit_gain(e, name, gw, key))
+            if not specs:
+                gui.add_markdown(f"<small>{name} declares no GAINS.</small>")
             gw.restore = gui.add_button("Restore defaults", color=SECONDARY, icon=viser.Icon.ARROW_BACK_UP,
                                         hint=f"{name}'s default gains on {robot.name}")
         for key, box in gw.switches.items():
@@ -322,13 +349,16 @@ class ControlPanel:
             gw.folder.visible = n == name
 
     # -- gravity compensation follows the controller, visibly --------------------------------
-    @staticmethod
-    def _course_gravity(name: str) -> bool:
+    def _course_gravity(self, name: str) -> bool:
+        if name in self.loop.settings.user_code:  # the file's GRAVITY_COMP
+            return bool(self._make(name).sim_gravity_comp)
         return bool(CONTROLLERS[name].sim_gravity_comp)
 
     def _gravity_note(self, name: str, changed: bool) -> str:
         on = self._course_gravity(name)
         why = "the law contains no g(q)" if on else "its law contains g(q) itself"
+        if name in self.loop.settings.user_code:
+            why = f"GRAVITY_COMP = {on} in the file"
         verb = "Set" if changed else "Is"
         return (f"<small>{verb} **{'on' if on else 'off'}** for **{name}**, the course's setting ({why}). "
                 "Changing the controller sets it again; tick or untick to override.</small>")
@@ -477,10 +507,34 @@ class ControlPanel:
         except Exception:
             pass
 
-    @staticmethod
-    def _controller_help(name: str) -> str:
-        c = CONTROLLERS[name]
-        return f"<small>{c.description}</small>"
+    def _controller_help(self, name: str) -> str:
+        code = self.loop.settings.user_code.get(name)
+        if code is not None:
+            return (f"<small>your controller <code>{code.filename}</code> (function {code.function}); "
+                    "saving the file reloads it; its source is in *Code*</small>")
+        return f"<small>{CONTROLLERS[name].description}</small>"
+
+    # -- the Code view -----------------------------------------------------------------------
+    def _code_markdown(self, controller: Any) -> str:
+        """The source of the running controller if it is a user file, else which files there are."""
+        code = getattr(controller, "code", None)
+        if code is not None:
+            return "<small>The source that is running now (read-only; edit the file, it reloads on save).</small>\n\n" \
+                + source_markdown(code)
+        files = ", ".join(f"`{label}`" for label in self.loop.settings.user_code)
+        name = getattr(controller, "name", self.loop.settings.controller)
+        return (f"**{name}** is a built-in controller (compiled). Your own controller files appear here when one "
+                f"runs: start the dashboard with `kuka-lab serve --controller-file my_controller.py` "
+                + (f"(loaded now: {files})." if files else "(none loaded now)."))
+
+    def update_code_view(self) -> None:
+        """Refresh the Code view when the running controller or its version changed."""
+        ctrl = self.loop.runner.controller
+        code = getattr(ctrl, "code", None)
+        key = (ctrl.name, code.sha256 if code is not None else "")
+        if key != self._code_shown:
+            self._code_shown = key
+            self.code_view.content = self._code_markdown(ctrl)
 
     # -- status ----------------------------------------------------------------------------
     STATUS_ROWS = 5  # fixed: a longer state never wraps and moves the tabs below
@@ -537,6 +591,7 @@ class ControlPanel:
         if html != self.status.content:
             self.status.content = html
         self._check_reset(st)
+        self.update_code_view()
 
 
 def _strip_tags(html: str) -> str:

@@ -24,12 +24,14 @@ import viser
 
 from kuka_core.ik import solve_ik
 from kuka_core.robot import Robot
+from kuka_core.user_controller import UserCode, set_call_guard
 
 from .loop import Settings, SimLoop
 from .panel import ControlPanel
 from .plots import LivePlots
 from .scene import RobotScene, set_initial_camera
 from .theme import GOAL_COLORS, apply_theme
+from .user_code import UserFiles, Watchdog
 
 SCENE_HZ = 40.0
 PLOT_HZ = 10.0
@@ -75,9 +77,16 @@ class Dashboard:
     """The running dashboard: a viser server with scene, panel, plots and the sim loop."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14",
-                 settings: Settings | None = None) -> None:
+                 settings: Settings | None = None, controller_files: list[str] | None = None) -> None:
         settings = settings or Settings(robot=robot)
         settings.robot = robot
+        # The user's files (read and imported now: UserCodeError if one is broken); the first
+        # is the initial controller. Every call into them is time-limited (an endless loop).
+        self.user_files = UserFiles(list(controller_files or []))
+        if self.user_files.files:
+            set_call_guard(Watchdog().guard)
+            settings.user_code = self.user_files.codes
+            settings.controller = next(iter(self.user_files.files))
         self.loop = SimLoop(settings, on_event=self._on_loop_event)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.host, self.port = host, self.server.get_port()
@@ -100,6 +109,8 @@ class Dashboard:
         self.panel = ControlPanel(self.server, self.loop, self._export, self._change_robot)
         self.panel.push_release.on_click(lambda _e: self._release_push())
         self.panel.push_enable.on_update(lambda _e: self._push_toggled())
+        self.user_files.on_reload.append(self._user_code_reloaded)
+        self.user_files.on_error.append(lambda label, message: self.panel.notify("error", message))
         self._last_force = np.zeros(3)
         self._generation = self.loop.generation
         self._stop = threading.Event()
@@ -120,9 +131,11 @@ class Dashboard:
     def start(self) -> None:
         self.loop.start()
         self._ui_thread.start()
+        self.user_files.start()
 
     def stop(self) -> None:
         self._stop.set()
+        self.user_files.stop()
         self.loop.stop()
         if self._ui_thread.is_alive():
             self._ui_thread.join(2.0)
@@ -136,6 +149,12 @@ class Dashboard:
     # -- events from the loop and the GUI ------------------------------------------------------
     def _on_loop_event(self, level: str, message: str) -> None:
         self.panel.notify(level, message)
+
+    def _user_code_reloaded(self, code: UserCode, gain_names: list[str]) -> None:
+        """Watcher thread: a file's new version loaded; the sim thread switches to it, the
+        panel rebuilds its gain widgets (GAINS may have changed)."""
+        self.loop.post("user_code", {"code": code, "gain_names": gain_names}, key=f"user_code:{code.label}")
+        self.panel.user_code_changed(code.label)
 
     def _goal_moved(self, k: int, p: np.ndarray) -> None:
         """Gizmo callback: reachability by IK at once, then tell the sim thread."""
@@ -269,12 +288,15 @@ class Dashboard:
             self._stop.wait(max(0.0, 1.0 / SCENE_HZ - elapsed))
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_seconds: float | None = None) -> int:
+def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_seconds: float | None = None,
+          controller_files: list[str] | None = None) -> int:
     """Start the dashboard and block until Ctrl-C (or `run_seconds`). Returns an exit code."""
     check_port(host, port)
-    dash = Dashboard(host, port, robot)
+    dash = Dashboard(host, port, robot, controller_files=controller_files)
     dash.start()
     print(f"kuka-lab dashboard: {dash.url}   (robot {robot}; Ctrl-C to stop)", flush=True)
+    for label, f in dash.user_files.files.items():
+        print(f"  your controller {label}: {f.path} (reloads when you save it)", flush=True)
     if not is_loopback(host):
         print(f"warning: serving on {host}, reachable from other machines on your network; "
               f"there is no authentication", file=sys.stderr, flush=True)

@@ -194,11 +194,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     # Imported here: kuka_core never imports viser at import time (DESIGN.md).
     from app.server import PortInUse, serve
 
+    from .user_controller import UserCodeError
+
     if not (0 <= args.port <= 65535):
         raise UsageError(f"--port must be 0…65535, got {args.port}")
     try:
-        return serve(args.host, args.port, args.robot, args.run_seconds)
-    except PortInUse as exc:
+        return serve(args.host, args.port, args.robot, args.run_seconds, controller_files=args.controller_file)
+    except (PortInUse, UserCodeError) as exc:
         raise UsageError(str(exc)) from None
 
 
@@ -209,6 +211,9 @@ def _register_serve(sub: argparse._SubParsersAction) -> None:
     sv.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1, this machine only)")
     sv.add_argument("--port", type=int, default=8080)
     sv.add_argument("--robot", default="iiwa14", choices=list(ROBOTS))
+    sv.add_argument("--controller-file", action="append", default=[], metavar="FILE.py[:NAME]",
+                    help="your own controller file (repeatable): in the controller dropdown under its name, "
+                         "reloaded when you save it")
     sv.add_argument("--run-seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests and benchmarks
     sv.set_defaults(func=cmd_serve)
 

@@ -17,7 +17,7 @@ import msgspec
 from . import native
 from .cli import UsageError
 from .controllers import CONTROLLERS
-from .experiment import Runner, RunResult, Scenario
+from .experiment import Runner, RunResult, Scenario, ScenarioError
 from .export import (
     ExportError,
     check_out_dir,
@@ -189,7 +189,11 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
                   "the Python engine (same physics, the log differs in the last bits)", file=sys.stderr)
             session.resolved.engine = "python"
         raw = session.scenario
-        _allow_embedded_code(raw.user_code, given, args.allow_code, f"session {args.session}")
+        try:  # the files and every hot-reloaded version in its events
+            embedded = raw.embedded_code()
+        except ScenarioError as exc:
+            raise UsageError(f"session {args.session}: {exc}") from None
+        _allow_embedded_code(embedded, given, args.allow_code, f"session {args.session}")
         new_controller = args.controller and args.controller != raw.controller
         if new_controller or (args.robot and args.robot != raw.robot):
             # Only what the session set itself carries over; defaults and dt are the new choice's.

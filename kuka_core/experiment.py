@@ -48,7 +48,9 @@ class Event(msgspec.Struct, forbid_unknown_fields=True):
     kind: "gains" (data = gain changes), "switches" (data = gravity_comp / joint_damping /
     saturate / rotor_inertia booleans), "goals" (data = {"goals": [[x,y,z],…], "segment_time": s} to go there
     from the current state, or {"goals": …, "due": [t1, …]} to keep a task's due times),
-    "controller" (data = {"name": …, "gains": {…}}), "force" (data = {"force": [fx,fy,fz]} N),
+    "controller" (data = {"name": …, "gains": {…}}, and for a user's file optionally "code": a
+    `UserCode` as a dict — the file's new version, which replaces that label's code from this
+    tick on: the dashboard's hot reload), "force" (data = {"force": [fx,fy,fz]} N),
     "dt" (data = {"dt": s}, a new control period from this tick on).
     """
 
@@ -139,6 +141,16 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         """The embedded user controller named `label`, if any."""
         return next((c for c in self.user_code if c.label == label), None)
 
+    def embedded_code(self) -> list[UserCode]:
+        """Every user source this scenario would execute: `user_code` and the new versions
+        carried by "controller" events (hot reloads). ScenarioError if one is malformed."""
+        out = list(self.user_code)
+        for e in self.events:
+            data = e.data if isinstance(e, Event) else dict(e).get("data", {})
+            if isinstance(data, dict) and data.get("code") is not None:
+                out.append(event_code(data["code"]))
+        return out
+
     def segment_times(self) -> list[float]:
         seg = np.broadcast_to(np.asarray(self.segment_time, dtype=float), (len(self.goals),))
         return [float(s) for s in seg]
@@ -165,7 +177,7 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         if self.controller not in CONTROLLERS and self.user_controller(self.controller) is None:
             raise ValueError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)} "
                              f"or a file path/to/controller.py")
-        for code in self.user_code:
+        for code in self.embedded_code():
             code.check_hash()
         if not self.goals:
             raise ValueError("at least one goal is needed")
@@ -188,6 +200,16 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             raise ValueError(f"controller_model 'course' needs an iiwa14 arm (the course's inertias are the "
                              f"iiwa's), got robot {self.robot!r}")
         SimOptions(substeps=self.substeps, integrator=self.integrator, joint_limits=self.joint_limits).validate()
+
+
+def event_code(raw: Any) -> UserCode:
+    """A "controller" event's "code" (a UserCode as a dict) decoded; ScenarioError if not."""
+    if isinstance(raw, UserCode):
+        return raw
+    try:
+        return msgspec.convert(raw, UserCode)
+    except msgspec.ValidationError as exc:
+        raise ScenarioError(f"a controller event's code: {exc}") from None
 
 
 class Snapshot(msgspec.Struct):
@@ -402,7 +424,9 @@ class Runner:
         for e in self.events:
             try:
                 if e.kind == "controller":
-                    spare = self._make_controller(str(e.data.get("name")), dict(e.data.get("gains") or {}))
+                    code = e.data.get("code")
+                    spare = self._make_controller(str(e.data.get("name")), dict(e.data.get("gains") or {}),
+                                                  None if code is None else event_code(code))
                 elif e.kind == "gains":
                     if spare is None:
                         spare = self._make_controller(self.scenario.controller, dict(self.scenario.gains))
@@ -444,9 +468,10 @@ class Runner:
             model.set_armature(np.zeros(model.nq))
         return model
 
-    def _make_controller(self, name: str, gains: dict[str, Any]) -> Controller:
-        """A built-in by registry name, or a user's file embedded in the scenario by label."""
-        code = self.scenario.user_controller(name)
+    def _make_controller(self, name: str, gains: dict[str, Any], code: UserCode | None = None) -> Controller:
+        """A built-in by registry name, or a user's file embedded in the scenario by label
+        (or `code` itself: a hot reload's new version)."""
+        code = code if code is not None else self.scenario.user_controller(name)
         if code is None:
             return make_controller(name, self.controller_robot, gains, plant=self.robot)
         ctrl = UserController(self.controller_robot, code, gains)
@@ -508,7 +533,10 @@ class Runner:
                 self.goal_times = list(self.plan.times[1:])
                 self.warnings.extend(self.plan.warnings())
         elif event.kind == "controller":
-            self.switch_controller(d["name"], d.get("gains") or {})
+            code = None if d.get("code") is None else event_code(d["code"])
+            if code is not None and code.label != d["name"]:
+                raise ScenarioError(f"a controller event for {d['name']!r} carries the code of {code.label!r}")
+            self.switch_controller(d["name"], d.get("gains") or {}, code)
         elif event.kind == "dt":
             self.set_dt(float(d["dt"]))
         elif event.kind == "force":
@@ -521,10 +549,15 @@ class Runner:
             # time): a slider sends one event per tick and the margin costs 2n torque calls.
             self._update_margin()
 
-    def switch_controller(self, name: str, gains: dict[str, Any]) -> None:
+    def switch_controller(self, name: str, gains: dict[str, Any], code: UserCode | None = None) -> None:
         """Swap the controller mid-motion: the new one plans from the current state toward
-        the goals not yet due, so the reference starts where the arm is (no jump)."""
-        new = self._make_controller(name, gains)
+        the goals not yet due, so the reference starts where the arm is (no jump). `code`:
+        a user file's new version, which replaces that label's code in `scenario.user_code`."""
+        new = self._make_controller(name, gains, code)
+        if code is not None:
+            code.check_hash()
+            others = [c for c in self.scenario.user_code if c.label != code.label]
+            self.scenario = msgspec.structs.replace(self.scenario, user_code=[*others, code])
         if self.holding:
             new.hold(self.sim.t, self.sim.q)
         else:
@@ -556,6 +589,18 @@ class Runner:
             self.controller.dt = self.dt
         self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
         self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
+
+    def resume_after_user_code(self) -> bool:
+        """Clear a stop by the user's code (`stopped_by == "user_code"`) so the run goes on from
+        the tick that failed: that tick logged nothing and integrated nothing, so state and log
+        are as they were before it. Call it after an event that replaces the failing code at
+        this tick (the replay applies that event before the tick, so it never calls the old
+        code there: the same log, bit for bit). False if the run was not stopped that way."""
+        if self.diverged is None or self.stopped_by != "user_code":
+            return False
+        self.diverged = None
+        self.stopped_by = "diverged"
+        return True
 
     def hold(self) -> None:
         """Hold the current pose: no task (the dashboard's idle state)."""

@@ -91,6 +91,21 @@ def sha256(source: str) -> str:
     return hashlib.sha256(source.encode("utf-8")).hexdigest()
 
 
+CallGuard = Callable[[Callable[..., Any]], Callable[..., Any]]
+_call_guard: CallGuard | None = None
+
+
+def set_call_guard(guard: CallGuard | None) -> None:
+    """Wrap every later call into user code (its import, each controller call) with
+    `guard(fn) -> fn'`: the dashboard's time limit (app/user_code.py). None: direct calls."""
+    global _call_guard
+    _call_guard = guard
+
+
+def _guarded(fn: Callable[..., Any]) -> Callable[..., Any]:
+    return fn if _call_guard is None else _call_guard(fn)
+
+
 # -- loading -----------------------------------------------------------------------------------
 
 def _where(filename: str, tb: types.TracebackType | None) -> str:
@@ -105,7 +120,7 @@ def _where(filename: str, tb: types.TracebackType | None) -> str:
 def _exec_module(code: UserCode, compiled: types.CodeType, name: str) -> dict[str, Any]:
     namespace: dict[str, Any] = {"__name__": name, "__file__": code.filename, "__builtins__": __builtins__}
     try:
-        exec(compiled, namespace)  # noqa: S102 — the user named this file (see module docstring)
+        _guarded(exec)(compiled, namespace)  # noqa: S102 — the user named this file (see module docstring)
     except Exception as exc:
         raise UserCodeError(f"{_where(code.filename, exc.__traceback__)} {type(exc).__name__} while importing "
                             f"{code.label}: {exc}") from None
@@ -286,6 +301,7 @@ class UserController(Controller):
         self.dt = 0.0
         self.error: UserCodeError | None = None
         self._fn = self.file.function("probe" if probing else "real")
+        self._invoke = _guarded(self._fn)
         super().__init__(robot, gains)
         self.model_view = ModelView(self.robot)
         self.joint_schedule = None
@@ -337,7 +353,7 @@ class UserController(Controller):
         else:
             args = (t, _frozen(q), _frozen(dq), Reference(self, t, tracked), self.gains_view)
         try:
-            out = self._fn(*args)
+            out = self._invoke(*args)
         except Exception as exc:
             raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {type(exc).__name__} in "
                              f"{self.code.function}(t = {t:.4f} s): {exc}") from None
@@ -406,4 +422,5 @@ def check_per_joint(gains: dict[str, Any], n: int, label: str) -> None:
                 raise GainError(f"{label}: {exc}") from None
 
 
-__all__ = ["LoadedFile", "ModelView", "Reference", "UserCode", "UserCodeError", "UserController", "sha256"]
+__all__ = ["LoadedFile", "ModelView", "Reference", "UserCode", "UserCodeError", "UserController", "set_call_guard",
+           "sha256"]
