@@ -328,7 +328,7 @@ class SimLoop:
                 self.settings.controller = name
                 data: dict[str, Any] = {"name": name, "gains": gains}
                 code = self.settings.user_code.get(name)
-                if code is not None and r.scenario.user_controller(name) != code:
+                if code is not None and r.user_code.get(name) != code:
                     data["code"] = msgspec.to_builtins(code)  # a version this run has not seen yet
                 self._record(Event(step=r.ticks, kind="controller", data=data))
             elif k == "user_code":

@@ -363,6 +363,9 @@ class Runner:
         scenario.validate()
         scenario = scenario.typed()  # (events given as dicts become Events)
         self.scenario = scenario
+        # The version of each user file in use now: the scenario's, until a "controller" event
+        # brings a new one (hot reload). `scenario` itself stays as given (sessions record it).
+        self.user_code: dict[str, UserCode] = {c.label: c for c in scenario.user_code}
         self.robot = self._make_plant(robot)
         self.controller_robot = self._make_controller_model()
         self.q_start = self.robot.home() if scenario.q0 is None else self.robot.check_q(scenario.q0, "q0")
@@ -471,7 +474,7 @@ class Runner:
     def _make_controller(self, name: str, gains: dict[str, Any], code: UserCode | None = None) -> Controller:
         """A built-in by registry name, or a user's file embedded in the scenario by label
         (or `code` itself: a hot reload's new version)."""
-        code = code if code is not None else self.scenario.user_controller(name)
+        code = code if code is not None else self.user_code.get(name)
         if code is None:
             return make_controller(name, self.controller_robot, gains, plant=self.robot)
         ctrl = UserController(self.controller_robot, code, gains)
@@ -552,12 +555,11 @@ class Runner:
     def switch_controller(self, name: str, gains: dict[str, Any], code: UserCode | None = None) -> None:
         """Swap the controller mid-motion: the new one plans from the current state toward
         the goals not yet due, so the reference starts where the arm is (no jump). `code`:
-        a user file's new version, which replaces that label's code in `scenario.user_code`."""
+        a user file's new version, which replaces that label's code in `user_code` from now on."""
         new = self._make_controller(name, gains, code)
         if code is not None:
             code.check_hash()
-            others = [c for c in self.scenario.user_code if c.label != code.label]
-            self.scenario = msgspec.structs.replace(self.scenario, user_code=[*others, code])
+            self.user_code[code.label] = code
         if self.holding:
             new.hold(self.sim.t, self.sim.q)
         else:

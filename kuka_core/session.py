@@ -253,8 +253,9 @@ def _check_event(event, gains_type, gains, scenario_robot: str = "", scenario: S
             raise ValueError(f"{where}: due must be a list of times [s]")
     elif event.kind == "controller":
         name = d.get("name")
-        if scenario is not None and isinstance(name, str) and scenario.user_controller(name) is not None:
-            return None, None
+        if scenario is not None and isinstance(name, str) and (scenario.user_controller(name) is not None
+                                                               or d.get("code") is not None):
+            return None, None  # a user's file (or a hot reload's new version, checked by validate)
         if name not in CONTROLLERS:
             raise ValueError(f"{where}: unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
         gains_type = CONTROLLERS[name].gains_type
