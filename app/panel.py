@@ -233,7 +233,7 @@ class ControlPanel:
                     gw.switches[key] = gui.add_checkbox(spec.label, bool(current[key]), hint=spec.help or None)
                     continue
                 unit = f" [{spec.unit}]" if spec.unit else ""
-                with gui.add_form(f"{spec.label}{unit}", expand_by_default=spec.kind == "vector") as form:
+                with gui.add_form(f"{spec.label}{unit}", expand_by_default=spec.kind == "vector" or user) as form:
                     if spec.scalable and spec.group not in gw.scales:
                         factor = self._factor(current[key], defaults[key])
                         gw.scales[spec.group] = gui.add_slider(
