@@ -153,6 +153,9 @@ class Dashboard:
     def _user_code_reloaded(self, code: UserCode, gain_names: list[str]) -> None:
         """Watcher thread: a file's new version loaded; the sim thread switches to it, the
         panel rebuilds its gain widgets (GAINS may have changed)."""
+        # The panel builds the widgets from the settings' version before the sim thread has
+        # applied the command: set it here too (one dict item; the command sets the same).
+        self.loop.settings.user_code[code.label] = code
         self.loop.post("user_code", {"code": code, "gain_names": gain_names}, key=f"user_code:{code.label}")
         self.panel.user_code_changed(code.label)
 
