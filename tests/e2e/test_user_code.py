@@ -149,6 +149,7 @@ def test_an_endless_loop_is_interrupted_and_the_dashboard_stays_responsive(pg, u
     notification(pg, r"student_pd\.py:[45] CallTimeout in controller.*did not return within 1 s").wait_for()
     assert loop.paused and loop.alive
     # Responsive: a click is applied (the speed dropdown's command reaches the sim thread).
+    pg.get_by_role("tab", name="Run").click()
     pg.get_by_role("combobox", name="Speed").click()
     pg.get_by_role("option", name="2×", exact=True).click()
     wait_until(lambda: loop.speed == 2.0, pg, what="the speed change")
