@@ -24,6 +24,7 @@ import viser
 
 from kuka_core.ik import solve_ik
 from kuka_core.robot import Robot
+from kuka_core.user_controller import UserCode, set_call_guard
 
 from .loop import Settings, SimLoop
 from .panel import ControlPanel
@@ -31,6 +32,7 @@ from .plots import LivePlots
 from .push import unmovable_fraction
 from .scene import PushHandle, RobotScene, push_offset, set_initial_camera
 from .theme import GOAL_COLORS, apply_theme
+from .user_code import UserFiles, Watchdog
 
 SCENE_HZ = 40.0
 PLOT_HZ = 10.0
@@ -101,10 +103,17 @@ class Dashboard:
     """The running dashboard: a viser server with scene, panel, plots and the sim loop."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14",
-                 settings: Settings | None = None) -> None:
+                 settings: Settings | None = None, controller_files: list[str] | None = None) -> None:
         fix_malloc_mmap_threshold()  # before the meshes are loaded (item 10 of issue 12)
         settings = settings or Settings(robot=robot)
         settings.robot = robot
+        # The user's files (read and imported now: UserCodeError if one is broken); the first
+        # is the initial controller. Every call into them is time-limited (an endless loop).
+        self.user_files = UserFiles(list(controller_files or []))
+        if self.user_files.files:
+            set_call_guard(Watchdog().guard)
+            settings.user_code = self.user_files.codes
+            settings.controller = next(iter(self.user_files.files))
         self.loop = SimLoop(settings, on_event=self._on_loop_event)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.host, self.port = host, self.server.get_port()
@@ -139,6 +148,8 @@ class Dashboard:
         goals_panel.on_reset(self._reset_goals)
         for k, goal in enumerate(self.goals):
             goals_panel.show(k, goal.position, True)
+        self.user_files.on_reload.append(self._user_code_reloaded)
+        self.user_files.on_error.append(lambda label, message: self.panel.notify("error", message))
         self._last_force = np.zeros(3)
         self._generation = self.loop.generation
         self._stop = threading.Event()
@@ -159,9 +170,11 @@ class Dashboard:
     def start(self) -> None:
         self.loop.start()
         self._ui_thread.start()
+        self.user_files.start()
 
     def stop(self) -> None:
         self._stop.set()
+        self.user_files.stop()
         self.loop.stop()
         if self._ui_thread.is_alive():
             self._ui_thread.join(2.0)
@@ -175,6 +188,15 @@ class Dashboard:
     # -- events from the loop and the GUI ------------------------------------------------------
     def _on_loop_event(self, level: str, message: str) -> None:
         self.panel.notify(level, message)
+
+    def _user_code_reloaded(self, code: UserCode, gain_names: list[str]) -> None:
+        """Watcher thread: a file's new version loaded; the sim thread switches to it, the
+        panel rebuilds its gain widgets (GAINS may have changed)."""
+        # The panel builds the widgets from the settings' version before the sim thread has
+        # applied the command: set it here too (one dict item; the command sets the same).
+        self.loop.settings.user_code[code.label] = code
+        self.loop.post("user_code", {"code": code, "gain_names": gain_names}, key=f"user_code:{code.label}")
+        self.panel.user_code_changed(code.label)
 
     def _goal_moved(self, k: int, p: np.ndarray) -> None:
         """Gizmo callback (or a typed position): reachability by IK at once, then tell the
@@ -277,8 +299,8 @@ class Dashboard:
             return
         def work() -> None:
             try:
-                from kuka_core.runner import Runner
                 from kuka_core.export import export_bundle
+                from kuka_core.runner import Runner
 
                 self.panel.export_status.content = "re-running the session headlessly…"
                 scenario = self.loop.session_scenario()
@@ -388,12 +410,15 @@ class Dashboard:
             self._stop.wait(max(0.0, 1.0 / SCENE_HZ - elapsed))
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_seconds: float | None = None) -> int:
+def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_seconds: float | None = None,
+          controller_files: list[str] | None = None) -> int:
     """Start the dashboard and block until Ctrl-C (or `run_seconds`). Returns an exit code."""
     check_port(host, port)
-    dash = Dashboard(host, port, robot)
+    dash = Dashboard(host, port, robot, controller_files=controller_files)
     dash.start()
     print(f"kuka-lab dashboard: {dash.url}   (robot {robot}; Ctrl-C to stop)", flush=True)
+    for label, f in dash.user_files.files.items():
+        print(f"  your controller {label}: {f.path} (reloads when you save it)", flush=True)
     if not is_loopback(host):
         print(f"warning: serving on {host}, reachable from other machines on your network; "
               f"there is no authentication", file=sys.stderr, flush=True)

@@ -22,10 +22,10 @@ from .engines import CHATTER_S, ENGINE_TYPES, Engine, NativeEngine, TickResult
 from .log import Log
 from .metrics import compute_metrics
 from .robot import ROBOTS, Robot, RotorInertiaError, load_robot
-from .scenario import Event, Scenario, ScenarioError
+from .scenario import Event, Scenario, ScenarioError, event_code
 from .sim import Diverged, SimOptions, Simulator
 from .stability import MARGIN_UNSTABLE, choose_control_period, feedback_margin
-from .user_controller import UserCodeError, UserController, make_user_controller
+from .user_controller import UserCode, UserCodeError, UserController, make_user_controller
 
 MARGIN_EVERY_S = 0.1  # how often the stability margin is evaluated [s of sim time]
 
@@ -40,6 +40,9 @@ class Runner:
         scenario.validate()
         scenario = scenario.typed()  # (events given as dicts become Events)
         self.scenario = scenario
+        # The version of each user file in use now: the scenario's, until a "controller" event
+        # brings a new one (hot reload). `scenario` itself stays as given (sessions record it).
+        self.user_code: dict[str, UserCode] = {c.label: c for c in scenario.user_code}
         self.robot = self._make_plant(robot)
         self.controller_robot = self._make_controller_model()
         self.q_start = self.robot.home() if scenario.q0 is None else self.robot.check_q(scenario.q0, "q0")
@@ -100,7 +103,9 @@ class Runner:
         for e in self.events:
             try:
                 if e.kind == "controller":
-                    spare = self._make_controller(str(e.data.get("name")), dict(e.data.get("gains") or {}))
+                    code = e.data.get("code")
+                    spare = self._make_controller(str(e.data.get("name")), dict(e.data.get("gains") or {}),
+                                                  None if code is None else event_code(code))
                 elif e.kind == "gains":
                     if spare is None:
                         spare = self._make_controller(self.scenario.controller, dict(self.scenario.gains))
@@ -142,9 +147,10 @@ class Runner:
             model.set_armature(np.zeros(model.nq))
         return model
 
-    def _make_controller(self, name: str, gains: dict[str, Any]) -> Controller:
-        """A built-in by registry name, or a user's file embedded in the scenario by label."""
-        code = self.scenario.user_controller(name)
+    def _make_controller(self, name: str, gains: dict[str, Any], code: UserCode | None = None) -> Controller:
+        """A built-in by registry name, or a user's file embedded in the scenario by label
+        (or `code` itself: a hot reload's new version)."""
+        code = code if code is not None else self.user_code.get(name)
         if code is None:
             return make_controller(name, self.controller_robot, gains, plant=self.robot)
         ctrl = make_user_controller(self.controller_robot, code, gains)
@@ -206,7 +212,10 @@ class Runner:
                 self.goal_times = list(self.plan.times[1:])
                 self.warnings.extend(self.plan.warnings())
         elif event.kind == "controller":
-            self.switch_controller(d["name"], d.get("gains") or {})
+            code = None if d.get("code") is None else event_code(d["code"])
+            if code is not None and code.label != d["name"]:
+                raise ScenarioError(f"a controller event for {d['name']!r} carries the code of {code.label!r}")
+            self.switch_controller(d["name"], d.get("gains") or {}, code)
         elif event.kind == "dt":
             self.set_dt(float(d["dt"]))
         elif event.kind == "force":
@@ -218,10 +227,14 @@ class Runner:
             # time): a slider sends one event per tick and the margin costs 2n torque calls.
             self._update_margin()
 
-    def switch_controller(self, name: str, gains: dict[str, Any]) -> None:
+    def switch_controller(self, name: str, gains: dict[str, Any], code: UserCode | None = None) -> None:
         """Swap the controller mid-motion: the new one plans from the current state toward
-        the goals not yet due, so the reference starts where the arm is (no jump)."""
-        new = self._make_controller(name, gains)
+        the goals not yet due, so the reference starts where the arm is (no jump). `code`:
+        a user file's new version, which replaces that label's code in `user_code` from now on."""
+        new = self._make_controller(name, gains, code)
+        if code is not None:
+            code.check_hash()
+            self.user_code[code.label] = code
         if self.holding:
             new.hold(self.sim.t, self.sim.q)
         else:
@@ -253,6 +266,18 @@ class Runner:
             self.controller.dt = self.dt
         self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
         self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
+
+    def resume_after_user_code(self) -> bool:
+        """Clear a stop by the user's code (`stopped_by == "user_code"`) so the run goes on from
+        the tick that failed: that tick logged nothing and integrated nothing, so state and log
+        are as they were before it. Call it after an event that replaces the failing code at
+        this tick (the replay applies that event before the tick, so it never calls the old
+        code there: the same log, bit for bit). False if the run was not stopped that way."""
+        if self.diverged is None or self.stopped_by != "user_code":
+            return False
+        self.diverged = None
+        self.stopped_by = "diverged"
+        return True
 
     def hold(self) -> None:
         """Hold the current pose: no task (the dashboard's idle state)."""

@@ -34,7 +34,9 @@ class Event(msgspec.Struct, forbid_unknown_fields=True):
     kind: "gains" (data = gain changes), "switches" (data = gravity_comp / joint_damping /
     saturate / rotor_inertia booleans), "goals" (data = {"goals": [[x,y,z],…], "segment_time": s} to go there
     from the current state, or {"goals": …, "due": [t1, …]} to keep a task's due times),
-    "controller" (data = {"name": …, "gains": {…}}), "force" (data = {"force": [fx,fy,fz]} N),
+    "controller" (data = {"name": …, "gains": {…}}, and for a user's file optionally "code": a
+    `UserCode` as a dict — the file's new version, which replaces that label's code from this
+    tick on: the dashboard's hot reload), "force" (data = {"force": [fx,fy,fz]} N),
     "dt" (data = {"dt": s}, a new control period from this tick on).
     """
 
@@ -139,6 +141,16 @@ def schema_sentence(exc: msgspec.ValidationError, raw: Any) -> str:
     return f"{field}: {words}{got}{hint}" if field != "$" else f"scenario: {words}"
 
 
+def event_code(raw: Any) -> UserCode:
+    """A "controller" event's "code" (a UserCode as a dict) decoded; ScenarioError if not."""
+    if isinstance(raw, UserCode):
+        return raw
+    try:
+        return msgspec.convert(raw, UserCode)
+    except msgspec.ValidationError as exc:
+        raise ScenarioError(f"a controller event's code: {exc}") from None
+
+
 class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     """Everything that determines a run (SI units). `dt=None` picks a stable period."""
 
@@ -182,6 +194,16 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         """The embedded user controller named `label`, if any."""
         return next((c for c in self.user_code if c.label == label), None)
 
+    def embedded_code(self) -> list[UserCode]:
+        """Every user source this scenario would execute: `user_code` and the new versions
+        carried by "controller" events (hot reloads). ScenarioError if one is malformed."""
+        out = list(self.user_code)
+        for e in self.events:
+            data = e.data if isinstance(e, Event) else dict(e).get("data", {})
+            if isinstance(data, dict) and data.get("code") is not None:
+                out.append(event_code(data["code"]))
+        return out
+
     def segment_times(self) -> list[float]:
         seg = np.broadcast_to(np.asarray(self.segment_time, dtype=float), (len(self.goals),))
         return [float(s) for s in seg]
@@ -208,7 +230,7 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         if self.controller not in CONTROLLERS and self.user_controller(self.controller) is None:
             raise ScenarioError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)} "
                              f"or a file path/to/controller.py")
-        for code in self.user_code:
+        for code in self.embedded_code():
             code.check_hash()
         if not self.goals:
             raise ScenarioError("at least one goal is needed")
@@ -238,4 +260,4 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
 
 __all__ = ["COURSE_GOALS", "EVENT_DATA", "ControllerData", "DtData", "Event", "ForceData", "GoalsData",
-           "SwitchesData", "Scenario", "ScenarioError", "schema_sentence"]
+           "SwitchesData", "event_code", "Scenario", "ScenarioError", "schema_sentence"]

@@ -19,7 +19,7 @@ from ..export import (
 )
 from ..report import metric_rows
 from ..runner import RunResult
-from ..scenario import Scenario
+from ..scenario import Scenario, ScenarioError
 from ..session import SessionError, read_session
 from ..user_controller import UserCode
 from ._common import EXIT_CODES, EXIT_FAILED, Interrupted, UsageError, emit, emit_json, note
@@ -131,7 +131,11 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
                   "the Python engine (same physics, the log differs in the last bits)", file=sys.stderr)
             session.resolved.engine = "python"
         raw = session.scenario
-        _allow_embedded_code(raw.user_code, given, args.allow_code, f"session {args.session}")
+        try:  # the files and every hot-reloaded version in its events
+            embedded = raw.embedded_code()
+        except ScenarioError as exc:
+            raise UsageError(f"session {args.session}: {exc}") from None
+        _allow_embedded_code(embedded, given, args.allow_code, f"session {args.session}")
         new_controller = args.controller and args.controller != raw.controller
         if new_controller or (args.robot and args.robot != raw.robot):
             # Only what the session set itself carries over; defaults and dt are the new choice's.
