@@ -376,7 +376,8 @@ def test_failed_out_after_run_still_prints_the_metrics_as_text(monkeypatch, tmp_
 def test_diverged_run_with_failed_out_exits_3_and_says_both(monkeypatch, tmp_path, capsys):
     out = tmp_path / "D"
     block_out_after_precheck(monkeypatch, lambda: (out / "log.npz").mkdir(parents=True))
-    assert main(["run", "--controller", "pd", "--gains", '{"D": 50}', *SHORT, "--out", str(out), "--json"]) == 3
+    assert main(["run", "--controller", "pd", "--gains", '{"D": 50}', *SHORT, "--no-rotor-inertia", "--out", str(out),
+                 "--json"]) == 3  # links only: D = 50 on the 0.001 kg·m² wrist is unstable at 1 ms
     obj = strict_loads(capsys.readouterr().out)
     assert obj["diverged"] is True and "log.npz" in obj["export_error"]
 
