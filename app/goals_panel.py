@@ -95,7 +95,7 @@ class GoalsPanel:
                                         hint="x, y, z of the goal in metres; applied on Enter or when you leave the field")
                            for k, g in enumerate(goals)]
             self.reachability = gui.add_markdown(self._reach_text())
-            self.reset_button = gui.add_button("Reset goals", icon=viser.Icon.TARGET)
+            self.reset_button = gui.add_button("Reset goals", icon=viser.Icon.TARGET, color="gray")  # secondary
         for k, field in enumerate(self.fields):
             field.on_update(lambda e, k=k: self._typed(k, e.client is not None))
         self.reset_button.on_click(lambda _e: self._reset() if self._reset is not None else None)

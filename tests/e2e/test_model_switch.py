@@ -61,6 +61,7 @@ def test_rotor_inertia_is_on_and_shown_in_the_status_line(pg, iiwa_dash):
 
 def test_switching_it_off_mid_run_warns_at_once_and_restore_defaults_fixes_it(pg, iiwa_dash):
     iiwa_dash.loop.post("settings", {"dt": 1e-3})  # fixed period: "auto" would shorten it instead
+    pg.get_by_role("tab", name="Run").click()
     pg.get_by_role("button", name="Run task").click()
     wait_until(lambda: iiwa_dash.loop.task_running, pg, what="the task")
     pg.get_by_role("tab", name="Switches").click()

@@ -137,12 +137,15 @@ def test_gains_are_shown_per_joint_and_the_slider_scales_the_default_vector(pg, 
     slider.focus()
     pg.keyboard.press("ArrowRight")
     wait_until(lambda: np.allclose(gains_of(course_dash, "D"), 2.0 * 10 ** 0.05), pg, what="D scaled ×1.12")
-    assert form_field(pg, "D (joint velocity gain)", "joint 7").input_value() == f"{2.0 * 10 ** 0.05:.6g}"
+    # The field's new text reaches the page on its own message, after the gains changed.
+    wait_until(lambda: form_field(pg, "D (joint velocity gain)", "joint 7").input_value() == f"{2.0 * 10 ** 0.05:.6g}",
+               pg, timeout=10.0, what="joint 7's field showing the scaled value")
     assert pg.locator("label", has_text="D × default: ×1.12").count() == 1
 
     pg.get_by_role("button", name="Restore defaults").locator("visible=true").first.click()
     wait_until(lambda: np.allclose(gains_of(course_dash, "D"), 2.0), pg, what="D back to its default")
-    assert form_field(pg, "D (joint velocity gain)", "joint 7").input_value() == "2"
+    wait_until(lambda: form_field(pg, "D (joint velocity gain)", "joint 7").input_value() == "2", pg, timeout=10.0,
+               what="joint 7's field back at 2")
 
 
 def test_reset_says_the_kept_gains_are_unstable_and_restores_the_defaults_in_one_click(pg, course_dash):
