@@ -34,7 +34,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     args = ap.parse_args()
     code = UserCode.from_file(str(ROOT / "examples" / "controllers" / "pd.py"))
-    common = dict(robot="iiwa14-course", dt=1e-3, duration=args.seconds)
+    common = {"robot": "iiwa14-course", "dt": 1e-3, "duration": args.seconds}
     cases = {
         "builtin-native": Scenario(controller="pd", gains={"P": 100.0, "D": 2.0}, engine="native", **common),
         "file-native": Scenario(controller=code.label, user_code=[code], engine="native", **common),

@@ -21,7 +21,7 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> float:
     code = UserCode.from_file(str(HERE / "controllers" / "pd.py"))  # you name the file: consent to run it
-    common = dict(robot="iiwa14-course", dt=1e-3, hold_time=1.0)
+    common = {"robot": "iiwa14-course", "dt": 1e-3, "hold_time": 1.0}
     mine = run_scenario(Scenario(controller=code.label, user_code=[code], **common))
     builtin = run_scenario(Scenario(controller="pd", gains={"P": 100.0, "D": 2.0}, **common))
     diff = float(np.max(np.abs(mine.log.column("tau") - builtin.log.column("tau"))))

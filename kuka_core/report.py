@@ -302,10 +302,10 @@ def _time_marks(data: dict[str, np.ndarray], goal_times: Sequence[float], run: d
 def _layout(fig, height: int) -> None:
     import plotly.graph_objects as go
 
-    fig.update_layout(template=go.layout.Template(), height=height, margin=dict(l=60, r=20, t=64, b=40),
-                      paper_bgcolor="#fff", plot_bgcolor="#fff", font=dict(family="Inter, Helvetica Neue, Arial",
-                                                                            size=12, color=INK),
-                      legend=dict(orientation="h", yref="container", yanchor="top", y=1.0, x=0),
+    fig.update_layout(template=go.layout.Template(), height=height, margin={"l": 60, "r": 20, "t": 64, "b": 40},
+                      paper_bgcolor="#fff", plot_bgcolor="#fff", font={"family": "Inter, Helvetica Neue, Arial",
+                                                                          "size": 12, "color": INK},
+                      legend={"orientation": "h", "yref": "container", "yanchor": "top", "y": 1.0, "x": 0},
                       hovermode="x")
     fig.update_xaxes(showgrid=True, gridcolor="#eceded", zeroline=False, linecolor="#c8c9cc", ticks="outside")
     fig.update_yaxes(showgrid=True, gridcolor="#eceded", zeroline=False, linecolor="#c8c9cc", ticks="outside")
@@ -313,11 +313,11 @@ def _layout(fig, height: int) -> None:
 
 def _add_marks(fig, marks: list[tuple[float, str, str]], label_row: bool = True) -> None:
     for t, text, color in marks:
-        fig.add_vline(x=t, line=dict(color=color, width=1, dash="dash"), row="all", col="all")
+        fig.add_vline(x=t, line={"color": color, "width": 1, "dash": "dash"}, row="all", col="all")
     if label_row:
         for t, text, color in marks:  # one label per mark, at the top of the figure
             fig.add_annotation(x=t, y=1.0, xref="x", yref="paper", text=text, showarrow=False, yanchor="bottom",
-                               font=dict(size=10, color=color))
+                               font={"size": 10, "color": color})
 
 
 def _grid_figure(data: dict[str, np.ndarray], cells: list[tuple[str, np.ndarray, np.ndarray | None]],
@@ -333,23 +333,24 @@ def _grid_figure(data: dict[str, np.ndarray], cells: list[tuple[str, np.ndarray,
     for k, (name, actual, desired) in enumerate(cells):
         r, c = k // cols + 1, k % cols + 1
         fig.add_trace(go.Scatter(x=t, y=actual, name="actual", legendgroup="actual", showlegend=k == 0,
-                                 line=dict(color=BRAND, width=1.6), hovertemplate=f"{name} %{{y:.4g}}<extra></extra>"),
+                                 line={"color": BRAND, "width": 1.6},
+                                 hovertemplate=f"{name} %{{y:.4g}}<extra></extra>"),
                       row=r, col=c)
         if desired is not None:
             fig.add_trace(go.Scatter(x=t, y=desired, name="desired", legendgroup="desired", showlegend=k == 0,
-                                     line=dict(color=DESIRED, width=1.2, dash="dash"),
+                                     line={"color": DESIRED, "width": 1.2, "dash": "dash"},
                                      hovertemplate=f"{name}_des %{{y:.4g}}<extra></extra>"), row=r, col=c)
         if limits is not None:
             for sign in (1, -1):
-                fig.add_hline(y=sign * limits[k], line=dict(color=ERROR, width=1, dash="dot"), row=r, col=c)
+                fig.add_hline(y=sign * limits[k], line={"color": ERROR, "width": 1, "dash": "dot"}, row=r, col=c)
     _layout(fig, height=max(260, 190 * rows))
     _add_marks(fig, marks, label_row=False)
     fig.update_xaxes(title_text="t [s]", row=rows)
     return fig
 
 
-_ERROR_TRACES = {"goal": ("‖goal − x‖", "goal_mm", dict(width=1.8)),
-                 "track": ("‖x_des − x‖", "track_mm", dict(width=1.2, dash="dot"))}
+_ERROR_TRACES = {"goal": ("‖goal − x‖", "goal_mm", {"width": 1.8}),
+                 "track": ("‖x_des − x‖", "track_mm", {"width": 1.2, "dash": "dot"})}
 
 
 def _error_figure(curves: list[tuple[str, dict[str, np.ndarray], str]], marks: list[tuple[float, str, str]],

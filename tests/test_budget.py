@@ -16,7 +16,7 @@ from kuka_core.budget import (
     log_bytes,
 )
 
-SHORT = dict(segment_time=0.2, hold_time=0.1, dt=1e-3)
+SHORT = {"segment_time": 0.2, "hold_time": 0.1, "dt": 1e-3}
 
 
 def test_bytes_per_tick_is_the_log_row_plus_the_tabulated_reference():

@@ -74,7 +74,7 @@ def test_course_pd_and_impedance_reproduce_the_course_at_1_khz():
 
 
 def test_course_resolved_rate_at_1_khz_is_reported_unstable_and_fine_at_2_khz():
-    course = dict(controller="rrc", robot="iiwa14-course", gains={"D": 4.0, "nullspace": True})
+    course = {"controller": "rrc", "robot": "iiwa14-course", "gains": {"D": 4.0, "nullspace": True}}
     unstable = run(dt=1e-3, **course)
     warned = [w for w in unstable.runner.warnings if "stability" in w or "λmax" in w]
     assert unstable.diverged or warned
@@ -110,7 +110,7 @@ def test_impedance_without_joint_damping_oscillates_more_in_the_hold(robot):
 
     Measured (rad/s): course 0.017 with damping vs 6.8 without; iiwa14 0.21 vs 4.9 — the
     undamped null space keeps swinging (the seed's "damping not allowed" case)."""
-    common = dict(controller="impedance", robot=robot, dt=1e-3, hold_time=3.0)
+    common = {"controller": "impedance", "robot": robot, "dt": 1e-3, "hold_time": 3.0}
     damped = run(gains={"joint_damping": True}, **common)
     undamped = run(gains={"joint_damping": False}, **common)
     assert not damped.diverged and not undamped.diverged
@@ -269,9 +269,9 @@ def test_unreachable_goal_warns_and_tracks_the_closest_point(name):
 
 @pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_same_scenario_gives_bit_identical_logs(name):
-    scenario = dict(controller=name, robot="iiwa14-course", dt=1e-3, segment_time=1.5, hold_time=0.5,
-                    events=[Event(step=800, kind="force", data={"force": [0.0, 5.0, 0.0]}),
-                            Event(step=1200, kind="force", data={"force": [0.0, 0.0, 0.0]})])
+    scenario = {"controller": name, "robot": "iiwa14-course", "dt": 1e-3, "segment_time": 1.5, "hold_time": 0.5,
+                "events": [Event(step=800, kind="force", data={"force": [0.0, 5.0, 0.0]}),
+                           Event(step=1200, kind="force", data={"force": [0.0, 0.0, 0.0]})]}
     first, second = run(**scenario), run(**scenario)
     a, b = first.log.as_dict(), second.log.as_dict()
     assert set(LOG_COLUMNS) <= set(a)

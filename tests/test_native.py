@@ -100,8 +100,8 @@ def test_events_rk4_substeps_damping_and_push_match_python():
               Event(step=2100, kind="dt", data={"dt": 5e-4}),
               Event(step=2600, kind="controller", data={"name": "osc", "gains": {}}),
               Event(step=3300, kind="controller", data={"name": "impedance", "gains": {"K": 800.0}})]
-    kw = dict(controller="pd", goals=[[0.6, 0.2, 0.7]], segment_time=1.0, duration=3.0, integrator="rk4",
-              substeps=2, joint_damping=True, events=events)
+    kw = {"controller": "pd", "goals": [[0.6, 0.2, 0.7]], "segment_time": 1.0, "duration": 3.0, "integrator": "rk4",
+          "substeps": 2, "joint_damping": True, "events": events}
     py, nat = _pair(**kw)
     assert py.diverged is None and nat.diverged is None
     assert len(py.log) == len(nat.log) > 3300

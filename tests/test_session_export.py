@@ -35,7 +35,7 @@ from kuka_core.session import (
     session_bytes,
 )
 
-SHORT = dict(segment_time=0.5, hold_time=0.1)
+SHORT = {"segment_time": 0.5, "hold_time": 0.1}
 
 
 @pytest.fixture(scope="module")

@@ -22,16 +22,16 @@ def robot():
 # -- options -------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("options, message", [
-    (dict(dt=0.0), "dt must be a positive"),
-    (dict(dt=-1e-3), "dt must be a positive"),
-    (dict(dt=math.nan), "dt must be a positive"),
-    (dict(dt=math.inf), "dt must be a positive"),
-    (dict(dt=0.5), "far too long"),
-    (dict(substeps=0), "substeps must be an integer ≥ 1"),
-    (dict(substeps=-2), "substeps must be an integer ≥ 1"),
-    (dict(substeps=2.5), "substeps must be an integer ≥ 1"),
-    (dict(integrator="euler"), "unknown integrator 'euler'; choose one of semi_implicit_euler, rk4"),
-    (dict(joint_limits="bounce"), "unknown joint_limits mode 'bounce'"),
+    ({"dt": 0.0}, "dt must be a positive"),
+    ({"dt": -1e-3}, "dt must be a positive"),
+    ({"dt": math.nan}, "dt must be a positive"),
+    ({"dt": math.inf}, "dt must be a positive"),
+    ({"dt": 0.5}, "far too long"),
+    ({"substeps": 0}, "substeps must be an integer ≥ 1"),
+    ({"substeps": -2}, "substeps must be an integer ≥ 1"),
+    ({"substeps": 2.5}, "substeps must be an integer ≥ 1"),
+    ({"integrator": "euler"}, "unknown integrator 'euler'; choose one of semi_implicit_euler, rk4"),
+    ({"joint_limits": "bounce"}, "unknown joint_limits mode 'bounce'"),
 ])
 def test_bad_options_raise_value_error_naming_the_option(robot, options, message):
     with pytest.raises(ValueError, match=message):
@@ -41,8 +41,8 @@ def test_bad_options_raise_value_error_naming_the_option(robot, options, message
 
 
 def test_scenario_rejects_bad_numerics_before_running():
-    for fields, message in [(dict(dt=0.0), "dt must be"), (dict(substeps=0), "substeps"),
-                            (dict(integrator="rk45"), "unknown integrator")]:
+    for fields, message in [({"dt": 0.0}, "dt must be"), ({"substeps": 0}, "substeps"),
+                            ({"integrator": "rk45"}, "unknown integrator")]:
         with pytest.raises(ValueError, match=message):
             Runner(Scenario(**fields))
 
@@ -192,7 +192,7 @@ def test_controller_returning_non_finite_torque_is_caught_before_it_reaches_the_
 
 def test_substeps_match_the_same_number_of_shorter_steps(robot):
     """With nothing held but a zero torque, 4 sub-steps of 1 ms = 4 steps of 0.25 ms."""
-    free = dict(gravity_comp=False, saturate=False, joint_limits="ignore")
+    free = {"gravity_comp": False, "saturate": False, "joint_limits": "ignore"}
     coarse = Simulator(robot, SimOptions(dt=1e-3, substeps=4, **free), Q_INSIDE)
     fine = Simulator(robot, SimOptions(dt=2.5e-4, **free), Q_INSIDE)
     for _ in range(200):

@@ -20,7 +20,7 @@ from kuka_core.user_controller import UserCode, UserCodeError
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "controllers"
 ENGINES = ["python", "native"] if native.available() else ["python"]
-COURSE = dict(robot="iiwa14-course", hold_time=1.0)
+COURSE = {"robot": "iiwa14-course", "hold_time": 1.0}
 
 
 def user_scenario(path: Path | str, **kw) -> Scenario:
