@@ -359,20 +359,21 @@ def table(r: dict) -> str:
         ("scene refresh [Hz] server / browser", f"{r['scene_hz_server']:.1f} / {r['scene_hz_browser']:.1f}", "≥ 30",
          ok(min(r["scene_hz_server"], r["scene_hz_browser"]) >= 30)),
         ("gain command latency [ms] median / p99 / max",
-         f"{r['command_latency_ms_median']:.3f} / {r['command_latency_ms_p99']:.3f} / {r['command_latency_ms_max']:.3f}"
-         f"  ({r['commands_within_one_tick']}/{r['commands_measured']} within dt = {r['dt_ms']:g} ms)", "≤ 1 tick",
+         (f"{r['command_latency_ms_median']:.3f} / {r['command_latency_ms_p99']:.3f} / "
+          f"{r['command_latency_ms_max']:.3f}"
+          f"  ({r['commands_within_one_tick']}/{r['commands_measured']} within dt = {r['dt_ms']:g} ms)"), "≤ 1 tick",
          ok(r["commands_measured"] > 0 and r["commands_within_one_tick"] == r["commands_measured"])),
         ("RSS [MB] start → end", f"{r['rss_start_mb']:.1f} → {r['rss_end_mb']:.1f}", "bounded", ""),
     ]
     if r["rss_1min_mb"] is not None:
-        rows.append(("RSS [MB] 1 min → end", f"{r['rss_1min_mb']:.1f} → {r['rss_end_mb']:.1f} "
-                     f"({100 * r['rss_growth_after_1min']:+.1f} %)", "within 10 %",
+        rows.append(("RSS [MB] 1 min → end", (f"{r['rss_1min_mb']:.1f} → {r['rss_end_mb']:.1f} "
+                      f"({100 * r['rss_growth_after_1min']:+.1f} %)"), "within 10 %",
                      ok(abs(r["rss_growth_after_1min"]) <= 0.10)))
     rows += [
         ("websocket", f"{r['ws_frames_per_s']:.1f} frames/s, {r['ws_kbytes_per_s']:.0f} kB/s", "", ""),
         ("browser animation frames [fps]", f"{r['browser_animation_fps']:.1f}", "(software WebGL)", ""),
-        ("health", f"alive={r['loop_alive']} diverged={r['diverged']} errors ui/loop/page="
-                   f"{r['ui_errors']}/{r['loop_errors']}/{r['page_errors']}", "", ""),
+        ("health", (f"alive={r['loop_alive']} diverged={r['diverged']} errors ui/loop/page="
+                    f"{r['ui_errors']}/{r['loop_errors']}/{r['page_errors']}"), "", ""),
     ]
     w = [max(len(row[i]) for row in rows) for i in range(4)]
     head = f"dashboard benchmark: {r['seconds']:g} s, {r['controller']} task, {r['cpu_count']} CPUs, load {r['load_avg_1min']:.1f}"

@@ -143,19 +143,19 @@ def run_report(result: RunResult, created: str = "") -> str:
     figures = [
         ("Joint positions [rad]", q_caption, _grid_figure(
             data, [(f"q{i}", data["q"][:, i], data["q_des"][:, i] if joint_space else None) for i in range(n)], marks)),
-        ("Joint velocities [rad/s]", "Desired: the reference joint velocity (task-space controllers: J⁺ẋ_des or "
-         "their commanded θ̇d).", _grid_figure(
+        ("Joint velocities [rad/s]", ("Desired: the reference joint velocity (task-space controllers: J⁺ẋ_des or "
+          "their commanded θ̇d)."), _grid_figure(
             data, [(f"dq{i}", data["dq"][:, i], data["dq_des"][:, i]) for i in range(n)], marks)),
-        ("End-effector position [m]", "World frame; desired is the min-jerk reference (FK of q_des for "
-         "joint-space controllers).", _grid_figure(
+        ("End-effector position [m]", ("World frame; desired is the min-jerk reference (FK of q_des for "
+          "joint-space controllers)."), _grid_figure(
             data, [(a, data["x"][:, k], data["x_des"][:, k]) for k, a in enumerate("xyz")], marks, cols=3)),
         ("End-effector velocity [m/s]", "", _grid_figure(
             data, [(f"d{a}", data["dx"][:, k], data["dx_des"][:, k]) for k, a in enumerate("xyz")], marks, cols=3)),
-        ("End-effector error [mm]", f"Tracking error ‖x_des − x‖ and distance to the goal being approached "
-         f"‖goal − x‖; dashed lines mark the goal due times, the band the {SETTLE_TOL_M * 1e3:g} mm settling "
-         f"tolerance.", _error_figure([(run["label"], data, BRAND)], marks)),
-        ("Joint torques [N·m]", "Motor torque held over each tick (after saturation); red dashed lines are the "
-         "model's effort limits ±τ_max.", _grid_figure(
+        ("End-effector error [mm]", (f"Tracking error ‖x_des − x‖ and distance to the goal being approached "
+          f"‖goal − x‖; dashed lines mark the goal due times, the band the {SETTLE_TOL_M * 1e3:g} mm settling "
+          f"tolerance."), _error_figure([(run["label"], data, BRAND)], marks)),
+        ("Joint torques [N·m]", ("Motor torque held over each tick (after saturation); red dashed lines are the "
+          "model's effort limits ±τ_max."), _grid_figure(
             data, [(f"tau{i}", data["tau"][:, i], None) for i in range(n)], marks,
             limits=runner.robot.tau_max.tolist())),
     ]

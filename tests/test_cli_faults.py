@@ -105,8 +105,8 @@ CASES: dict[str, tuple[Callable[[Path], list[str]], int, str | None, object]] = 
     "fk-negative-values": (lambda t: ["fk", "-0.5", "-1e-3", "-.25", *HOME[3:], "--json"], 0, None, fk_json),
     "run-dt-1e-9": (
         lambda t: ["run", "--controller", "pd", "--dt", "1e-9", "--json"],
-        2, r"would need 6\.65 TB \(12,000,000,000 ticks of 1e-09 s over 12 s, 554 B each\), over the 2 GB cap "
-           r"\(--max-log-gb\); use a larger --dt", EMPTY),
+        2, (r"would need 6\.65 TB \(12,000,000,000 ticks of 1e-09 s over 12 s, 554 B each\), over the 2 GB cap "
+            r"\(--max-log-gb\); use a larger --dt"), EMPTY),
     "run-segment-time-1e6": (
         lambda t: ["run", "--controller", "pd", "--segment-time", "1e6"],
         2, r"would need 1\.11 TB .* use a shorter --segment-time", EMPTY),
@@ -253,9 +253,10 @@ def test_ctrl_c_during_run_keeps_the_partial_log_with_out(monkeypatch, tmp_path,
     assert main([*argv, "--out", str(tmp_path / "P"), "--json"]) == 130
     out, err = capsys.readouterr()
     assert out == ""
-    assert err.splitlines() == [f"kuka-lab: interrupted: stopped at t = 1.000 s of 2.5 s; the partial log (1000 ticks) "
-                                f"was written to {tmp_path / 'P'} (session.json, log.csv, log.npz, report.html; its "
-                                "session.json re-runs the whole run)"]
+    assert err.splitlines() == [
+        (f"kuka-lab: interrupted: stopped at t = 1.000 s of 2.5 s; the partial log (1000 ticks) "
+         f"was written to {tmp_path / 'P'} (session.json, log.csv, log.npz, report.html; its "
+         "session.json re-runs the whole run)")]
     partial = (tmp_path / "P" / "log.csv").read_bytes().splitlines()
     assert len(partial) == 1 + 1000
     assert partial == (full / "log.csv").read_bytes().splitlines()[:1001]  # the same ticks, bit for bit

@@ -128,8 +128,8 @@ def _inertial(inr: Inertial) -> str:
 
 def make_urdf(name: str, inertials: dict[str, Inertial]) -> str:
     """Return the URDF text of the iiwa14 with the given inertial table."""
-    out = [f'<?xml version="1.0"?>\n{HEADER}\n'
-           f'<robot name="{name}">\n']
+    out = [(f'<?xml version="1.0"?>\n{HEADER}\n'
+            f'<robot name="{name}">\n')]
     for mat_name, rgba in (WHITE, GREY, ORANGE):
         out.append(f'  <material name="{mat_name}"><color rgba="{_xyz(rgba)}"/></material>\n')
     links = ["link_0"] + [j[1] for j in JOINTS]
