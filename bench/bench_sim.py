@@ -80,13 +80,13 @@ def load() -> list[float]:
 
 def cli_has_run() -> bool:
     probe = subprocess.run([sys.executable, "-m", "kuka_core.cli", "run", "--help"], cwd=ROOT,
-                           capture_output=True, text=True)
+                           capture_output=True, text=True, check=False)  # the exit code is the answer
     return probe.returncode == 0
 
 
 def timed(cmd: list[str]) -> tuple[float, str]:
     t0 = time.perf_counter()
-    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)  # exit codes checked below
     wall = time.perf_counter() - t0
     if out.returncode not in (0, 1):  # kuka-lab run exits 1 for a diverged run; that is still a timing
         raise RuntimeError(f"{' '.join(cmd[:4])} … failed ({out.returncode}): {out.stderr.strip()[-400:]}")

@@ -312,7 +312,7 @@ def _layout(fig, height: int) -> None:
 
 
 def _add_marks(fig, marks: list[tuple[float, str, str]], label_row: bool = True) -> None:
-    for t, text, color in marks:
+    for t, _text, color in marks:
         fig.add_vline(x=t, line={"color": color, "width": 1, "dash": "dash"}, row="all", col="all")
     if label_row:
         for t, text, color in marks:  # one label per mark, at the top of the figure

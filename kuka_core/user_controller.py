@@ -351,9 +351,9 @@ class UserController(Controller):
         except Exception as exc:
             raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {type(exc).__name__} in "
                              f"{self.code.function}(t = {t:.4f} s): {exc}") from None
-        if type(out) is np.ndarray and out.dtype == np.float64 and out.shape == self._shape:
-            if math.isfinite(float(out @ out)):  # the common case, checked in one dot product
-                return out
+        if (type(out) is np.ndarray and out.dtype == np.float64 and out.shape == self._shape
+                and math.isfinite(float(out @ out))):  # the common case, checked in one dot product
+            return out
         try:
             tau = np.asarray(out, dtype=float)
         except (TypeError, ValueError):

@@ -208,7 +208,7 @@ def test_session_nested_10000_deep_is_one_line(tmp_path, capsys):
 def test_full_disk_on_stdout_is_one_line_and_exit_1():
     with open("/dev/full", "w") as full:
         proc = subprocess.run([sys.executable, "-m", "kuka_core.cli", "fk", *HOME, "--json"], stdout=full,
-                              stderr=subprocess.PIPE, text=True, cwd=REPO, timeout=120)
+                              stderr=subprocess.PIPE, text=True, cwd=REPO, timeout=120, check=False)
     assert proc.returncode == 1
     assert proc.stderr == "kuka-lab: error: could not write output: No space left on device\n"
 

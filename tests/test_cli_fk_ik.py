@@ -23,7 +23,7 @@ TARGETS = [REACHABLE[0], UNREACHABLE, REACHABLE[1], [0.5, -0.3, 0.4]]
 
 def run_subprocess(*args: str) -> tuple[int, str, str]:
     proc = subprocess.run([sys.executable, "-m", "kuka_core.cli", *args], capture_output=True, text=True,
-                          cwd=REPO, timeout=120)
+                          cwd=REPO, timeout=120, check=False)
     return proc.returncode, proc.stdout, proc.stderr
 
 

@@ -40,7 +40,7 @@ def saved_run(tmp_path_factory):
 
 
 def test_run_json_is_the_design_run_object(capsys):
-    code, out, err = run(capsys, "run", "--controller", "pd", *SHORT, "--json")
+    code, out, _err = run(capsys, "run", "--controller", "pd", *SHORT, "--json")
     assert code == 0
     obj = json.loads(out)
     assert obj["controller"] == "pd" and obj["label"] == "pd" and obj["diverged"] is False
@@ -142,7 +142,7 @@ def test_bad_input_exits_2_with_one_line(capsys, args):
 
 
 def test_diverging_run_exits_3_and_keeps_a_finite_partial_log(tmp_path, capsys):
-    code, out, err = run(capsys, "run", "--controller", "pd", "--gains", '{"D": 50}', "--dt", "0.001", *SHORT,
+    code, out, _err = run(capsys, "run", "--controller", "pd", "--gains", '{"D": 50}', "--dt", "0.001", *SHORT,
                          "--no-rotor-inertia", "--out", str(tmp_path / "D"), "--json")
     assert code == 3
     obj = json.loads(out)
@@ -153,7 +153,7 @@ def test_diverging_run_exits_3_and_keeps_a_finite_partial_log(tmp_path, capsys):
 
 
 def test_compare_runs_six_labelled_rows_and_writes_each(tmp_path, capsys):
-    code, out, err = run(capsys, "compare", "--segment-time", "0.5", "--hold-time", "0.1", "--json",
+    code, out, _err = run(capsys, "compare", "--segment-time", "0.5", "--hold-time", "0.1", "--json",
                          "--out", str(tmp_path / "C"))
     assert code == 0
     rows = json.loads(out)
@@ -187,6 +187,6 @@ def test_errors_are_one_line_under_python_m(tmp_path):
     bad = tmp_path / "s.json"
     bad.write_text('{"format": "kuka-lab-session", "version": 99}')
     proc = subprocess.run([sys.executable, "-m", "kuka_core.cli", "run", "--session", str(bad), "--json"],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 2 and proc.stdout == ""
     assert len(proc.stderr.strip().splitlines()) == 1 and "newer" in proc.stderr

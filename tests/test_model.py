@@ -205,8 +205,8 @@ def test_every_default_controller_reaches_both_goals_within_1_mm_with_margin_bel
 def test_course_gains_are_stable_with_rotor_inertia_and_diverge_links_only():
     cli = [sys.executable, "-m", "kuka_core.cli", "run", "--robot", "iiwa14", "--controller", "pd",
            "--gains", json.dumps(COURSE_GAINS["pd"]), "--dt", "0.001", "--json"]
-    on = subprocess.run(cli, capture_output=True, text=True)
-    off = subprocess.run(cli + ["--no-rotor-inertia"], capture_output=True, text=True)
+    on = subprocess.run(cli, capture_output=True, text=True, check=False)
+    off = subprocess.run(cli + ["--no-rotor-inertia"], capture_output=True, text=True, check=False)
     assert on.returncode == 0, on.stderr
     assert off.returncode == 3, off.stderr
     assert json.loads(on.stdout)["model"]["rotor_inertia"] is True

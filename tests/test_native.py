@@ -220,7 +220,7 @@ def _free_native_log(robot, q0, dq0, integrator: str, seconds: float, dt: float 
     eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
                    a["dx_des"], log.saturated, log.at_limit, False)
     ref = np.zeros((ticks + 1, n))
-    status, done, rows, *_ = eng.run(ref, ref, ref, ticks + 1, 0, None, False, 10**9)
+    status, _done, rows, *_ = eng.run(ref, ref, ref, ticks + 1, 0, None, False, 10**9)
     assert status == 0 and rows == ticks + 1
     return log
 

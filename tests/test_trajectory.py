@@ -26,7 +26,7 @@ def test_min_jerk_starts_at_zero_and_ends_at_one(T):
 
 
 def test_min_jerk_midpoint_is_half_by_symmetry():
-    s, ds, dds = min_jerk_profile(2.5, 5.0)
+    s, _ds, dds = min_jerk_profile(2.5, 5.0)
     assert s == pytest.approx(0.5, abs=1e-15)
     assert dds == pytest.approx(0.0, abs=1e-14)  # velocity peaks at the midpoint
 
@@ -125,7 +125,7 @@ def test_schedule_with_uneven_segment_times():
 
 def test_single_point_schedule_holds_it():
     sched = Schedule(np.array([GOAL_1]), np.array([0.0]))
-    p, v, a = sched.sample(3.0)
+    p, v, _a = sched.sample(3.0)
     np.testing.assert_array_equal(p, GOAL_1)
     np.testing.assert_array_equal(v, 0.0)
 

@@ -10,6 +10,7 @@ makes it the README's picture.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
@@ -85,10 +86,8 @@ def gains_equal(value, expected: float) -> bool:
 def close_notifications(page) -> None:
     buttons = page.locator(".mantine-Notification-closeButton")
     for _ in range(buttons.count()):
-        try:
+        with contextlib.suppress(Exception):  # it closed itself meanwhile
             buttons.first.click(timeout=5_000)
-        except Exception:  # it closed itself meanwhile
-            pass
 
 
 # -- looking at it -----------------------------------------------------------------------------

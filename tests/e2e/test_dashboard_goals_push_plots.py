@@ -10,6 +10,7 @@ action goes through the page.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import re
 import time
@@ -66,10 +67,8 @@ def ee_at(dash, t: float) -> np.ndarray:
 def close_notifications(page) -> None:
     buttons = page.locator(".mantine-Notification-closeButton")
     for _ in range(buttons.count()):
-        try:
+        with contextlib.suppress(Exception):  # it closed itself meanwhile
             buttons.first.click(timeout=5_000)
-        except Exception:  # it closed itself meanwhile
-            pass
 
 
 def status_text(page) -> str:
@@ -342,7 +341,7 @@ def test_goals_are_labelled_unreachable_shows_by_shape_and_text_and_reset_goals_
     assert [g.label_text for g in cdash.goals] == ["goal 1", "goal 2"]
     goal = cdash.goals[0]
     drag(goal, [3.0, -2.0, 4.0])  # far outside: the gizmo stops at the workspace box
-    (x0, x1), (y0, y1), (z0, z1) = goal.limits
+    (_x0, x1), (y0, _y1), (z0, z1) = goal.limits
     p = goal.position
     assert np.allclose(p, [x1, y0, z1]), f"dragged to {p}, box {goal.limits}"
     assert z0 == 0.0 and x1 < 1.5

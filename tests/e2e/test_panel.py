@@ -7,6 +7,7 @@ dashboard and one tab, run in file order, and each leaves pd with its default ga
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import time
@@ -106,10 +107,8 @@ def notification(page, pattern: str):
 def close_notifications(page) -> None:
     buttons = page.locator(".mantine-Notification-closeButton")
     for _ in range(buttons.count()):
-        try:
+        with contextlib.suppress(Exception):
             buttons.first.click(timeout=5_000)
-        except Exception:
-            pass
 
 
 def restore_pd_defaults(page, dash) -> None:

@@ -18,7 +18,7 @@ def free_port() -> int:
 
 def serve(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "kuka_core.cli", "serve", *args], cwd=REPO,
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=timeout, check=False)
 
 
 def test_serve_prints_the_url_and_stops_cleanly():
