@@ -36,6 +36,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from itertools import pairwise
 from pathlib import Path
 
 CHROMIUM = "/usr/bin/chromium"
@@ -76,7 +77,7 @@ def serve_child(port: int) -> None:
         report (SimLoop's private RTF samples): how long the thread was not running."""
         s = [w for w, _ in list(dash.loop._rtf_samples) if w >= last_wall[0] - 0.05]
         last_wall[0] = time.perf_counter()
-        return max((b - a for a, b in zip(s[:-1], s[1:])), default=0.0)
+        return max((b - a for a, b in pairwise(s)), default=0.0)
 
     def line(kind: str, **extra) -> None:
         stall = longest_stall()
@@ -180,7 +181,7 @@ class WsCounter:
             n_inner = int.from_bytes(payload[0:8], "little")
             n_zip = int.from_bytes(payload[8:16], "little")
             window = self._decode(self._zstd.decompress(payload[16:16 + n_zip], max_output_size=n_inner))
-        except Exception:
+        except Exception:  # noqa: BLE001 — any undecodable frame is counted, not fatal to the benchmark
             self.errors += 1
             return
         for msg in window.get("messages", ()):
@@ -284,7 +285,7 @@ def run(seconds: float, warmup: float, long_mode: bool, viewport: tuple[int, int
     # RTF from consecutive stats reports of the same run (a re-run restarts sim time at 0);
     # the per-0.5 s spread shows hiccups.
     rows = [r for r in child.lines if r["kind"] == "stats" and start["wall"] <= r["wall"] <= end["wall"]]
-    pairs = [(a, b) for a, b in zip(rows[:-1], rows[1:]) if a["generation"] == b["generation"] and b["wall"] > a["wall"]]
+    pairs = [(a, b) for a, b in pairwise(rows) if a["generation"] == b["generation"] and b["wall"] > a["wall"]]
     per_s = [(b["t"] - a["t"]) / (b["wall"] - a["wall"]) for a, b in pairs]
     sim_s = sum(b["t"] - a["t"] for a, b in pairs)
     paced_wall = sum(b["wall"] - a["wall"] for a, b in pairs)
@@ -306,7 +307,7 @@ def run(seconds: float, warmup: float, long_mode: bool, viewport: tuple[int, int
         "rtf_wall_covered": paced_wall / span,
         "rtf_dips_over_5pct": sum(abs(r - 1) > 0.05 for r in per_s),
         "rtf_worst_dips": sorted([round(r, 3), round(a["t"], 3), round(b["t"], 3), round(1e3 * b["stall"], 1)]
-                                 for (a, b), r in zip(pairs, per_s) if abs(r - 1) > 0.05)[:5],  # rtf, t0, t1, stall ms
+                                 for (a, b), r in zip(pairs, per_s, strict=True) if abs(r - 1) > 0.05)[:5],  # rtf, t0, t1, stall ms
         "sim_thread_longest_stall_ms": 1e3 * max((r["stall"] for r in rows), default=0.0),
         "task_runs": runs + 1,
         "rtf_min_per_0.5s": min(per_s, default=float("nan")),

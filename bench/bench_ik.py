@@ -104,7 +104,7 @@ def unreachable(robot: Robot, n: int, seed: int) -> dict:
         fast = solve_ik_nullspace(robot, target)
         ref = solve_ik(robot, target, max_iters=3000, restarts=40)
         rows.append((fast.time_ms, fast.error - ref.error, float(np.linalg.norm(fast.closest - ref.closest))))
-    t, excess, gap = (np.array(c) for c in zip(*rows))
+    t, excess, gap = (np.array(c) for c in zip(*rows, strict=True))
     return {"n": n, "median_ms": float(np.median(t)), "max_ms": float(t.max()),
             "median_excess_mm": float(np.median(excess) * 1e3), "max_excess_mm": float(excess.max() * 1e3),
             "median_gap_mm": float(np.median(gap) * 1e3), "max_gap_mm": float(gap.max() * 1e3)}

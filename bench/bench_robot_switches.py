@@ -64,10 +64,10 @@ def run(switches: int, robots: list[str], browser: bool) -> dict:
         for k in range(1, switches + 1):
             name = robots[k % len(robots)]
             dash.panel.robot.value = name  # what the dropdown's on_update does for a browser
-            wait_for(lambda: dash.scene.robot.name == name and dash.loop.settings.robot == name, 60.0,
+            wait_for(lambda name=name: dash.scene.robot.name == name and dash.loop.settings.robot == name, 60.0,
                      f"the switch to {name}")
             ticks = dash.loop.status().ticks
-            wait_for(lambda: dash.loop.status().ticks > ticks + 100, 30.0, "the sim on the new robot")
+            wait_for(lambda ticks=ticks: dash.loop.status().ticks > ticks + 100, 30.0, "the sim on the new robot")
             if page is not None:
                 page.wait_for_timeout(1500)  # the browser takes the new scene
             else:

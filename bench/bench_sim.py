@@ -26,6 +26,7 @@ import statistics
 import subprocess
 import sys
 import time
+from itertools import pairwise
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -161,7 +162,7 @@ def bench_memory() -> dict:
     for seconds in (30, 60, 120):
         _, out = timed([sys.executable, "-c", MEMORY_PROBE, str(seconds)])
         rows.append(json.loads(out))
-    for prev, row in zip([None, *rows], rows):
+    for prev, row in zip([None, *rows], rows, strict=False):  # each row with the one before it (None first)
         row["log_bytes_per_tick"] = row["log_bytes"] / row["ticks"]
         row["rss_delta_bytes_per_tick"] = row["rss_delta_bytes"] / row["ticks"]
         if prev is not None:  # proportionality: what each extra tick costs, fixed overhead removed
@@ -221,7 +222,7 @@ def print_report(report: dict) -> None:
         for row in m["rows"]:
             print(f"    {row['seconds']:6.0f}{row['ticks']:9d}{row['log_bytes'] / 1e6:15.2f}{row['log_bytes_per_tick']:8.0f}"
                   f"{row['rss_delta_bytes'] / 1e6:10.2f}{row['rss_delta_bytes_per_tick']:8.0f}")
-        steps = [f"{a['seconds']:.0f}→{b['seconds']:.0f} s: {b['rss_marginal_bytes_per_tick']:.0f}" for a, b in zip(m["rows"], m["rows"][1:])]
+        steps = [f"{a['seconds']:.0f}→{b['seconds']:.0f} s: {b['rss_marginal_bytes_per_tick']:.0f}" for a, b in pairwise(m["rows"])]
         print(f"    RSS growth per extra tick (B): {', '.join(steps)}  (log 386 + tabulated reference 168)")
     if "profile" in report:
         print("(profile) pd, iiwa14-course, 60 s at 1 kHz, by own time:")

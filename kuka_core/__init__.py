@@ -35,10 +35,11 @@ from .trajectory import Schedule, min_jerk_profile, point_to_point
 from .user_controller import UserCode, UserCodeError, UserController
 
 try:  # the installed distribution's version (pyproject.toml is the one place it is written)
+    from importlib.metadata import PackageNotFoundError
     from importlib.metadata import version as _version
 
     __version__ = _version("kuka-lab")
-except Exception:  # a bare checkout on sys.path
+except PackageNotFoundError:  # a bare checkout on sys.path
     __version__ = "unknown"
 
 __all__ = [

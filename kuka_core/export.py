@@ -45,7 +45,7 @@ def log_csv(log: Log) -> bytes:
     flags = np.column_stack([cols["saturated"], cols["at_limit"]]).astype(np.int8)
     out = io.StringIO()
     out.write(",".join(log_columns(log.n)) + "\n")
-    for row, (sat, lim) in zip(floats.tolist(), flags.tolist()):
+    for row, (sat, lim) in zip(floats.tolist(), flags.tolist(), strict=True):
         out.write(",".join(map(repr, row)))
         out.write(f",{sat},{lim}\n")
     return out.getvalue().encode()

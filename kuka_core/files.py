@@ -86,7 +86,7 @@ def write_files(files: Mapping[str, bytes], out_dir: str | Path) -> list[Path]:
     try:
         _make_dirs(out, created)
         stage = Path(tempfile.mkdtemp(prefix=".kuka-lab-export-", dir=out))
-        for rel, data in zip(names, files.values()):
+        for rel, data in zip(names, files.values(), strict=True):
             tmp = stage / "new" / rel
             tmp.parent.mkdir(parents=True, exist_ok=True)
             with open(tmp, "wb") as f:

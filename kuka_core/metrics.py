@@ -47,7 +47,7 @@ def compute_metrics(runner: RunState) -> dict[str, Any]:
                 "max_stability_margin": float(runner.max_margin)}
     times = runner.goal_times or [float(t[-1])]
     at_goal: list[float | None] = []
-    for g, tg in zip(goals, times):
+    for g, tg in zip(goals, times, strict=False):  # after a hold `times` is [t_end], shorter than `goals`
         k = int(np.searchsorted(t, tg - 1e-9))
         # A goal due exactly at the end of the run is read off the last row.
         k = len(t) - 1 if k == len(t) and not runner.diverged and tg <= t[-1] + runner.dt + 1e-9 else k

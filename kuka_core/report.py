@@ -180,7 +180,7 @@ def compare_report(results: Sequence[RunResult], created: str = "") -> str:
     table = f'<div class="scroll"><table class="wide"><tr>{head}</tr>{"".join(rows)}</table></div>'
     warnings = [f"{run['label']}: {w}" for run in runs for w in run["warnings"]]
     first = results[0]
-    curves = [(run["label"], _plot_data(r), RUN_COLORS[k % len(RUN_COLORS)]) for k, (run, r) in enumerate(zip(runs, results))]
+    curves = [(run["label"], _plot_data(r), RUN_COLORS[k % len(RUN_COLORS)]) for k, (run, r) in enumerate(zip(runs, results, strict=True))]
     marks = _time_marks(curves[0][1], first.runner.goal_times, None)
     body = [_card("Runs", table + '<p class="caption">Errors in mm at each goal\'s due time; rms and max of the '
                   'tracking error ‖x_des − x‖; settling: time after the last goal is due until the arm stays within '

@@ -38,7 +38,7 @@ IIWA14_GEAR_RATIO = (160.0, 160.0, 160.0, 160.0, 100.0, 160.0, 160.0)
 """Gear ratio N of joints 1–7 (Drake's iiwa14, PR #19344)."""
 IIWA14_ROTOR_INERTIA = (1.321e-4, 1.321e-4, 1.321e-4, 1.321e-4, 1.321e-4, 4.54e-5, 4.54e-5)
 """Motor rotor inertia I_rotor of joints 1–7 [kg·m²] (Drake's iiwa14, estimated from hardware)."""
-IIWA14_ARMATURE = tuple(round(i * n * n, 9) for i, n in zip(IIWA14_ROTOR_INERTIA, IIWA14_GEAR_RATIO))
+IIWA14_ARMATURE = tuple(round(i * n * n, 9) for i, n in zip(IIWA14_ROTOR_INERTIA, IIWA14_GEAR_RATIO, strict=True))
 """Reflected rotor inertia I_rotor·N² [kg·m²]: 3.38176 on joints 1–4, 1.321 on 5, 1.16224 on 6–7."""
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from itertools import pairwise
 from typing import Any, Literal
 
 import numpy as np
@@ -233,9 +234,11 @@ class Runner:
         whose due time is still ahead, keeping their due times (each segment at least 0.5 s);
         if all are past, go to the last goal in 1 s."""
         t = self.sim.t
-        ahead = [(np.asarray(g, dtype=float), tg) for g, tg in zip(goals, due) if tg > t + 1e-9]
+        # strict=False keeps what a session with a `due` list of another length has always done
+        # (the pairs present are used); session._check_event does not compare the two lengths.
+        ahead = [(np.asarray(g, dtype=float), tg) for g, tg in zip(goals, due, strict=False) if tg > t + 1e-9]
         if ahead:
-            seg = [ahead[0][1] - t] + [b[1] - a[1] for a, b in zip(ahead[:-1], ahead[1:])]
+            seg = [ahead[0][1] - t] + [b[1] - a[1] for a, b in pairwise(ahead)]
             plan = controller.plan(t, self.sim.q, np.array([g for g, _ in ahead]), [max(x, 0.5) for x in seg],
                                    self.sim.dq)
         else:

@@ -103,10 +103,10 @@ def package_versions() -> dict[str, str]:
     import pinocchio
 
     try:
-        from importlib.metadata import version
+        from importlib.metadata import PackageNotFoundError, version
 
         kuka_lab = version("kuka-lab")
-    except Exception:  # not installed as a distribution (a bare checkout on sys.path)
+    except PackageNotFoundError:  # not installed as a distribution (a bare checkout on sys.path)
         kuka_lab = "unknown"
     return {"kuka_lab": kuka_lab, "pinocchio": str(pinocchio.__version__), "numpy": numpy.__version__,
             "python": platform.python_version()}

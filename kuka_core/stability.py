@@ -20,6 +20,7 @@ Thresholds (the dashboard's colours): amber above 1, red at 1.6, unstable at 2.
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import numpy as np
 
@@ -115,7 +116,7 @@ def choose_control_period(robot: Robot, controller: Controller, goals: np.ndarra
             and type(controller) is CONTROLLERS[controller.name] else controller.probe_instance())
     ctrl.plan(0.0, q0, goals, segment_times)  # (planning never calls the law itself)
     poses = [q0, *ctrl.plan_info.q_goals]
-    poses += [0.5 * (a + b) for a, b in zip(poses[:-1], poses[1:])]
+    poses += [0.5 * (a + b) for a, b in pairwise(poses)]
     return control_period_at(ctrl, robot, poses, target_margin, gravity_comp=gravity_comp)
 
 

@@ -89,7 +89,7 @@ def _decode(data: bytes, name: str) -> str:
 def _from_npy(path: Path, name: str) -> np.ndarray:
     try:
         arr = np.load(path, allow_pickle=False)
-    except Exception as exc:  # numpy raises ValueError, OSError, EOFError… for a bad file
+    except Exception as exc:  # noqa: BLE001 — numpy raises ValueError, OSError, EOFError… for a bad file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise TargetsError(f"{name} is not a readable .npy array ({first})") from None
     if not isinstance(arr, np.ndarray):  # an .npz archive loads as a mapping

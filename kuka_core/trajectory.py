@@ -173,7 +173,7 @@ class Schedule:
         rows = [self.sample(t0 + (k0 + i) * dt) for i in range(n)]
         if n == 1:
             return rows[0][0][None, :], rows[0][1][None, :], rows[0][2][None, :]
-        return tuple(np.array(c) for c in zip(*rows))  # type: ignore[return-value]
+        return tuple(np.array(c) for c in zip(*rows, strict=True))  # type: ignore[return-value]
 
     def segment_index(self, t: float) -> int:
         """Index k of the segment active at t (0 … K−1), clamped at both ends."""

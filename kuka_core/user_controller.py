@@ -107,7 +107,7 @@ def _exec_module(code: UserCode, compiled: types.CodeType, name: str) -> dict[st
     namespace: dict[str, Any] = {"__name__": name, "__file__": code.filename, "__builtins__": __builtins__}
     try:
         exec(compiled, namespace)  # noqa: S102 — the user named this file (see module docstring)
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 — the user's module may raise anything: one sentence, no traceback
         raise UserCodeError(f"{_where(code.filename, exc.__traceback__)} {type(exc).__name__} while importing "
                             f"{code.label}: {exc}") from None
     return namespace
@@ -154,7 +154,7 @@ class LoadedFile:
                 continue  # the probe has its own functions, bound to its own globals
             try:
                 self.probe[k] = copy.deepcopy(v)
-            except Exception:  # an object that cannot be copied: share it (documented estimate)
+            except Exception:  # noqa: BLE001 — an object that cannot be copied: share it (documented estimate)
                 self.probe[k] = v
 
 
@@ -348,7 +348,7 @@ class UserController(Controller):
             args = (t, q, dq, Reference(self, t, tracked), self.gains_view)
         try:
             out = self._fn(*args)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 — the user's controller may raise anything: one sentence
             raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {type(exc).__name__} in "
                              f"{self.code.function}(t = {t:.4f} s): {exc}") from None
         if (type(out) is np.ndarray and out.dtype == np.float64 and out.shape == self._shape

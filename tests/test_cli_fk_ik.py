@@ -108,7 +108,7 @@ def test_ik_posture_option_is_used(cli):
 
 def check_batch(results: list[dict]) -> None:
     assert isinstance(results, list) and len(results) == len(TARGETS)
-    for r, target in zip(results, TARGETS):
+    for r, target in zip(results, TARGETS, strict=True):
         assert set(r) == IK_KEYS
         np.testing.assert_allclose(r["target"], target, atol=1e-15)
     assert [r["success"] for r in results] == [True, False, True, True]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -108,7 +110,7 @@ def test_damped_pinv_approaches_pinv_away_from_singularity(iiwa):
         checked += 1
         exact = np.linalg.pinv(J)
         gaps = [np.linalg.norm(damped_pinv(J, lam) - exact) for lam in (1e-1, 1e-2, 1e-3, 1e-5)]
-        assert all(a > b for a, b in zip(gaps, gaps[1:]))  # shrinks as λ → 0
+        assert all(a > b for a, b in pairwise(gaps))  # shrinks as λ → 0
         assert gaps[-1] < 1e-6 * np.linalg.norm(exact)
         # Damped least squares is still a right inverse up to O(λ²/σ²).
         np.testing.assert_allclose(J @ damped_pinv(J, 1e-5), np.eye(3), atol=1e-6)

@@ -174,7 +174,7 @@ def test_gain_change_takes_effect_at_the_next_tick(loop):
         ticks = loop.status().ticks
         loop.post("gains", {"P": 100.0 + k}, key="gains:pd:P")
         loop.post("step", {"n": 1})
-        wait_until(lambda: loop.status().ticks == ticks + 1, what="one tick")
+        wait_until(lambda ticks=ticks: loop.status().ticks == ticks + 1, what="one tick")
         event = loop.recorded[-1]
         assert (event.kind, event.data, event.step) == ("gains", {"P": 100.0 + k}, ticks)
         assert 100.0 + k == loop.runner.controller.gains.P

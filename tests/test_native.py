@@ -228,7 +228,7 @@ def _free_native_log(robot, q0, dq0, integrator: str, seconds: float, dt: float 
 def _energies(robot, log) -> np.ndarray:
     m, d = robot.model, robot.data
     return np.array([pin.computeKineticEnergy(m, d, q, v) + pin.computePotentialEnergy(m, d, q)
-                     for q, v in zip(log.arrays["q"], log.arrays["dq"])])
+                     for q, v in zip(log.arrays["q"], log.arrays["dq"], strict=True)])
 
 
 @needs_native

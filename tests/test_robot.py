@@ -59,7 +59,7 @@ def hand_fk(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], li
     """(ee position, ee rotation, joint origins, joint axes) from the table, numpy only."""
     R, p = np.eye(3), np.zeros(3)
     origins, axes = [], []
-    for (xyz, angles), qi in zip(TABLE, q):
+    for (xyz, angles), qi in zip(TABLE, q, strict=True):
         p = p + R @ np.array(xyz, float)
         R = R @ rpy(*angles)
         origins.append(p.copy())
@@ -160,7 +160,7 @@ def test_jacobian_column_is_axis_cross_lever_arm(iiwa):
     # Revolute joint i moves the tip with velocity a_i × (x − p_i).
     for q in random_qs(iiwa, 5, seed=5):
         x, _, origins, axes = hand_fk(q)
-        J_hand = np.column_stack([np.cross(a, x - p) for a, p in zip(axes, origins)])
+        J_hand = np.column_stack([np.cross(a, x - p) for a, p in zip(axes, origins, strict=True)])
         np.testing.assert_allclose(iiwa.position_jacobian(q), J_hand, atol=1e-12)
 
 

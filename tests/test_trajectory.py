@@ -180,7 +180,7 @@ def test_moving_start_from_rest_is_min_jerk():
 
     p0, p1 = np.array([0.0, 1.0]), np.array([1.0, 0.0])
     for t in (0.2, 0.9, 1.6):
-        for a, b in zip(moving_start(p0, np.zeros(2), p1, 2.0, t), point_to_point(p0, p1, 2.0, t)):
+        for a, b in zip(moving_start(p0, np.zeros(2), p1, 2.0, t), point_to_point(p0, p1, 2.0, t), strict=True):
             np.testing.assert_allclose(a, b, atol=1e-12)
 
 

@@ -73,7 +73,7 @@ def compare_files(scenarios: list[Scenario]) -> list[str]:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     codes = [user_code_arg(v) for v in args.controller]
-    bad = [v for v, c in zip(args.controller, codes) if c is None]
+    bad = [v for v, c in zip(args.controller, codes, strict=True) if c is None]
     if bad:
         raise UsageError(f"compare --controller takes a controller file (FILE.py or FILE.py:fn), got {bad[0]!r}; "
                          f"the built-in controllers are always in the table")
@@ -95,7 +95,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     export_error, written = None, []
     if args.out:
         files: dict[str, bytes] = {}
-        for obj, result in zip(objs, results):
+        for obj, result in zip(objs, results, strict=True):
             files.update({f"{obj['label']}/{name}": data for name, data in export_bundle(result).items()})
         files["compare.html"] = compare_report(results).encode()
         try:
@@ -129,6 +129,6 @@ def format_table(objs: list[dict[str, Any]]) -> str:
     n_goals = max(len(o["metrics"]["error_at_goal_m"]) for o in objs)
     rows = [summary_columns(n_goals)] + [summary_cells(o, n_goals) for o in objs]
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))) for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)

@@ -188,7 +188,7 @@ def test_goal_dragged_far_outside_the_workspace_turns_red_and_the_loop_carries_o
     goal._on_gizmo(SimpleNamespace(phase="end"))
     assert goal.reachable is False
     # Kept inside the workspace box (issue 12 item 8): the far corner, still out of reach.
-    inside = np.array([b[1] if v > 0 else b[0] for v, b in zip(far, goal.limits)])
+    inside = np.array([b[1] if v > 0 else b[0] for v, b in zip(far, goal.limits, strict=True)])
     assert np.allclose(goal.position, inside)
     wait_until(lambda: np.allclose(dash.loop.settings.goals[0], inside), what="the goal command", page=page)
     assert dash.loop.alive and dash.loop.status().diverged is None and sim_advances(dash)

@@ -106,7 +106,7 @@ def cpage(cpage_shared, cdash):
         box.value = False
     cdash.panel.controller.value = "pd"
     cdash.loop.post("speed", {"speed": 1.0}, key="speed")
-    cdash._reset_goals() if hasattr(cdash, "_reset_goals") else [drag(g, p) for g, p in zip(cdash.goals, GOALS)]
+    cdash._reset_goals() if hasattr(cdash, "_reset_goals") else [drag(g, p) for g, p in zip(cdash.goals, GOALS, strict=True)]
     cdash.loop.post("reset")
     wait_until(lambda: not cdash.loop.task_running and cdash.loop.status().t < 1.0, what="reset")
     yield page

@@ -272,7 +272,7 @@ def test_status_keeps_its_height_one_primary_button_distinct_damping_names_and_r
     rgb = pg.evaluate("() => getComputedStyle(document.querySelector(\"label[for]\")).color")
     r, g, b = (int(v) / 255 for v in re.findall(r"\d+", rgb)[:3])
     lum = sum(w * (c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4) for w, c in
-              zip((0.2126, 0.7152, 0.0722), (r, g, b)))
+              zip((0.2126, 0.7152, 0.0722), (r, g, b), strict=True))
     assert (1.05) / (lum + 0.05) >= 4.5, f"label colour {rgb}"
 
     open_tab(pg, "Switches")
