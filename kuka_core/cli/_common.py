@@ -14,12 +14,15 @@ import socket
 import sys
 import warnings
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn, overload
 
 import numpy as np
 
 from .. import strict_json
 from ..targets import TargetsError, read_targets
+
+if TYPE_CHECKING:  # typing only: the robot module (Pinocchio) loads on first use
+    from ..robot import Robot
 
 MAX_IK_STEP = 2.0  # the IK step size α: above 2 the linearised iteration diverges
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -73,7 +76,7 @@ def note(text: str) -> None:
 
 
 class _Parser(argparse.ArgumentParser):
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         # argparse's own pattern misses exponents, so `fk … -2.6e-17` (as JSON prints q) was
         # taken for an unknown option.
@@ -86,7 +89,14 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see `{self.prog} --help`)")
 
 
+@overload
+def _floats(values: Sequence[str], what: str, n: int | None = None) -> np.ndarray: ...
+@overload
+def _floats(values: None, what: str, n: int | None = None) -> None: ...
+
+
 def _floats(values: Sequence[str] | None, what: str, n: int | None = None) -> np.ndarray | None:
+    """The command-line numbers `values` as an array (None when the option was not given)."""
     if values is None:
         return None
     out = []
@@ -103,7 +113,13 @@ def _floats(values: Sequence[str] | None, what: str, n: int | None = None) -> np
     return np.array(out)
 
 
-def _joint_vector(values: Sequence[str] | None, what: str, robot) -> np.ndarray | None:
+@overload
+def _joint_vector(values: Sequence[str], what: str, robot: Robot) -> np.ndarray: ...
+@overload
+def _joint_vector(values: None, what: str, robot: Robot) -> None: ...
+
+
+def _joint_vector(values: Sequence[str] | None, what: str, robot: Robot) -> np.ndarray | None:
     """`_floats` for a joint vector of `robot` that must lie inside its position limits [rad]."""
     q = _floats(values, what, robot.nq)
     if q is not None:
@@ -127,7 +143,7 @@ def load_targets(path: str) -> np.ndarray:
 
 
 @functools.cache
-def _robot(name: str):
+def _robot(name: str) -> Robot:
     """The robot `name`, loaded once per process (main() may be called many times in one)."""
     from ..robot import RobotLoadError, load_robot
 
@@ -169,7 +185,7 @@ def check_host(host: str) -> None:
                          "(this machine only) or 0.0.0.0 (every interface)") from None
 
 
-def _one_line(text: str) -> str:
+def _one_line(text: object) -> str:
     """Anything printed as an error is one line (an exception text may hold newlines)."""
     return " ".join(str(text).split())
 
@@ -186,8 +202,8 @@ def _warning_summary(caught: list[warnings.WarningMessage]) -> str:
 def _silence_stdout() -> None:
     """After a failed write to the real stdout, point fd 1 at /dev/null so the interpreter's
     final flush of what is still buffered cannot fail again (Python's documented recipe)."""
-    if sys.stdout is not sys.__stdout__:
-        return  # captured (tests) or replaced by the caller: leave it alone
+    if sys.stdout is not sys.__stdout__ or sys.stdout is None:
+        return  # captured (tests) or replaced by the caller, or no stdout at all: leave it alone
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
@@ -200,6 +216,7 @@ def _fmt(v: Sequence[float]) -> str:
     return "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
 
 
-def command(sub: argparse._SubParsersAction, name: str, **kwargs: Any) -> argparse.ArgumentParser:
+def command(sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str,
+            **kwargs: Any) -> argparse.ArgumentParser:
     """A subcommand parser with the exit codes in its --help."""
     return sub.add_parser(name, epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter, **kwargs)

@@ -14,6 +14,7 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Iterable
 from typing import Any
 
 from .. import progress, strict_json
@@ -248,7 +249,7 @@ def _event_failure(runner: Runner, exc: ValueError) -> str:
     return f"{what} cannot be applied: {exc}; the run was stopped at t = {runner.sim.t:.3f} s and nothing was written"
 
 
-def _check_out(out: str | None, names) -> None:
+def _check_out(out: str | None, names: Iterable[str]) -> None:
     if out:
         try:
             check_out_dir(out, names)

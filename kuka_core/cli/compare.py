@@ -47,7 +47,7 @@ run --out) and compare.html, all or nothing.
 
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add `compare` to the kuka-lab parser."""
     cmp = sub.add_parser("compare", help="run every controller on the same task and tabulate the metrics",
                          description="Run every controller on the same task and print one row per run.",

@@ -19,7 +19,7 @@ def cmd_fk(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add `fk` to the kuka-lab parser."""
     from ..robot import ROBOTS
 

@@ -65,7 +65,7 @@ def cmd_ik(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add `ik` to the kuka-lab parser."""
     from ..robot import ROBOTS
 

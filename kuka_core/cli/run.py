@@ -51,7 +51,7 @@ default gains and the control period are then those of the new choice.
 {EXIT_CODES}"""
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add `run` to the kuka-lab parser."""
     run = sub.add_parser("run", help="simulate one controller on a task (the course's by default)",
                          description="Simulate one controller from home through the goals and print metrics.",
