@@ -31,6 +31,7 @@ class ComputedTorque(Controller):
     name = "computed_torque"
     space = "joint"
     gains_type = ComputedTorqueGains
+    gains: ComputedTorqueGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = False
     description = "inverse dynamics τ = M(q̈d + Kp e + Kd ė) + h(q, q̇)"
 
@@ -39,6 +40,7 @@ class ComputedTorque(Controller):
         self.Kd = per_joint(self.gains.Kd, self.n, "Kd")
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        assert self.schedule is not None, "plan() or hold() first"
         q_des, dq_des, ddq_des = self.schedule.sample(t)
         ddq_ref = ddq_des + self.Kp * (q_des - q) + self.Kd * (dq_des - dq)
         # RNEA(q, q̇, a) = M a + C q̇ + g in one pass.

@@ -36,6 +36,7 @@ class Impedance(Controller):
     name = "impedance"
     space = "task"
     gains_type = ImpedanceGains
+    gains: ImpedanceGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = False
     description = "Cartesian impedance τ = Jᵀ(K(xd−x)+d(ẋd−ẋ)) + g − Dθ̇"
 
@@ -45,6 +46,7 @@ class Impedance(Controller):
         self.D = per_joint(self.gains.D, self.n, "D")
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        assert self.schedule is not None, "plan() or hold() first"
         x_des, dx_des, _ = self.schedule.sample(t)
         x, J = self.kinematics(q)
         force = self.K * (x_des - x) + self.d * (dx_des - J @ dq)

@@ -42,6 +42,7 @@ class OperationalSpace(Controller):
     name = "osc"
     space = "task"
     gains_type = OSCGains
+    gains: OSCGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = False
     description = "operational space: Λ = (JM⁻¹Jᵀ)⁻¹, null-space posture"
 
@@ -52,6 +53,7 @@ class OperationalSpace(Controller):
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         model, data, ee = self.robot.model, self.robot.data, self.robot.ee_id
+        assert self.schedule is not None, "plan() or hold() first"
         x_des, dx_des, ddx_des = self.schedule.sample(t)
         # One kinematics pass with zero acceleration gives x, J and J̇q̇ (classical).
         pin.forwardKinematics(model, data, q, dq, np.zeros(self.n))

@@ -29,6 +29,7 @@ class PD(Controller):
     name = "pd"
     space = "joint"
     gains_type = PDGains
+    gains: PDGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = True
     description = "joint PD on a min-jerk joint trajectory (IK of the goals)"
 
@@ -37,6 +38,7 @@ class PD(Controller):
         self.D = per_joint(self.gains.D, self.n, "D")
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        assert self.schedule is not None, "plan() or hold() first"
         q_des, dq_des, _ = self.schedule.sample(t)
         return pd_torque(self.P, self.D, q_des, q, dq_des, dq)
 

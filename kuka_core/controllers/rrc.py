@@ -41,6 +41,7 @@ class ResolvedRate(Controller):
     name = "rrc"
     space = "task"
     gains_type = RRCGains
+    gains: RRCGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = True
     description = "resolved rate: θ̇d = J⁺(P(xd−x)+ẋd) + null-space posture, τ = D(θ̇d−θ̇)"
 
@@ -56,6 +57,7 @@ class ResolvedRate(Controller):
         key = (t, q.tobytes())
         if key == self._cmd_key:
             return self._cmd
+        assert self.schedule is not None, "plan() or hold() first"
         x_des, dx_des, _ = self.schedule.sample(t)
         x, J = self.kinematics(q)
         J_pinv = damped_pinv(J, self.gains.damping)
