@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,7 @@ class IKResult:
     closest: np.ndarray
     time_ms: float
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         """The CLI's JSON object: target, q, success, error, iterations, closest, time_ms."""
         return {"target": self.target.tolist(), "q": self.q.tolist(), "success": bool(self.success),
                 "error": float(self.error), "iterations": int(self.iterations),
@@ -188,7 +189,7 @@ def solve_ik(robot: Robot, target: np.ndarray, q_init: np.ndarray | None = None,
                     (time.perf_counter() - t0) * 1e3)
 
 
-def solve_ik_nullspace(robot: Robot, target: np.ndarray, posture: np.ndarray | None = None, **kwargs) -> IKResult:
+def solve_ik_nullspace(robot: Robot, target: np.ndarray, posture: np.ndarray | None = None, **kwargs: Any) -> IKResult:
     """Null-space IK: as `solve_ik`, pulling θ toward `posture` (default the robot's,
     `Robot.default_posture`: the course's θ0 on the iiwa)."""
     if posture is None:

@@ -24,7 +24,9 @@ class Log:
         self.at_limit = np.zeros(self.capacity, dtype=bool)
         self.count = 0  # ticks appended in total
 
-    def append(self, t: float, q, dq, q_des, dq_des, tau, x, x_des, dx, dx_des, saturated: bool, at_limit: bool) -> None:
+    def append(self, t: float, q: np.ndarray, dq: np.ndarray, q_des: np.ndarray, dq_des: np.ndarray, tau: np.ndarray,
+               x: np.ndarray, x_des: np.ndarray, dx: np.ndarray, dx_des: np.ndarray, saturated: bool,
+               at_limit: bool) -> None:
         i = self.count % self.capacity if self.ring else self.count
         if i >= self.capacity:
             self._grow()  # a mid-run dt change can need more rows than planned

@@ -14,7 +14,7 @@ from __future__ import annotations
 import html
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -24,6 +24,9 @@ from .robot import ROBOTS
 from .run_json import run_object
 from .runner import RunResult
 from .session import package_versions
+
+if TYPE_CHECKING:  # plotly is imported where a figure is drawn (a report is optional)
+    import plotly.graph_objects as go
 
 MAX_POINTS = 5000
 BRAND = "rgb(255,108,10)"  # KUKA orange
@@ -299,7 +302,7 @@ def _time_marks(data: dict[str, np.ndarray], goal_times: Sequence[float], run: d
     return marks
 
 
-def _layout(fig, height: int) -> None:
+def _layout(fig: go.Figure, height: int) -> None:
     import plotly.graph_objects as go
 
     fig.update_layout(template=go.layout.Template(), height=height, margin={"l": 60, "r": 20, "t": 64, "b": 40},
@@ -311,7 +314,7 @@ def _layout(fig, height: int) -> None:
     fig.update_yaxes(showgrid=True, gridcolor="#eceded", zeroline=False, linecolor="#c8c9cc", ticks="outside")
 
 
-def _add_marks(fig, marks: list[tuple[float, str, str]], label_row: bool = True) -> None:
+def _add_marks(fig: go.Figure, marks: list[tuple[float, str, str]], label_row: bool = True) -> None:
     for t, _text, color in marks:
         fig.add_vline(x=t, line={"color": color, "width": 1, "dash": "dash"}, row="all", col="all")
     if label_row:
@@ -321,7 +324,7 @@ def _add_marks(fig, marks: list[tuple[float, str, str]], label_row: bool = True)
 
 
 def _grid_figure(data: dict[str, np.ndarray], cells: list[tuple[str, np.ndarray, np.ndarray | None]],
-                 marks: list[tuple[float, str, str]], cols: int = 2, limits: list[float] | None = None):
+                 marks: list[tuple[float, str, str]], cols: int = 2, limits: list[float] | None = None) -> go.Figure:
     """Small multiples: per cell the actual signal (orange) and, if given, the desired one (dashed)."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
@@ -354,7 +357,7 @@ _ERROR_TRACES = {"goal": ("‖goal − x‖", "goal_mm", {"width": 1.8}),
 
 
 def _error_figure(curves: list[tuple[str, dict[str, np.ndarray], str]], marks: list[tuple[float, str, str]],
-                  kinds: Sequence[str] = ("goal", "track")):
+                  kinds: Sequence[str] = ("goal", "track")) -> go.Figure:
     """‖goal − x‖ (solid) and/or ‖x_des − x‖ (dotted) in mm, log scale, for one or more runs."""
     import plotly.graph_objects as go
 
@@ -373,7 +376,7 @@ def _error_figure(curves: list[tuple[str, dict[str, np.ndarray], str]], marks: l
     return fig
 
 
-def _fig_html(fig, div_id: str) -> str:
+def _fig_html(fig: go.Figure, div_id: str) -> str:
     return fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id,
                        config={"displaylogo": False, "responsive": True})
 

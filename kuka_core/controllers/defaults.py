@@ -41,7 +41,10 @@ stays ≤ 1.2 (`stability.choose_control_period`), so no default can start unsta
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # typing only
+    from ..robot import Robot
 
 IIWA14_D = [20.0, 40.0, 10.0, 20.0, 2.0, 2.0, 0.5]
 
@@ -75,7 +78,7 @@ IMPEDANCE_NULL_POLE = 10.0
 MIN_GAIN_INERTIA = 1e-3  # kg·m²: floor for M_ii so a near-massless joint still gets a gain
 
 
-def inertia_scaled_gains(robot, controller_name: str) -> dict[str, Any]:
+def inertia_scaled_gains(robot: Robot, controller_name: str) -> dict[str, Any]:
     """Per-joint PD / rrc gains from M(q)'s diagonal at the robot's default posture."""
     if controller_name not in ("pd", "rrc", "impedance"):
         return {}
@@ -87,7 +90,7 @@ def inertia_scaled_gains(robot, controller_name: str) -> dict[str, Any]:
     return {"D": [RRC_VELOCITY_POLE * mi for mi in m]}
 
 
-def default_gains(robot_name: str, controller_name: str, robot=None) -> dict[str, Any]:
+def default_gains(robot_name: str, controller_name: str, robot: Robot | None = None) -> dict[str, Any]:
     """The robot-specific default gains of a controller: the tables above for the bundled
     iiwa (`robot`'s rotor inertia picks the table), inertia-scaled ones for other arms
     (given `robot`), else {} (generic defaults)."""

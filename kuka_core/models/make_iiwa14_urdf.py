@@ -82,7 +82,7 @@ def _xyz(v: tuple[float, ...]) -> str:
     return " ".join(_f(x) for x in v)
 
 
-def _visual(geom: str, xyz: tuple[float, ...], rpy: tuple[float, ...], material: tuple) -> str:
+def _visual(geom: str, xyz: tuple[float, ...], rpy: tuple[float, ...], material: tuple[str, tuple[float, ...]]) -> str:
     return (f'    <visual>\n      <origin xyz="{_xyz(xyz)}" rpy="{_xyz(rpy)}"/>\n'
             f'      <geometry>{geom}</geometry>\n      <material name="{material[0]}"/>\n    </visual>\n')
 
