@@ -14,7 +14,7 @@ from __future__ import annotations
 import html
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -24,6 +24,9 @@ from .robot import ROBOTS
 from .run_json import run_object
 from .runner import RunResult
 from .session import package_versions
+
+if TYPE_CHECKING:  # plotly is imported where a figure is drawn (a report is optional)
+    import plotly.graph_objects as go
 
 MAX_POINTS = 5000
 BRAND = "rgb(255,108,10)"  # KUKA orange
@@ -143,19 +146,19 @@ def run_report(result: RunResult, created: str = "") -> str:
     figures = [
         ("Joint positions [rad]", q_caption, _grid_figure(
             data, [(f"q{i}", data["q"][:, i], data["q_des"][:, i] if joint_space else None) for i in range(n)], marks)),
-        ("Joint velocities [rad/s]", "Desired: the reference joint velocity (task-space controllers: J⁺ẋ_des or "
-         "their commanded θ̇d).", _grid_figure(
+        ("Joint velocities [rad/s]", ("Desired: the reference joint velocity (task-space controllers: J⁺ẋ_des or "
+          "their commanded θ̇d)."), _grid_figure(
             data, [(f"dq{i}", data["dq"][:, i], data["dq_des"][:, i]) for i in range(n)], marks)),
-        ("End-effector position [m]", "World frame; desired is the min-jerk reference (FK of q_des for "
-         "joint-space controllers).", _grid_figure(
+        ("End-effector position [m]", ("World frame; desired is the min-jerk reference (FK of q_des for "
+          "joint-space controllers)."), _grid_figure(
             data, [(a, data["x"][:, k], data["x_des"][:, k]) for k, a in enumerate("xyz")], marks, cols=3)),
         ("End-effector velocity [m/s]", "", _grid_figure(
             data, [(f"d{a}", data["dx"][:, k], data["dx_des"][:, k]) for k, a in enumerate("xyz")], marks, cols=3)),
-        ("End-effector error [mm]", f"Tracking error ‖x_des − x‖ and distance to the goal being approached "
-         f"‖goal − x‖; dashed lines mark the goal due times, the band the {SETTLE_TOL_M * 1e3:g} mm settling "
-         f"tolerance.", _error_figure([(run["label"], data, BRAND)], marks)),
-        ("Joint torques [N·m]", "Motor torque held over each tick (after saturation); red dashed lines are the "
-         "model's effort limits ±τ_max.", _grid_figure(
+        ("End-effector error [mm]", (f"Tracking error ‖x_des − x‖ and distance to the goal being approached "
+          f"‖goal − x‖; dashed lines mark the goal due times, the band the {SETTLE_TOL_M * 1e3:g} mm settling "
+          f"tolerance."), _error_figure([(run["label"], data, BRAND)], marks)),
+        ("Joint torques [N·m]", ("Motor torque held over each tick (after saturation); red dashed lines are the "
+          "model's effort limits ±τ_max."), _grid_figure(
             data, [(f"tau{i}", data["tau"][:, i], None) for i in range(n)], marks,
             limits=runner.robot.tau_max.tolist())),
     ]
@@ -180,7 +183,7 @@ def compare_report(results: Sequence[RunResult], created: str = "") -> str:
     table = f'<div class="scroll"><table class="wide"><tr>{head}</tr>{"".join(rows)}</table></div>'
     warnings = [f"{run['label']}: {w}" for run in runs for w in run["warnings"]]
     first = results[0]
-    curves = [(run["label"], _plot_data(r), RUN_COLORS[k % len(RUN_COLORS)]) for k, (run, r) in enumerate(zip(runs, results))]
+    curves = [(run["label"], _plot_data(r), RUN_COLORS[k % len(RUN_COLORS)]) for k, (run, r) in enumerate(zip(runs, results, strict=True))]
     marks = _time_marks(curves[0][1], first.runner.goal_times, None)
     body = [_card("Runs", table + '<p class="caption">Errors in mm at each goal\'s due time; rms and max of the '
                   'tracking error ‖x_des − x‖; settling: time after the last goal is due until the arm stays within '
@@ -299,29 +302,29 @@ def _time_marks(data: dict[str, np.ndarray], goal_times: Sequence[float], run: d
     return marks
 
 
-def _layout(fig, height: int) -> None:
+def _layout(fig: go.Figure, height: int) -> None:
     import plotly.graph_objects as go
 
-    fig.update_layout(template=go.layout.Template(), height=height, margin=dict(l=60, r=20, t=64, b=40),
-                      paper_bgcolor="#fff", plot_bgcolor="#fff", font=dict(family="Inter, Helvetica Neue, Arial",
-                                                                            size=12, color=INK),
-                      legend=dict(orientation="h", yref="container", yanchor="top", y=1.0, x=0),
+    fig.update_layout(template=go.layout.Template(), height=height, margin={"l": 60, "r": 20, "t": 64, "b": 40},
+                      paper_bgcolor="#fff", plot_bgcolor="#fff", font={"family": "Inter, Helvetica Neue, Arial",
+                                                                          "size": 12, "color": INK},
+                      legend={"orientation": "h", "yref": "container", "yanchor": "top", "y": 1.0, "x": 0},
                       hovermode="x")
     fig.update_xaxes(showgrid=True, gridcolor="#eceded", zeroline=False, linecolor="#c8c9cc", ticks="outside")
     fig.update_yaxes(showgrid=True, gridcolor="#eceded", zeroline=False, linecolor="#c8c9cc", ticks="outside")
 
 
-def _add_marks(fig, marks: list[tuple[float, str, str]], label_row: bool = True) -> None:
-    for t, text, color in marks:
-        fig.add_vline(x=t, line=dict(color=color, width=1, dash="dash"), row="all", col="all")
+def _add_marks(fig: go.Figure, marks: list[tuple[float, str, str]], label_row: bool = True) -> None:
+    for t, _text, color in marks:
+        fig.add_vline(x=t, line={"color": color, "width": 1, "dash": "dash"}, row="all", col="all")
     if label_row:
         for t, text, color in marks:  # one label per mark, at the top of the figure
             fig.add_annotation(x=t, y=1.0, xref="x", yref="paper", text=text, showarrow=False, yanchor="bottom",
-                               font=dict(size=10, color=color))
+                               font={"size": 10, "color": color})
 
 
 def _grid_figure(data: dict[str, np.ndarray], cells: list[tuple[str, np.ndarray, np.ndarray | None]],
-                 marks: list[tuple[float, str, str]], cols: int = 2, limits: list[float] | None = None):
+                 marks: list[tuple[float, str, str]], cols: int = 2, limits: list[float] | None = None) -> go.Figure:
     """Small multiples: per cell the actual signal (orange) and, if given, the desired one (dashed)."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
@@ -333,27 +336,28 @@ def _grid_figure(data: dict[str, np.ndarray], cells: list[tuple[str, np.ndarray,
     for k, (name, actual, desired) in enumerate(cells):
         r, c = k // cols + 1, k % cols + 1
         fig.add_trace(go.Scatter(x=t, y=actual, name="actual", legendgroup="actual", showlegend=k == 0,
-                                 line=dict(color=BRAND, width=1.6), hovertemplate=f"{name} %{{y:.4g}}<extra></extra>"),
+                                 line={"color": BRAND, "width": 1.6},
+                                 hovertemplate=f"{name} %{{y:.4g}}<extra></extra>"),
                       row=r, col=c)
         if desired is not None:
             fig.add_trace(go.Scatter(x=t, y=desired, name="desired", legendgroup="desired", showlegend=k == 0,
-                                     line=dict(color=DESIRED, width=1.2, dash="dash"),
+                                     line={"color": DESIRED, "width": 1.2, "dash": "dash"},
                                      hovertemplate=f"{name}_des %{{y:.4g}}<extra></extra>"), row=r, col=c)
         if limits is not None:
             for sign in (1, -1):
-                fig.add_hline(y=sign * limits[k], line=dict(color=ERROR, width=1, dash="dot"), row=r, col=c)
+                fig.add_hline(y=sign * limits[k], line={"color": ERROR, "width": 1, "dash": "dot"}, row=r, col=c)
     _layout(fig, height=max(260, 190 * rows))
     _add_marks(fig, marks, label_row=False)
     fig.update_xaxes(title_text="t [s]", row=rows)
     return fig
 
 
-_ERROR_TRACES = {"goal": ("‖goal − x‖", "goal_mm", dict(width=1.8)),
-                 "track": ("‖x_des − x‖", "track_mm", dict(width=1.2, dash="dot"))}
+_ERROR_TRACES = {"goal": ("‖goal − x‖", "goal_mm", {"width": 1.8}),
+                 "track": ("‖x_des − x‖", "track_mm", {"width": 1.2, "dash": "dot"})}
 
 
 def _error_figure(curves: list[tuple[str, dict[str, np.ndarray], str]], marks: list[tuple[float, str, str]],
-                  kinds: Sequence[str] = ("goal", "track")):
+                  kinds: Sequence[str] = ("goal", "track")) -> go.Figure:
     """‖goal − x‖ (solid) and/or ‖x_des − x‖ (dotted) in mm, log scale, for one or more runs."""
     import plotly.graph_objects as go
 
@@ -372,7 +376,7 @@ def _error_figure(curves: list[tuple[str, dict[str, np.ndarray], str]], marks: l
     return fig
 
 
-def _fig_html(fig, div_id: str) -> str:
+def _fig_html(fig: go.Figure, div_id: str) -> str:
     return fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id,
                        config={"displaylogo": False, "responsive": True})
 

@@ -100,8 +100,8 @@ def test_events_rk4_substeps_damping_and_push_match_python():
               Event(step=2100, kind="dt", data={"dt": 5e-4}),
               Event(step=2600, kind="controller", data={"name": "osc", "gains": {}}),
               Event(step=3300, kind="controller", data={"name": "impedance", "gains": {"K": 800.0}})]
-    kw = dict(controller="pd", goals=[[0.6, 0.2, 0.7]], segment_time=1.0, duration=3.0, integrator="rk4",
-              substeps=2, joint_damping=True, events=events)
+    kw = {"controller": "pd", "goals": [[0.6, 0.2, 0.7]], "segment_time": 1.0, "duration": 3.0, "integrator": "rk4",
+          "substeps": 2, "joint_damping": True, "events": events}
     py, nat = _pair(**kw)
     assert py.diverged is None and nat.diverged is None
     assert len(py.log) == len(nat.log) > 3300
@@ -220,7 +220,7 @@ def _free_native_log(robot, q0, dq0, integrator: str, seconds: float, dt: float 
     eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
                    a["dx_des"], log.saturated, log.at_limit, False)
     ref = np.zeros((ticks + 1, n))
-    status, done, rows, *_ = eng.run(ref, ref, ref, ticks + 1, 0, None, False, 10**9)
+    status, _done, rows, *_ = eng.run(ref, ref, ref, ticks + 1, 0, None, False, 10**9)
     assert status == 0 and rows == ticks + 1
     return log
 
@@ -228,7 +228,7 @@ def _free_native_log(robot, q0, dq0, integrator: str, seconds: float, dt: float 
 def _energies(robot, log) -> np.ndarray:
     m, d = robot.model, robot.data
     return np.array([pin.computeKineticEnergy(m, d, q, v) + pin.computePotentialEnergy(m, d, q)
-                     for q, v in zip(log.arrays["q"], log.arrays["dq"])])
+                     for q, v in zip(log.arrays["q"], log.arrays["dq"], strict=True)])
 
 
 @needs_native

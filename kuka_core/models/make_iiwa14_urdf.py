@@ -82,7 +82,7 @@ def _xyz(v: tuple[float, ...]) -> str:
     return " ".join(_f(x) for x in v)
 
 
-def _visual(geom: str, xyz: tuple[float, ...], rpy: tuple[float, ...], material: tuple) -> str:
+def _visual(geom: str, xyz: tuple[float, ...], rpy: tuple[float, ...], material: tuple[str, tuple[float, ...]]) -> str:
     return (f'    <visual>\n      <origin xyz="{_xyz(xyz)}" rpy="{_xyz(rpy)}"/>\n'
             f'      <geometry>{geom}</geometry>\n      <material name="{material[0]}"/>\n    </visual>\n')
 
@@ -128,8 +128,8 @@ def _inertial(inr: Inertial) -> str:
 
 def make_urdf(name: str, inertials: dict[str, Inertial]) -> str:
     """Return the URDF text of the iiwa14 with the given inertial table."""
-    out = [f'<?xml version="1.0"?>\n{HEADER}\n'
-           f'<robot name="{name}">\n']
+    out = [(f'<?xml version="1.0"?>\n{HEADER}\n'
+            f'<robot name="{name}">\n')]
     for mat_name, rgba in (WHITE, GREY, ORANGE):
         out.append(f'  <material name="{mat_name}"><color rgba="{_xyz(rgba)}"/></material>\n')
     links = ["link_0"] + [j[1] for j in JOINTS]

@@ -7,6 +7,7 @@ dashboard and one tab, run in file order, and each leaves pd with its default ga
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import time
@@ -106,10 +107,8 @@ def notification(page, pattern: str):
 def close_notifications(page) -> None:
     buttons = page.locator(".mantine-Notification-closeButton")
     for _ in range(buttons.count()):
-        try:
+        with contextlib.suppress(Exception):
             buttons.first.click(timeout=5_000)
-        except Exception:
-            pass
 
 
 def restore_pd_defaults(page, dash) -> None:
@@ -276,7 +275,7 @@ def test_status_keeps_its_height_one_primary_button_distinct_damping_names_and_r
     rgb = pg.evaluate("() => getComputedStyle(document.querySelector(\"label[for]\")).color")
     r, g, b = (int(v) / 255 for v in re.findall(r"\d+", rgb)[:3])
     lum = sum(w * (c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4) for w, c in
-              zip((0.2126, 0.7152, 0.0722), (r, g, b)))
+              zip((0.2126, 0.7152, 0.0722), (r, g, b), strict=True))
     assert (1.05) / (lum + 0.05) >= 4.5, f"label colour {rgb}"
 
     open_tab(pg, "Switches")
