@@ -14,9 +14,11 @@ Gain widgets come from the metadata declared with each controller's gains
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -294,7 +296,7 @@ class ControlPanel:
             if spec.scalable and spec.group == group:
                 values = self._expand(gw.defaults[key], spec, self._robot.nq) * factor
                 changes[key] = values.tolist()
-                for box, v in zip(gw.fields[key], values):
+                for box, v in zip(gw.fields[key], values, strict=False):
                     box.value = format_number(v)
         self._post_gains(name, changes, e.client)
 
@@ -315,7 +317,7 @@ class ControlPanel:
                 self._tell(e.client, "error", problem)
                 return
             values.append(v)
-        for box, v in zip(gw.fields[key], values):
+        for box, v in zip(gw.fields[key], values, strict=False):
             box.value = format_number(v)
         self._post_gains(name, {key: values[0] if spec.kind == "scalar" else values}, e.client)
 
@@ -326,7 +328,7 @@ class ControlPanel:
             if spec.kind == "switch":
                 gw.switches[key].value = bool(gw.defaults[key])
             else:
-                for box, v in zip(gw.fields[key], self._expand(gw.defaults[key], spec, self._robot.nq)):
+                for box, v in zip(gw.fields[key], self._expand(gw.defaults[key], spec, self._robot.nq), strict=False):
                     box.value = format_number(v)
         for group, slider in gw.scales.items():
             slider.value = 0.0
@@ -490,10 +492,8 @@ class ControlPanel:
             return
         color = {"error": "red", "warning": "yellow", "info": "blue"}.get(level, "gray")
         title = {"error": "Error", "warning": "Warning", "info": "Note"}.get(level, level)
-        try:
+        with contextlib.suppress(Exception):  # a client that just left
             client.add_notification(title, message, auto_close_seconds=8.0 if level != "error" else 15.0, color=color)
-        except Exception:
-            pass  # a client that just left
 
     def _tell_others(self, actor: viser.ClientHandle | None, what: str) -> None:
         """Tell every other tab what `actor` changed: the simulation is shared."""
@@ -504,10 +504,8 @@ class ControlPanel:
                 self._tell_viewer(client, f"Another viewer {what}.")
 
     def _tell_viewer(self, client: viser.ClientHandle, message: str) -> None:
-        try:
+        with contextlib.suppress(Exception):
             client.add_notification("Shared session", message, auto_close_seconds=6.0, color="grape")
-        except Exception:
-            pass
 
     def _controller_help(self, name: str) -> str:
         code = self.loop.settings.user_code.get(name)
@@ -543,10 +541,7 @@ class ControlPanel:
 
     @classmethod
     def _status_html(cls, st, viewers: int = 1) -> str:
-        if st is None:
-            rows = ["starting…"]
-        else:
-            rows = cls._status_rows(st, viewers)
+        rows = ["starting…"] if st is None else cls._status_rows(st, viewers)
         rows = rows + [""] * (cls.STATUS_ROWS - len(rows))
         cells = "".join(
             f"<div title='{_strip_tags(r)}' style='white-space:nowrap;overflow:hidden;text-overflow:ellipsis;"
@@ -577,10 +572,10 @@ class ControlPanel:
             flags.append("<span style='color:#c00000'>joint limit</span>")
         rows = [
             f"<b>t</b> {st.t:7.3f} s &nbsp; <b>RTF</b> {st.rtf:4.2f} ({speed}) &nbsp; <b>{state}</b>",
-            f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}"
-            f" · {st.engine} engine · {st.model}",
-            f"<b>stability margin</b> dt·λmax(M⁻¹(D+dt·K/2)) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
-            f" (unstable ≥ 2)",
+            (f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}"
+            f" · {st.engine} engine · {st.model}"),
+            (f"<b>stability margin</b> dt·λmax(M⁻¹(D+dt·K/2)) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
+            f" (unstable ≥ 2)"),
             f"<b>viewers</b> {viewers}" + (" · " + " · ".join(flags) if flags else ""),
         ]
         if st.diverged:

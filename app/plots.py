@@ -8,12 +8,12 @@ this module checks anyway, so a bad row can never reach the browser).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import viser
-import viser.uplot as uplot
+from viser import uplot
 
 # Seven distinguishable joint colours (Tableau 10 subset).
 JOINT_COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",

@@ -27,11 +27,13 @@ goals, trail and markers. The helper classes (`GoalHandle`, `PushHandle`, `Point
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager as ContextManager
 from pathlib import Path
-from typing import Any, ContextManager, Union
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -42,9 +44,9 @@ from kuka_core.robot import Robot
 
 log = logging.getLogger(__name__)
 
-SceneTarget = Union[viser.ViserServer, viser.ClientHandle, viser.SceneApi]
+SceneTarget = viser.ViserServer | viser.ClientHandle | viser.SceneApi
 Rgb = tuple[int, int, int]
-PointLike = Union[Sequence[float], np.ndarray]
+PointLike = Sequence[float] | np.ndarray
 Box = tuple[tuple[float, float], tuple[float, float], tuple[float, float]]  # (lo, hi) per axis [m]
 NO_LIMITS: Box = ((-1000.0, 1000.0), (-1000.0, 1000.0), (-1000.0, 1000.0))  # viser's default
 
@@ -144,7 +146,7 @@ def workspace_box(robot: Robot, margin: float = 0.2) -> Box:
     origins = [np.array(data.oMi[j].translation) for j in range(1, model.njoints)]
     origins.append(np.array(data.oMf[robot.ee_id].translation))
     shoulder = origins[1] if len(origins) > 2 else origins[0]
-    reach = float(sum(np.linalg.norm(b - a) for a, b in zip(origins[1:-1], origins[2:])))
+    reach = float(sum(np.linalg.norm(b - a) for a, b in itertools.pairwise(origins[1:])))
     r = reach + float(margin)
     return ((float(shoulder[0] - r), float(shoulder[0] + r)), (float(shoulder[1] - r), float(shoulder[1] + r)),
             (0.0, float(shoulder[2] + r)))
@@ -185,7 +187,7 @@ def _load_mesh_trimesh(path: str, scale: np.ndarray) -> list[tuple[Rgb, np.ndarr
     for color, parts in groups.items():
         offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
         vertices = np.concatenate([v for v, _ in parts]) * scale
-        faces = np.concatenate([f + o for (_, f), o in zip(parts, offsets)])
+        faces = np.concatenate([f + o for (_, f), o in zip(parts, offsets, strict=False)])
         out.append((color, vertices.astype(np.float32), faces.astype(np.uint32)))
     return out or None
 
@@ -237,8 +239,8 @@ def _add_geometry(scene: viser.SceneApi, name: str, geom: pin.GeometryObject,
     color = color_override or _rgb(geom.meshColor)
     if opacity is None and float(geom.meshColor[3]) < 0.999:
         opacity = float(geom.meshColor[3])
-    common: dict[str, Any] = dict(position=position, wxyz=wxyz, opacity=opacity,
-                                  cast_shadow=opacity is None, receive_shadow=opacity is None)
+    common: dict[str, Any] = {"position": position, "wxyz": wxyz, "opacity": opacity,
+                                  "cast_shadow": opacity is None, "receive_shadow": opacity is None}
 
     if kind == "Cylinder":
         return [scene.add_cylinder(name, radius=float(shape.radius), height=2.0 * float(shape.halfLength),
@@ -728,7 +730,7 @@ class RobotScene:
             poses = [pin.SE3ToXYZQUAT(self._data.oMi[j]) for j in range(1, self._model.njoints)]
             self._q = arr.copy()
             with self._atomic():
-                for frame, v in zip(self._joint_frames, poses):
+                for frame, v in zip(self._joint_frames, poses, strict=False):
                     frame.position = v[:3]
                     frame.wxyz = (v[6], v[3], v[4], v[5])
         return True
@@ -750,10 +752,8 @@ class RobotScene:
 
     def _remove_robot(self) -> None:
         for handle in reversed(self._robot_handles):
-            try:
+            with contextlib.suppress(Exception):  # already gone with its parent
                 handle.remove()
-            except Exception:  # already gone with its parent
-                pass
         self._robot_handles = []
         self._joint_frames = []
 

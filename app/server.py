@@ -217,7 +217,7 @@ class Dashboard:
         """A position typed into goal k's field: refused with a sentence when outside the
         workspace box, else applied like a drag. Returns the refusal or None."""
         box = self.goals[k].limits
-        for axis, v, (lo, hi) in zip("xyz", p, box):
+        for axis, v, (lo, hi) in zip("xyz", p, box, strict=False):
             if not lo <= v <= hi:
                 return (f"goal {k + 1} {axis} must be between {lo:.2f} and {hi:.2f} m "
                         f"(the arm's reach plus a margin, above the floor), got {v:g}")

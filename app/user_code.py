@@ -24,9 +24,10 @@ from __future__ import annotations
 import ctypes
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import msgspec
 import watchfiles
@@ -47,8 +48,8 @@ class CallTimeout(Exception):
 
     def __init__(self, *args: object) -> None:
         # Raised asynchronously by class, i.e. with no arguments: the sentence is the default.
-        super().__init__(*(args or (f"did not return within {TIME_LIMIT_S:g} s (an endless loop?), so it was "
-                                    f"interrupted",)))
+        super().__init__(*(args or ((f"did not return within {TIME_LIMIT_S:g} s (an endless loop?), so it was "
+                                    f"interrupted"),)))
 
 
 _set_async_exc = ctypes.pythonapi.PyThreadState_SetAsyncExc

@@ -259,5 +259,17 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         SimOptions(substeps=self.substeps, integrator=self.integrator, joint_limits=self.joint_limits).validate()
 
 
-__all__ = ["COURSE_GOALS", "EVENT_DATA", "ControllerData", "DtData", "Event", "ForceData", "GoalsData",
-           "SwitchesData", "event_code", "Scenario", "ScenarioError", "schema_sentence"]
+__all__ = [
+    "COURSE_GOALS",
+    "EVENT_DATA",
+    "ControllerData",
+    "DtData",
+    "Event",
+    "ForceData",
+    "GoalsData",
+    "Scenario",
+    "ScenarioError",
+    "SwitchesData",
+    "event_code",
+    "schema_sentence",
+]

@@ -121,7 +121,7 @@ def _where(filename: str, tb: types.TracebackType | None) -> str:
 def _exec_module(code: UserCode, compiled: types.CodeType, name: str) -> dict[str, Any]:
     namespace: dict[str, Any] = {"__name__": name, "__file__": code.filename, "__builtins__": __builtins__}
     try:
-        _guarded(exec)(compiled, namespace)  # noqa: S102 — the user named this file (see module docstring)
+        _guarded(exec)(compiled, namespace)
     except Exception as exc:  # noqa: BLE001 — the user's module may raise anything: one sentence, no traceback
         raise UserCodeError(f"{_where(code.filename, exc.__traceback__)} {type(exc).__name__} while importing "
                             f"{code.label}: {exc}") from None

@@ -15,9 +15,8 @@ import pytest
 
 from app.loop import Command, Settings, SimLoop
 from app.user_code import CallTimeout, UserFiles, Watchdog
-from kuka_core import native
+from kuka_core import Event, Runner, Scenario, native
 from kuka_core.cli import main
-from kuka_core import Event, Runner, Scenario
 from kuka_core.session import session_bytes
 from kuka_core.user_controller import UserCode, UserCodeError, set_call_guard
 

@@ -171,7 +171,7 @@ def test_a_subclass_registered_under_a_built_in_name_runs_its_own_law():
 
 def test_class_form_runs_a_controller_subclass_named_in_the_file():
     code = UserCode.from_file(f"{EXAMPLES / 'damped_pd_class.py'}:DampedPD")
-    common = dict(robot="iiwa14-course", dt=1e-3, duration=2.0)
+    common = {"robot": "iiwa14-course", "dt": 1e-3, "duration": 2.0}
     damped = Runner(Scenario(controller=code.label, user_code=[code], gains={"c": 0.0}, **common)).run()
     plain = Runner(Scenario(controller="pd", gains={"P": 100.0, "D": 2.0}, **common)).run()
     # c = 0 is the course's PD exactly; the class runs through the native callback when built.

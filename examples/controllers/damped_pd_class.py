@@ -14,7 +14,6 @@ import numpy as np
 
 from kuka_core import Controller
 
-
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]  # validated when the gains are set
 
 

@@ -10,7 +10,6 @@ import textwrap
 import time
 
 import pytest
-
 from conftest import TIMEOUT_MS, VIEWPORT, free_port  # tests/e2e/conftest.py (rootdir-relative import)
 
 PD = textwrap.dedent("""\
