@@ -160,6 +160,7 @@ class NativeEngine(Engine):
                           dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not native.is_builtin(controller):  # a callback law: probe its probe instance in Python
             return super().feedback_matrices(controller, t, q, dq)
+        assert controller.schedule is not None, "plan() or hold() first"
         p, v, a = controller.schedule.sample(t)
         return (self._eng.stiffness_matrix(q, dq, p, v, a, STIFFNESS_FD_EPS),
                 self._eng.damping_matrix(q, dq, p, v, a, DAMPING_FD_EPS))
@@ -176,6 +177,7 @@ class NativeEngine(Engine):
             eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
                            a["dx_des"], log.saturated, log.at_limit, log.ring)
             self._log_id = id(log.t)
+        assert controller.schedule is not None, "plan() or hold() first"
         P, V, A = controller.schedule.samples(sim.t0, sim.options.dt, sim.steps, n)
         status, done, rows, t_stop, code, joint, value = eng.run(
             P, V, A, n, log.count, force, margin >= 2.0, chatter_ticks)

@@ -54,7 +54,7 @@ def log_csv(log: Log) -> bytes:
 def log_npz(log: Log) -> bytes:
     """The log as a compressed .npz: one array per field (t (N,), q (N, n), …, x (N, 3), flags)."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, **log.as_dict())
+    np.savez_compressed(buf, **log.as_dict())  # type: ignore[arg-type]  # (numpy's stub types **kwds as bool)
     return buf.getvalue()
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-LOG_VECTORS = {"q": "n", "dq": "n", "q_des": "n", "dq_des": "n", "tau": "n", "x": 3, "x_des": 3, "dx": 3, "dx_des": 3}
+LOG_VECTORS: dict[str, str | int] = {"q": "n", "dq": "n", "q_des": "n", "dq_des": "n", "tau": "n", "x": 3, "x_des": 3, "dx": 3, "dx_des": 3}
 
 
 class Log:
@@ -18,7 +18,7 @@ class Log:
     def __init__(self, n: int, capacity: int, ring: bool = False) -> None:
         self.n, self.capacity, self.ring = n, int(capacity), ring
         self.t = np.zeros(self.capacity)
-        self.arrays: dict[str, np.ndarray] = {k: np.zeros((self.capacity, n if d == "n" else d))
+        self.arrays: dict[str, np.ndarray] = {k: np.zeros((self.capacity, n if isinstance(d, str) else d))
                                               for k, d in LOG_VECTORS.items()}
         self.saturated = np.zeros(self.capacity, dtype=bool)
         self.at_limit = np.zeros(self.capacity, dtype=bool)

@@ -352,7 +352,7 @@ def _grid_figure(data: dict[str, np.ndarray], cells: list[tuple[str, np.ndarray,
     return fig
 
 
-_ERROR_TRACES = {"goal": ("‖goal − x‖", "goal_mm", {"width": 1.8}),
+_ERROR_TRACES: dict[str, tuple[str, str, dict[str, Any]]] = {"goal": ("‖goal − x‖", "goal_mm", {"width": 1.8}),
                  "track": ("‖x_des − x‖", "track_mm", {"width": 1.2, "dash": "dot"})}
 
 
@@ -366,7 +366,7 @@ def _error_figure(curves: list[tuple[str, dict[str, np.ndarray], str]], marks: l
     for label, data, color in curves:
         for kind in kinds:
             name, key, line = _ERROR_TRACES[kind]
-            fig.add_trace(go.Scatter(x=data["t"], y=np.maximum(data[key], floor), line=dict(color=color, **line),
+            fig.add_trace(go.Scatter(x=data["t"], y=np.maximum(data[key], floor), line={"color": color, **line},
                                      name=f"{label} {name}" if len(kinds) > 1 else label))
     fig.add_hrect(y0=1e-4, y1=SETTLE_TOL_M * 1e3, fillcolor="rgba(46,160,67,0.08)", line_width=0)
     _layout(fig, height=460)

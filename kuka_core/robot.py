@@ -20,6 +20,7 @@ no published rotor data, so they run links only.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -209,7 +210,7 @@ class Robot:
         other.set_rotor_inertia(on)
         return other
 
-    def check_q(self, q: np.ndarray, what: str = "q") -> np.ndarray:
+    def check_q(self, q: np.ndarray | Sequence[float], what: str = "q") -> np.ndarray:
         """Return `q` as a float array, or raise ValueError naming what is wrong."""
         arr = np.asarray(q, dtype=float).reshape(-1)
         if arr.shape != (self.nq,):

@@ -94,8 +94,8 @@ class Runner:
                                 if self.engine == "native" else ENGINE_TYPES[self.engine](self.sim, self.log))
         self.backend.sync(self.controller)
         self._update_margin()
-        if not ring:  # headless: every tick time is known, so precompute the reference
-            self.controller.schedule.tabulate(0.0, self.dt, self.n_steps + 1)
+        if not ring and self.controller.schedule is not None:  # headless: every tick time is known,
+            self.controller.schedule.tabulate(0.0, self.dt, self.n_steps + 1)  # so precompute the reference
 
     def _check_event_gains(self) -> None:
         """Gains events applied in order to a spare controller now, so that a bad one (a
@@ -132,10 +132,13 @@ class Runner:
         return plant
 
     def _set_plant_rotor(self, plant: Robot, on: bool) -> None:
-        if on and self.rotor_armature is None:
+        if not on:
+            plant.set_armature(np.zeros(plant.nq))
+        elif self.rotor_armature is None:
             raise RotorInertiaError(f"robot {plant.name!r} has no rotor inertia data (only the iiwa14 arms do); "
                                     f"run it without rotor inertia")
-        plant.set_armature(self.rotor_armature if on else np.zeros(plant.nq))
+        else:
+            plant.set_armature(self.rotor_armature)
         self.rotor_inertia = bool(on)
 
     def _make_controller_model(self) -> Robot:

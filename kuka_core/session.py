@@ -40,10 +40,10 @@ from .errors import KukaLabError
 from .files import write_files
 from .robot import ROBOTS, Robot
 from .runner import Runner
-from .scenario import Scenario
+from .scenario import Event, Scenario
 from .sim import SimOptions
 
-FORMAT = "kuka-lab-session"
+FORMAT: Literal["kuka-lab-session"] = "kuka-lab-session"
 VERSION = 3  # 2: the engine that ran it; 3: the model (rotor inertia, armature, controller model)
 SWITCH_KEYS = ("gravity_comp", "joint_damping", "saturate", "rotor_inertia")
 
@@ -229,7 +229,9 @@ def check_scenario(scenario: Scenario) -> None:
         gains_type, gains = _check_event(event, gains_type, gains, scenario.robot, scenario)
 
 
-def _check_event(event, gains_type, gains, scenario_robot: str = "", scenario: Scenario | None = None):
+def _check_event(event: Event, gains_type: type[msgspec.Struct] | None, gains: msgspec.Struct | None,
+                 scenario_robot: str = "", scenario: Scenario | None = None
+                 ) -> tuple[type[msgspec.Struct] | None, msgspec.Struct | None]:
     """Check one event's data; returns the (gains type, gains) in force after it."""
     d, where = event.data, f"event at step {event.step} ({event.kind})"
     if event.step < 0:
@@ -265,7 +267,7 @@ def _check_event(event, gains_type, gains, scenario_robot: str = "", scenario: S
         gains = validate_gains(gains_type, d.get("gains") or {}, gains_type())
     elif event.kind == "dt":
         dt = d.get("dt")
-        if not _finite(dt):
+        if not isinstance(dt, (int, float)) or not _finite(dt):
             raise ValueError(f"{where}: dt must be a number of seconds, got {dt!r}")
         SimOptions(dt=float(dt)).validate()
     elif event.kind == "force" and not _finite_vector(d.get("force", [0, 0, 0]), 3):

@@ -114,8 +114,8 @@ def choose_control_period(robot: Robot, controller: Controller, goals: np.ndarra
     # An independent instance to plan (a user's file: its probe instance, never the real one).
     ctrl = (make_controller(controller.name, controller.robot, controller.gains) if controller.name in CONTROLLERS
             and type(controller) is CONTROLLERS[controller.name] else controller.probe_instance())
-    ctrl.plan(0.0, q0, goals, segment_times)  # (planning never calls the law itself)
-    poses = [q0, *ctrl.plan_info.q_goals]
+    info = ctrl.plan(0.0, q0, goals, segment_times)  # (planning never calls the law itself)
+    poses = [q0, *info.q_goals]
     poses += [0.5 * (a + b) for a, b in pairwise(poses)]
     return control_period_at(ctrl, robot, poses, target_margin, gravity_comp=gravity_comp)
 

@@ -44,6 +44,7 @@ import numpy as np
 from .controllers.base import Controller, Gain, GainError, per_joint
 from .errors import KukaLabError
 from .robot import Robot
+from .trajectory import Schedule
 
 
 class UserCodeError(KukaLabError, ValueError):
@@ -151,7 +152,8 @@ class LoadedFile:
         self.controller_class: type[Controller] | None = (
             fn if isinstance(fn, type) and issubclass(fn, Controller) else None)
         if self.controller_class is not None:
-            self.n_args, self.gains, self.space, self.gravity_comp = 0, {}, fn.space, fn.sim_gravity_comp
+            self.n_args, self.gains, self.gravity_comp = 0, {}, fn.sim_gravity_comp
+            self.space: str = fn.space
             self._probe_names = []
             return
         self.n_args = _arity(fn, code)
@@ -159,7 +161,7 @@ class LoadedFile:
         space = self.real.get("SPACE", "joint")
         if space not in ("joint", "task"):
             raise UserCodeError(f"{code.label}: SPACE must be \"joint\" or \"task\", got {space!r}")
-        self.space: str = space
+        self.space = space
         gravity = self.real.get("GRAVITY_COMP", True)
         if not isinstance(gravity, bool):
             raise UserCodeError(f"{code.label}: GRAVITY_COMP must be True or False, got {gravity!r}")
@@ -225,6 +227,7 @@ class ModelView:
     """The controller's robot model, read-only: FK, J, M, g, h as the switches make them."""
 
     __slots__ = ("_robot",)
+    _robot: Robot
 
     def __init__(self, robot: Robot) -> None:
         object.__setattr__(self, "_robot", robot)
@@ -263,6 +266,8 @@ class Reference:
     task plan x, dx, ddx [m, m/s, m/s²], t [s], dt [s] and the controller's `model`."""
 
     __slots__ = ("_joint", "_owner", "_t", "_task")
+    _owner: UserController
+    _t: float
 
     def __init__(self, owner: UserController, t: float, tracked: tuple[Any, Any, Any] | None = None) -> None:
         object.__setattr__(self, "_owner", owner)
@@ -337,8 +342,8 @@ class UserController(Controller):
         self._invoke = _guarded(self._fn)
         super().__init__(robot, gains)
         self.model_view = ModelView(self.robot)
-        self.joint_schedule = None
-        self.task_schedule = None
+        self.joint_schedule: Schedule | None = None
+        self.task_schedule: Schedule | None = None
 
     def _apply_gains(self) -> None:
         g = msgspec.structs.asdict(self.gains)
@@ -348,8 +353,6 @@ class UserController(Controller):
     def plan(self, t0, q0, goals, segment_times, dq0=None):  # type: ignore[no-untyped-def]
         """Both plans: the joint one (min-jerk between IK solutions) and the task one."""
         info = super().plan(t0, q0, goals, segment_times, dq0)
-        from .trajectory import Schedule
-
         q0 = np.asarray(q0, dtype=float)
         x0, J0 = self.robot.position_and_jacobian(q0)
         v0 = None if dq0 is None else np.asarray(dq0, dtype=float)
@@ -360,8 +363,6 @@ class UserController(Controller):
 
     def hold(self, t0: float, q0: np.ndarray) -> None:
         super().hold(t0, q0)
-        from .trajectory import Schedule
-
         q0 = np.asarray(q0, dtype=float)
         self.joint_schedule = Schedule(q0[None, :], np.array([t0]))
         self.task_schedule = Schedule(self.robot.ee_position(q0)[None, :], np.array([t0]))
@@ -445,8 +446,10 @@ class UserController(Controller):
 
 def _gains_type(label: str, gains: dict[str, Any]) -> type[msgspec.Struct]:
     """A msgspec Struct of the file's GAINS (defaults as declared; each a number ≥ 0 or a list)."""
-    fields = [(k, Gain, msgspec.field(default_factory=lambda v=v: list(v)) if isinstance(v, list) else v)
-              for k, v in gains.items()]
+    def default(v: Any) -> Any:
+        return msgspec.field(default_factory=lambda: list(v)) if isinstance(v, list) else v
+
+    fields = [(k, Gain, default(v)) for k, v in gains.items()]
     return msgspec.defstruct(f"Gains[{label}]", fields, forbid_unknown_fields=True)
 
 

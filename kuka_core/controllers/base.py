@@ -36,7 +36,7 @@ class GainError(KukaLabError, ValueError):
 def validate_gains(gains_type: type[msgspec.Struct], values: dict[str, Any] | msgspec.Struct | None,
                    base: msgspec.Struct | None = None) -> msgspec.Struct:
     """Return `gains_type` from a dict (merged over `base`), or raise GainError naming the field."""
-    if isinstance(values, gains_type):
+    if isinstance(values, msgspec.Struct):
         values = msgspec.structs.asdict(values)
     merged = msgspec.structs.asdict(base) if base is not None else {}
     merged.update(values or {})

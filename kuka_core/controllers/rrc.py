@@ -8,7 +8,7 @@ import msgspec
 import numpy as np
 
 from ..ik import damped_pinv
-from .base import Controller, Gain, NonNegative, per_joint, posture_target
+from .base import Controller, Desired, Gain, NonNegative, per_joint, posture_target
 from .gain_meta import gain
 
 
@@ -51,6 +51,7 @@ class ResolvedRate(Controller):
         self.theta0 = posture_target(self.gains.posture, self.robot)
         self.eye = np.eye(self.n)
         self._cmd_key: tuple[float, bytes] | None = None
+        self._cmd: np.ndarray = np.zeros(self.n)
 
     def joint_velocity_command(self, t: float, q: np.ndarray) -> np.ndarray:
         """θ̇d = J⁺(P(xd − x) + ẋd) + k(I − J⁺J)(θ0 − θ) [rad/s] (cached per (t, q))."""
@@ -70,7 +71,7 @@ class ResolvedRate(Controller):
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         return self.D * (self.joint_velocity_command(t, q) - dq)
 
-    def desired(self, t: float, q: np.ndarray):
+    def desired(self, t: float, q: np.ndarray) -> Desired:
         d = super().desired(t, q)
         d.dq = self.joint_velocity_command(t, q)
         return d
