@@ -39,7 +39,7 @@ import numpy as np
 import pinocchio as pin
 import viser
 
-from app import theme
+from . import theme
 from kuka_core.robot import Robot
 
 log = logging.getLogger(__name__)

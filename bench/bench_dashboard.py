@@ -53,7 +53,7 @@ def serve_child(port: int) -> None:
     import psutil
 
     sys.path.insert(0, str(REPO))
-    from app.server import Dashboard
+    from kuka_lab_app.server import Dashboard
 
     dash = Dashboard(host="127.0.0.1", port=port)
     # Instrumentation: the kind of each applied command next to SimLoop's own latency

@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
 
-    from app.server import Dashboard
+    from kuka_lab_app.server import Dashboard
 
     dash = Dashboard(port=args.port)
     dash.start()

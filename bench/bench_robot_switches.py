@@ -44,7 +44,7 @@ def wait_for(predicate, timeout: float, what: str) -> None:
 def run(switches: int, robots: list[str], browser: bool) -> dict:
     import psutil
 
-    from app.server import Dashboard
+    from kuka_lab_app.server import Dashboard
 
     proc = psutil.Process()
     dash = Dashboard(host="127.0.0.1", port=free_port(), robot=robots[0])

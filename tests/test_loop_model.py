@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_loop import wait_until  # (tests/ is on sys.path under pytest's default import mode)
 
-from app.loop import SimLoop
+from kuka_lab_app.loop import SimLoop
 from kuka_core import Runner
 from kuka_core.controllers.defaults import IIWA14_ROTOR_GAINS, ROBOT_DEFAULT_GAINS
 

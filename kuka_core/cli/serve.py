@@ -9,7 +9,7 @@ from ._common import EXIT_CODES, UsageError, check_host
 
 def cmd_serve(args: argparse.Namespace) -> int:
     # Imported here: kuka_core never imports viser at import time (DESIGN.md).
-    from app.server import PortInUse, serve
+    from kuka_lab_app.server import PortInUse, serve
 
     from ..user_controller import UserCodeError
 

@@ -39,7 +39,7 @@ def free_port() -> int:
 
 @pytest.fixture(scope="session")
 def dash():
-    from app.server import Dashboard
+    from kuka_lab_app.server import Dashboard
 
     dashboard = Dashboard(host="127.0.0.1", port=free_port())
     dashboard.start()

@@ -77,7 +77,7 @@ def status_text(page) -> str:
 
 @pytest.fixture(scope="module")
 def cdash():
-    from app.server import Dashboard
+    from kuka_lab_app.server import Dashboard
 
     dashboard = Dashboard(host="127.0.0.1", port=free_port(), robot=ROBOT)
     dashboard.start()

@@ -20,7 +20,7 @@ ROTOR_LABEL = "Motor rotor inertia (reflected, Drake's estimate)"
 
 @pytest.fixture(scope="module")
 def iiwa_dash():
-    from app.server import Dashboard
+    from kuka_lab_app.server import Dashboard
 
     dashboard = Dashboard(host="127.0.0.1", port=free_port(), robot="iiwa14")
     dashboard.start()

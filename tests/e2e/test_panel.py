@@ -25,7 +25,7 @@ def is_orange(css_rgb: str) -> bool:
 
 @pytest.fixture(scope="module")
 def course_dash():
-    from app.server import Dashboard
+    from kuka_lab_app.server import Dashboard
 
     dashboard = Dashboard(host="127.0.0.1", port=free_port(), robot="iiwa14-course")
     dashboard.start()

@@ -32,7 +32,7 @@ def files(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def user_dash(files):
-    from app.server import Dashboard
+    from kuka_lab_app.server import Dashboard
 
     dashboard = Dashboard(host="127.0.0.1", port=free_port(), robot="iiwa14-course", controller_files=[str(files)])
     dashboard.start()
