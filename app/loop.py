@@ -1,6 +1,6 @@
 """The dashboard's simulation thread: a command mailbox, wall-clock pacing, snapshots.
 
-Data flow (DESIGN.md): a GUI callback only `post`s a `Command` to the `Mailbox`; the sim
+Data flow (docs/architecture.md): a GUI callback only `post`s a `Command` to the `Mailbox`; the sim
 thread applies pending commands at the start of a control tick, the Runner computes τ and
 integrates, and the UI reads `snapshot()` / `window()` at its own rates. Only the sim thread
 touches the Runner. The loop never waits on a browser.

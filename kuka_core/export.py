@@ -5,7 +5,7 @@
 leaves a half-written file and changes nothing when it fails.
 
 log.csv: a header row `t,q0,…,q{n-1},dq0,…,q_des0,…,dq_des0,…,tau0,…,x,y,z,x_des,y_des,z_des,
-dx,dy,dz,dx_des,dy_des,dz_des,saturated,at_limit` (n joints of the robot; DESIGN.md's header
+dx,dy,dz,dx_des,dy_des,dz_des,saturated,at_limit` (n joints of the robot; the documented header
 then extra columns), one row per control tick: the state at t and the torque held over
 [t, t + dt). Floats are written as Python's repr (the shortest text that reads back to the
 same double), flags as 0/1, so the same run gives the same bytes.

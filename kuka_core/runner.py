@@ -390,7 +390,7 @@ class RunResult:
         return self.runner.diverged is not None
 
     def to_json(self) -> dict[str, Any]:
-        """The CLI's run object (DESIGN.md): controller, metrics, diverged, sim_wall_s, …"""
+        """The CLI's run object (docs/cli.md): controller, metrics, diverged, sim_wall_s, …"""
         d = self.runner.diverged
         return {"controller": self.scenario.controller, "robot": self.scenario.robot,
                 "dt": self.runner.dt, "engine": self.runner.engine,

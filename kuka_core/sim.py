@@ -11,7 +11,7 @@ Integrators (`integrator=`):
   unforced arm: energy oscillates but does not drift.
 * ``"rk4"``: classical Runge–Kutta on (q, q̇) with τ held; 4 ABA calls per step, far smaller
   energy error per step, but *not* a cure for sampled-control instability (the torque is
-  still held for dt; see ROBOT.md).
+  still held for dt; see docs/architecture.md).
 
 Joint limits (``joint_limits="clamp"``, default): a joint that crosses a limit is put back on
 it and its outward velocity is zeroed (an inelastic stop), and the step is flagged.

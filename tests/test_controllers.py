@@ -133,7 +133,7 @@ def test_stability_margin_of_pd_is_dt_lambda_max_of_m_inverse_d_plus_dt_p_over_2
             analytic = 1e-3 * np.linalg.eigvals(np.linalg.solve(M, held)).real.max()
             margin = stability_margin(ctrl, M, 0.0, q, rng.uniform(-1, 1, robot.nq), 1e-3)
             assert margin == pytest.approx(analytic, rel=1e-7)
-    # The ROBOT.md figure: λmin(M) ≈ 0.001 at home, so D = 2 at 1 kHz is past the bound.
+    # The docs/robot.md figure: λmin(M) ≈ 0.001 at home, so D = 2 at 1 kHz is past the bound.
     ctrl = make_controller("pd", robot, {"D": 2.0})
     ctrl.hold(0.0, robot.home())
     assert stability_margin(ctrl, robot.mass_matrix(robot.home()), 0.0, robot.home(), np.zeros(7), 1e-3) > 2.0

@@ -14,7 +14,7 @@ UPPER_ARM = 0.42  # 0.2045 + 0.2155 (shoulder → elbow)
 FOREARM = 0.40  # 0.1845 + 0.2155 (elbow → wrist)
 HAND = 0.121  # 0.081 + 0.04 (wrist → ee)
 
-# The kinematic table of ROBOT.md, typed in again here (origin xyz, origin rpy) so the
+# The kinematic table of docs/robot.md, typed in again here (origin xyz, origin rpy) so the
 # hand-made FK below shares nothing with the URDF generator.
 TABLE = [
     ((0, 0, 0.1575), (0, 0, 0)),

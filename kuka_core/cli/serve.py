@@ -8,7 +8,7 @@ from ._common import EXIT_CODES, UsageError, check_host
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    # Imported here: kuka_core never imports viser at import time (DESIGN.md).
+    # Imported here: kuka_core never imports viser at import time (docs/architecture.md).
     from kuka_lab_app.server import PortInUse, serve
 
     from ..user_controller import UserCodeError

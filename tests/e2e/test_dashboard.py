@@ -223,6 +223,11 @@ def test_gain_slider_scales_the_defaults_and_a_typed_joint_value_applies(page, d
     page.keyboard.press("ArrowRight")  # one slider step: ×10^0.05 more, of the default vector
     wait_until(lambda: gains_equal(dash.loop.runner.controller.gains.P, default * 10 ** (start + 0.05)),
                what="P from the slider", page=page)
+    # The slider's new values reach the fields on their own messages: type after they arrived
+    # (a late update would otherwise overwrite what is typed).
+    scaled = float(np.atleast_1d(dash.loop.runner.controller.gains.P)[0])
+    wait_until(lambda: np.isclose(float(gain_field(page, "P (joint stiffness)", "joint 1").input_value()), scaled,
+                                  rtol=1e-5), what="joint 1's field showing the scaled P", page=page)
     type_number(gain_field(page, "P (joint stiffness)", "joint 1"), "123")
     wait_until(lambda: np.isclose(np.atleast_1d(dash.loop.runner.controller.gains.P)[0], 123.0), what="P typed in",
                page=page)
