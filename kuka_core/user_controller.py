@@ -268,14 +268,25 @@ class Reference:
     __slots__ = ("_joint", "_owner", "_t", "_task")
     _owner: UserController
     _t: float
+    _joint: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+    _task: tuple[np.ndarray, np.ndarray, np.ndarray] | None
 
     def __init__(self, owner: UserController, t: float, tracked: tuple[Any, Any, Any] | None = None) -> None:
-        object.__setattr__(self, "_owner", owner)
-        object.__setattr__(self, "_t", t)
-        # The tracked plan's sample when the compiled loop already has it (fresh p, v, a rows).
-        pre = None if tracked is None else tuple(_seal(a) for a in tracked)
-        object.__setattr__(self, "_joint", pre if owner.space == "joint" else None)
-        object.__setattr__(self, "_task", pre if owner.space == "task" else None)
+        # (A tick builds one of these: kept lean, it is on the per-tick path.)
+        setattr_ = object.__setattr__
+        setattr_(self, "_owner", owner)
+        setattr_(self, "_t", t)
+        joint = task = None
+        if tracked is not None:  # the tracked plan's sample, fresh p, v, a rows from the compiled loop
+            tracked[0].setflags(write=False)
+            tracked[1].setflags(write=False)
+            tracked[2].setflags(write=False)
+            if owner.space == "joint":
+                joint = tracked
+            else:
+                task = tracked
+        setattr_(self, "_joint", joint)
+        setattr_(self, "_task", task)
 
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError("ref is read-only")
@@ -287,15 +298,41 @@ class Reference:
             object.__setattr__(self, "_" + which, cached)
         return cached
 
-    t = property(lambda self: self._t)
-    dt = property(lambda self: self._owner.dt)
-    model = property(lambda self: self._owner.model_view)
-    q = property(lambda self: self._plan("joint")[0])
-    dq = property(lambda self: self._plan("joint")[1])
-    ddq = property(lambda self: self._plan("joint")[2])
-    x = property(lambda self: self._plan("task")[0])
-    dx = property(lambda self: self._plan("task")[1])
-    ddx = property(lambda self: self._plan("task")[2])
+    @property
+    def t(self) -> float:
+        return self._t
+
+    @property
+    def dt(self) -> float:
+        return self._owner.dt
+
+    @property
+    def model(self) -> ModelView:
+        return self._owner.model_view
+
+    @property
+    def q(self) -> np.ndarray:
+        return (self._joint or self._plan("joint"))[0]
+
+    @property
+    def dq(self) -> np.ndarray:
+        return (self._joint or self._plan("joint"))[1]
+
+    @property
+    def ddq(self) -> np.ndarray:
+        return (self._joint or self._plan("joint"))[2]
+
+    @property
+    def x(self) -> np.ndarray:
+        return (self._task or self._plan("task"))[0]
+
+    @property
+    def dx(self) -> np.ndarray:
+        return (self._task or self._plan("task"))[1]
+
+    @property
+    def ddx(self) -> np.ndarray:
+        return (self._task or self._plan("task"))[2]
 
 
 # -- the controller -------------------------------------------------------------------------------
@@ -338,6 +375,7 @@ class UserController(Controller):
         self.dt = 0.0
         self.error: UserCodeError | None = None
         self._shape = (robot.nq,)
+        self._probe: UserController | None = None
         self._fn = self.file.function("probe" if probing else "real")
         self._invoke = _guarded(self._fn)
         super().__init__(robot, gains)
@@ -437,7 +475,12 @@ class UserController(Controller):
     def probe_instance(self) -> UserController:
         """A controller on the probe module, its globals copied from the real one now."""
         self.file.sync_probe()
-        other = UserController(self.robot, self.code, msgspec.structs.asdict(self.gains), self.file, probing=True)
+        other = self._probe
+        if (other is None or other.gains is not self.gains  # made once; again when the gains or the model change
+                or not np.array_equal(other.robot.model.armature, self.robot.model.armature)):
+            other = UserController(self.robot, self.code, msgspec.structs.asdict(self.gains), self.file, probing=True)
+            other.gains = self.gains  # (the same immutable Struct: the identity test above holds)
+            self._probe = other
         other.schedule, other.plan_info = self.schedule, self.plan_info
         other.joint_schedule, other.task_schedule = self.joint_schedule, self.task_schedule
         other.dt = self.dt
