@@ -16,8 +16,10 @@ two significant figures:
     impedance: K = 150 000 N/m, d = 4000 N·s/m, joint damping D_i = 2·M_ii [N·m·s/rad]
           (the heavy joints make the task-space inertia Λ large: the course's K = 1000 lags
           16 mm at goal 1; stiffer than this saturates the torques leaving the singular home)
-    osc:  Λ regularisation reg = 2e-5 m²/kg (the links-only 1e-3 is large next to the
-          smaller JM⁻¹Jᵀ of the heavier arm and makes Λ too small: 1.2 mm rms instead of 0.16)
+    osc:  Λ regularisation reg = 2e-6 m²/kg (the links-only 1e-3 is large next to the
+          smaller JM⁻¹Jᵀ of the heavier arm and makes Λ too small: 1.2 mm rms instead of
+          0.016), and a gentler null-space posture pull k_null = 1 1/s², d_null = 2 1/s (its
+          torque M·(k·e − d·q̇) on 3.4 kg·m² joints disturbs the task leaving the singular home)
 
 Measured on the course's task at 1 kHz (`kuka-lab compare`; figures in the README): every
 controller reaches both goals within 0.1 mm, stability margin ≤ 0.6.
@@ -60,7 +62,7 @@ IIWA14_ROTOR_GAINS: dict[str, dict[str, Any]] = {
            "D": [280.0, 280.0, 160.0, 170.0, 54.0, 47.0, 47.0]},
     "rrc": {"P": 20.0, "D": [420.0, 420.0, 240.0, 250.0, 80.0, 71.0, 70.0]},
     "impedance": {"K": 150000.0, "d": 4000.0, "D": [14.0, 14.0, 8.1, 8.4, 2.7, 2.4, 2.3]},
-    "osc": {"reg": 2e-5},
+    "osc": {"reg": 2e-6, "k_null": 1.0, "d_null": 2.0},
 }
 
 
