@@ -573,10 +573,10 @@ class ControlPanel:
         rows = [
             f"<b>t</b> {st.t:7.3f} s &nbsp; <b>RTF</b> {st.rtf:4.2f} ({speed}) &nbsp; <b>{state}</b>",
             (f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}"
-            f" · {st.engine} engine · {st.model}"),
+            f" · {st.engine} engine"),
             (f"<b>stability margin</b> dt·λmax(M⁻¹(D+dt·K/2)) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
             f" (unstable ≥ 2)"),
-            f"<b>viewers</b> {viewers}" + (" · " + " · ".join(flags) if flags else ""),
+            f"<b>viewers</b> {viewers} · {st.model}" + (" · " + " · ".join(flags) if flags else ""),
         ]
         if st.diverged:
             rows.append(f"<span style='color:#c00000'>Stopped at t = {st.diverged_at:.3f} s: {st.diverged}. "

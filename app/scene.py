@@ -39,8 +39,9 @@ import numpy as np
 import pinocchio as pin
 import viser
 
-from . import theme
 from kuka_core.robot import Robot
+
+from . import theme
 
 log = logging.getLogger(__name__)
 

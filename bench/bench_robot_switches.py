@@ -43,7 +43,6 @@ def wait_for(predicate, timeout: float, what: str) -> None:
 
 def run(switches: int, robots: list[str], browser: bool) -> dict:
     import psutil
-
     from kuka_lab_app.server import Dashboard
 
     proc = psutil.Process()

@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 import pytest
-
 from kuka_lab_app.loop import Command, Mailbox, SimLoop
+
 from kuka_core import Runner
 from kuka_core.controllers import CONTROLLERS
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kuka_lab_app.loop import SimLoop
 from test_loop import wait_until  # (tests/ is on sys.path under pytest's default import mode)
 
-from kuka_lab_app.loop import SimLoop
 from kuka_core import Runner
 from kuka_core.controllers.defaults import IIWA14_ROTOR_GAINS, ROBOT_DEFAULT_GAINS
 

@@ -12,9 +12,9 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
-
 from kuka_lab_app.loop import Command, Settings, SimLoop
 from kuka_lab_app.user_code import CallTimeout, UserFiles, Watchdog
+
 from kuka_core import Event, Runner, Scenario, native
 from kuka_core.cli import main
 from kuka_core.session import session_bytes
