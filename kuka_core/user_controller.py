@@ -376,6 +376,8 @@ class UserController(Controller):
         self.error: UserCodeError | None = None
         self._shape = (robot.nq,)
         self._probe: UserController | None = None
+        self._tracked_t: float | None = None
+        self._tracked: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._fn = self.file.function("probe" if probing else "real")
         self._invoke = _guarded(self._fn)
         super().__init__(robot, gains)
@@ -391,6 +393,7 @@ class UserController(Controller):
     def plan(self, t0, q0, goals, segment_times, dq0=None):  # type: ignore[no-untyped-def]
         """Both plans: the joint one (min-jerk between IK solutions) and the task one."""
         info = super().plan(t0, q0, goals, segment_times, dq0)
+        self._tracked = None  # a new schedule: the kept sample is stale
         q0 = np.asarray(q0, dtype=float)
         x0, J0 = self.robot.position_and_jacobian(q0)
         v0 = None if dq0 is None else np.asarray(dq0, dtype=float)
@@ -401,6 +404,7 @@ class UserController(Controller):
 
     def hold(self, t0: float, q0: np.ndarray) -> None:
         super().hold(t0, q0)
+        self._tracked = None  # a new schedule: the kept sample is stale
         q0 = np.asarray(q0, dtype=float)
         self.joint_schedule = Schedule(q0[None, :], np.array([t0]))
         self.task_schedule = Schedule(self.robot.ee_position(q0)[None, :], np.array([t0]))
@@ -415,7 +419,18 @@ class UserController(Controller):
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """τ [N·m] from the user's function; raises UserCodeError (file:line) on any failure."""
-        return self._call(t, _frozen(q), _frozen(dq), None)
+        return self._call(t, _frozen(q), _frozen(dq), self._tracked_at(t))
+
+    def _tracked_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The tracked plan's sample at t as read-only copies, kept for the calls at the same t
+        (the margin's finite differences call the law 28 times at one t)."""
+        if self.schedule is None:
+            return None
+        if self._tracked_t != t or self._tracked is None:
+            p, v, a = self.schedule.sample(t)
+            self._tracked = (_frozen(p), _frozen(v), _frozen(a))
+            self._tracked_t = t
+        return self._tracked
 
     def _call(self, t: float, q: np.ndarray, dq: np.ndarray, tracked: tuple[Any, Any, Any] | None) -> np.ndarray:
         """The user's call with q, q̇ already read-only and not aliasing any state."""
@@ -482,6 +497,7 @@ class UserController(Controller):
             other.gains = self.gains  # (the same immutable Struct: the identity test above holds)
             self._probe = other
         other.schedule, other.plan_info = self.schedule, self.plan_info
+        other._tracked = None
         other.joint_schedule, other.task_schedule = self.joint_schedule, self.task_schedule
         other.dt = self.dt
         return other
