@@ -1,4 +1,5 @@
-"""Shared fixtures: the robots loaded once per test session (kinematics only, no visuals)."""
+"""Shared fixtures: the robots loaded once per test session (kinematics only, no visuals),
+and a running dashboard sim loop (`loop`, with its notifications in `events`)."""
 
 from __future__ import annotations
 
@@ -24,3 +25,29 @@ def panda():
     if erd is None or not (erd / ROBOTS["panda"].urdf).is_file():
         pytest.skip("example-robot-data's panda URDF is not installed")
     return load_robot("panda", with_visuals=False)
+
+
+@pytest.fixture
+def events() -> list[tuple[str, str]]:
+    """The (level, message) notifications the `loop` fixture's sim thread sends."""
+    return []
+
+
+@pytest.fixture
+def loop(events):
+    """A running loop holding home; the test asserts the thread is still healthy at the end."""
+    import time
+
+    from kuka_lab_app.loop import SimLoop  # (imported here: most tests need no dashboard)
+
+    lp = SimLoop(on_event=lambda level, message: events.append((level, message)))
+    lp.start()
+    end = time.perf_counter() + 5.0
+    while lp.status().ticks == 0:
+        assert time.perf_counter() < end, "timed out after 5 s waiting for the first tick"
+        time.sleep(0.002)
+    yield lp
+    alive = lp.alive
+    lp.stop()
+    assert alive, "the sim thread died"
+    assert not lp.errors, "internal errors in the sim thread:\n" + "\n".join(lp.errors)

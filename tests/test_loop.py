@@ -46,24 +46,6 @@ def assert_paced(loop: SimLoop, expected: float, seconds: float, rel: float = 0.
     raise AssertionError(f"sim time per wall second {rates}, expected {expected} ± {100 * rel:g} %")
 
 
-@pytest.fixture
-def events() -> list[tuple[str, str]]:
-    return []
-
-
-@pytest.fixture
-def loop(events):
-    """A running loop holding home; the test asserts the thread is still healthy at the end."""
-    lp = SimLoop(on_event=lambda level, message: events.append((level, message)))
-    lp.start()
-    wait_until(lambda: lp.status().ticks > 0, what="the first tick")
-    yield lp
-    alive = lp.alive
-    lp.stop()
-    assert alive, "the sim thread died"
-    assert not lp.errors, "internal errors in the sim thread:\n" + "\n".join(lp.errors)
-
-
 def start_task(loop: SimLoop) -> None:
     loop.post("run_task")
     wait_until(lambda: loop.task_running and loop.status().ticks > 0, what="the task to start")

@@ -5,29 +5,11 @@ now, and the switch is recorded so the live run replays bit for bit."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from kuka_lab_app.loop import SimLoop
 from test_loop import wait_until  # (tests/ is on sys.path under pytest's default import mode)
 
 from kuka_core import Runner
 from kuka_core.controllers.defaults import IIWA14_ROTOR_GAINS, ROBOT_DEFAULT_GAINS
-
-
-@pytest.fixture
-def events() -> list[tuple[str, str]]:
-    return []
-
-
-@pytest.fixture
-def loop(events):
-    lp = SimLoop(on_event=lambda level, message: events.append((level, message)))
-    lp.start()
-    wait_until(lambda: lp.status().ticks > 0, what="the first tick")
-    yield lp
-    alive = lp.alive
-    lp.stop()
-    assert alive, "the sim thread died"
-    assert not lp.errors, "internal errors in the sim thread:\n" + "\n".join(lp.errors)
 
 
 def paused_task(loop: SimLoop) -> None:
