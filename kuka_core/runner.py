@@ -40,6 +40,8 @@ class Runner:
         2 GB); a scenario that needs more is refused with `budget.LogBudgetError` before allocating."""
         scenario.validate()
         scenario = scenario.typed()  # (events given as dicts become Events)
+        for e in scenario.events:  # each kind's data through its schema (ScenarioError naming it)
+            e.typed_data()
         self.scenario = scenario
         # The version of each user file in use now: the scenario's, until a "controller" event
         # brings a new one (hot reload). `scenario` itself stays as given (sessions record it).
@@ -125,7 +127,7 @@ class Runner:
         self.rotor_armature: np.ndarray | None = (np.asarray(sc.armature, dtype=float) if sc.armature is not None
                                                   else data)
         if self.rotor_armature is not None and self.rotor_armature.shape != (plant.nq,):
-            raise ValueError(f"armature needs {plant.nq} values for {plant.name}, got {self.rotor_armature.size}")
+            raise ScenarioError(f"armature needs {plant.nq} values for {plant.name}, got {self.rotor_armature.size}")
         spec = ROBOTS.get(sc.robot)
         on = (spec is not None and spec.rotor_inertia) if sc.rotor_inertia is None else sc.rotor_inertia
         self._set_plant_rotor(plant, on)

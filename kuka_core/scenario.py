@@ -132,6 +132,9 @@ def schema_sentence(exc: msgspec.ValidationError, raw: Any) -> str:
         allowed = typing.get_args(typing.get_type_hints(Scenario).get(top, type(None)))
         if allowed and field == top:
             return f"unknown {field.replace('_', ' ')} {value!r}; choose one of: {', '.join(map(str, allowed))}"
+        if field.endswith(".kind"):  # an event's kind
+            kinds = typing.get_args(typing.get_type_hints(Event)["kind"])
+            return f"{field}: unknown event kind {value!r}; choose one of: {', '.join(kinds)}"
     expected = expected.split(", got `")[0]
     words = (expected.replace("Expected `", "expected ").replace("`", "").replace("float", "a number")
              .replace("int", "an integer").replace("null", "null").replace("array", "a list")

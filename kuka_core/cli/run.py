@@ -178,6 +178,10 @@ def _print_run(obj: dict[str, Any], result: RunResult) -> None:
     for w in obj["warnings"]:
         emit(f"warning: {w}")
     if obj["diverged"]:
-        emit(f"DIVERGED at t = {obj['diverged_at_s']:.4f} s: {obj['diverged_reason']}")
+        if obj.get("stopped_by") == "user_code":  # not a divergence: the user's code failed
+            emit(f"STOPPED at t = {obj['diverged_at_s']:.4f} s by your controller: {obj['diverged_reason']}")
+            print(f"kuka-lab: stopped: {obj['diverged_reason']}", file=sys.stderr)
+        else:
+            emit(f"DIVERGED at t = {obj['diverged_at_s']:.4f} s: {obj['diverged_reason']}")
     if obj.get("files"):
         emit("wrote " + ", ".join(obj["files"]))
