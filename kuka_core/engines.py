@@ -30,7 +30,7 @@ from .controllers.base import Controller
 from .log import Log
 from .robot import Robot
 from .sim import Diverged, Simulator
-from .stability import DAMPING_FD_EPS, STIFFNESS_FD_EPS, damping_matrix, stiffness_matrix
+from .stability import DAMPING_FD_EPS, STIFFNESS_FD_EPS, damping_matrix, forward_feedback_matrices, stiffness_matrix
 from .user_controller import UserCodeError
 
 CHATTER_S = 0.2  # margin ≥ 2 and torques saturated this long ⇒ stopped as unstable [s]
@@ -81,10 +81,14 @@ class Engine(ABC):
 
     def feedback_matrices(self, controller: Controller, t: float, q: np.ndarray,
                           dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(K_eff, D_eff) = (−∂τ_motor/∂q, −∂τ/∂q̇) by central differences, τ_motor including
-        the simulator's held g(q) when it adds it. A user's law is probed on its probe instance."""
+        """(K_eff, D_eff) = (−∂τ_motor/∂q, −∂τ/∂q̇), τ_motor including the simulator's held
+        g(q) when it adds it. The built-in laws by central differences (as the compiled
+        engine takes them); a law that runs in Python per tick (a user's file, a registered
+        class) by forward differences on its probe instance: 2n + 1 calls, not 4n."""
         probe = controller.probe_instance()
         gravity = self.sim.robot if self.sim.options.gravity_comp else None
+        if not native.is_builtin(controller):
+            return forward_feedback_matrices(probe, t, q, dq, gravity)
         return stiffness_matrix(probe, t, q, dq, gravity), damping_matrix(probe, t, q, dq)
 
 

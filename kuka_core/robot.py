@@ -248,6 +248,10 @@ class Robot:
         """Generalised gravity torque g(q) [N·m] (τ that holds the arm still)."""
         return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
 
+    def gravity_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """∂g/∂q [N·m/rad] (n×n), Pinocchio's analytic derivative of g(q)."""
+        return pin.computeGeneralizedGravityDerivatives(self.model, self.data, q).copy()
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space inertia M(q) [kg·m²], symmetric (CRBA fills the upper half only)."""
         return symmetrize_upper(pin.crba(self.model, self.data, q))

@@ -68,6 +68,34 @@ def stiffness_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.nda
     return K
 
 
+def forward_feedback_matrices(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray,
+                              gravity: Robot | None = None, eps_q: float = STIFFNESS_FD_EPS,
+                              eps_dq: float = DAMPING_FD_EPS) -> tuple[np.ndarray, np.ndarray]:
+    """(K_eff, D_eff) by forward differences around one τ(q, q̇): 2n + 1 calls of `compute`
+    instead of the central scheme's 4n, for laws that run in Python (a call there costs
+    µs, not the compiled laws' ns). Error O(eps·∂²τ): 1e-6 relative for the course's laws.
+
+        K_eff[:, i] = −(τ(q + eps_q·e_i, q̇) − τ(q, q̇)) / eps_q − ∂g/∂q[:, i]   [N·m/rad]
+        D_eff[:, i] = −(τ(q, q̇ + eps_dq·e_i) − τ(q, q̇)) / eps_dq               [N·m·s/rad]
+
+    The held gravity compensation's −∂g/∂q (when the simulator adds the plant `gravity`'s
+    g(q)) is Pinocchio's analytic derivative."""
+    n = q.size
+    tau0 = np.asarray(controller.compute(t, q, dq), dtype=float)
+    K = np.empty((n, n))
+    D = np.empty((n, n))
+    for i in range(n):
+        qp = q.copy()
+        qp[i] += eps_q
+        K[:, i] = (tau0 - controller.compute(t, qp, dq)) / eps_q
+        dp = dq.copy()
+        dp[i] += eps_dq
+        D[:, i] = (tau0 - controller.compute(t, q, dp)) / eps_dq
+    if gravity is not None:
+        K -= gravity.gravity_jacobian(q)
+    return K, D
+
+
 def stability_margin(controller: Controller, mass_matrix: np.ndarray, t: float, q: np.ndarray, dq: np.ndarray,
                      dt: float, gravity: Robot | None = None) -> float:
     """dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)): the sampled-control stability number; unstable at ≥ 2.

@@ -261,46 +261,23 @@ class ModelView:
                                                      np.asarray(dq, dtype=float).reshape(-1)))
 
 
-class Reference:
+class Reference(msgspec.Struct, frozen=True):
     """The task's reference at t (read-only): joint plan q, dq, ddq [rad, rad/s, rad/s²],
-    task plan x, dx, ddx [m, m/s, m/s²], t [s], dt [s] and the controller's `model`."""
+    task plan x, dx, ddx [m, m/s, m/s²], t [s], dt [s] and the controller's `model`.
 
-    __slots__ = ("_joint", "_owner", "_t", "_task")
+    One is made per tick (a frozen msgspec Struct: ~0.2 µs, a fifth of a slotted class with a
+    guarding __setattr__). It holds the tracked plan's sample; the other plan is sampled on
+    first use, cached by the owner for this t."""
+
     _owner: UserController
-    _t: float
-    _joint: tuple[np.ndarray, np.ndarray, np.ndarray] | None
-    _task: tuple[np.ndarray, np.ndarray, np.ndarray] | None
-
-    def __init__(self, owner: UserController, t: float, tracked: tuple[Any, Any, Any] | None = None) -> None:
-        # (A tick builds one of these: kept lean, it is on the per-tick path.)
-        setattr_ = object.__setattr__
-        setattr_(self, "_owner", owner)
-        setattr_(self, "_t", t)
-        joint = task = None
-        if tracked is not None:  # the tracked plan's sample, fresh p, v, a rows from the compiled loop
-            tracked[0].setflags(write=False)
-            tracked[1].setflags(write=False)
-            tracked[2].setflags(write=False)
-            if owner.space == "joint":
-                joint = tracked
-            else:
-                task = tracked
-        setattr_(self, "_joint", joint)
-        setattr_(self, "_task", task)
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        raise AttributeError("ref is read-only")
+    t: float
+    _tracked: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _plan(self, which: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        cached = object.__getattribute__(self, "_" + which)
-        if cached is None:
-            cached = tuple(_frozen(a) for a in self._owner.sample_plan(which, self._t))
-            object.__setattr__(self, "_" + which, cached)
-        return cached
-
-    @property
-    def t(self) -> float:
-        return self._t
+        owner = self._owner
+        if which == owner.space and self._tracked is not None:
+            return self._tracked
+        return owner.frozen_sample(which, self.t)
 
     @property
     def dt(self) -> float:
@@ -312,27 +289,27 @@ class Reference:
 
     @property
     def q(self) -> np.ndarray:
-        return (self._joint or self._plan("joint"))[0]
+        return self._plan("joint")[0]
 
     @property
     def dq(self) -> np.ndarray:
-        return (self._joint or self._plan("joint"))[1]
+        return self._plan("joint")[1]
 
     @property
     def ddq(self) -> np.ndarray:
-        return (self._joint or self._plan("joint"))[2]
+        return self._plan("joint")[2]
 
     @property
     def x(self) -> np.ndarray:
-        return (self._task or self._plan("task"))[0]
+        return self._plan("task")[0]
 
     @property
     def dx(self) -> np.ndarray:
-        return (self._task or self._plan("task"))[1]
+        return self._plan("task")[1]
 
     @property
     def ddx(self) -> np.ndarray:
-        return (self._task or self._plan("task"))[2]
+        return self._plan("task")[2]
 
 
 # -- the controller -------------------------------------------------------------------------------
@@ -378,6 +355,8 @@ class UserController(Controller):
         self._probe: UserController | None = None
         self._tracked_t: float | None = None
         self._tracked: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._sampled_key: tuple[str, float] | None = None  # frozen_sample's cache
+        self._sampled: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._fn = self.file.function("probe" if probing else "real")
         self._invoke = _guarded(self._fn)
         super().__init__(robot, gains)
@@ -393,7 +372,7 @@ class UserController(Controller):
     def plan(self, t0, q0, goals, segment_times, dq0=None):  # type: ignore[no-untyped-def]
         """Both plans: the joint one (min-jerk between IK solutions) and the task one."""
         info = super().plan(t0, q0, goals, segment_times, dq0)
-        self._tracked = None  # a new schedule: the kept sample is stale
+        self._tracked = self._sampled = None  # a new schedule: the kept samples are stale
         q0 = np.asarray(q0, dtype=float)
         x0, J0 = self.robot.position_and_jacobian(q0)
         v0 = None if dq0 is None else np.asarray(dq0, dtype=float)
@@ -404,7 +383,7 @@ class UserController(Controller):
 
     def hold(self, t0: float, q0: np.ndarray) -> None:
         super().hold(t0, q0)
-        self._tracked = None  # a new schedule: the kept sample is stale
+        self._tracked = self._sampled = None  # a new schedule: the kept samples are stale
         q0 = np.asarray(q0, dtype=float)
         self.joint_schedule = Schedule(q0[None, :], np.array([t0]))
         self.task_schedule = Schedule(self.robot.ee_position(q0)[None, :], np.array([t0]))
@@ -416,6 +395,15 @@ class UserController(Controller):
         if schedule is None:
             raise UserCodeError(f"{self.code.label}: no plan yet (plan() or hold() first)")
         return schedule.sample(t)
+
+    def frozen_sample(self, which: str, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`sample_plan(which, t)` as read-only copies, kept for the calls at the same t."""
+        key = (which, t)
+        if self._sampled_key != key or self._sampled is None:
+            p, v, a = self.sample_plan(which, t)
+            self._sampled = (_frozen(p), _frozen(v), _frozen(a))
+            self._sampled_key = key
+        return self._sampled
 
     def compute(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """τ [N·m] from the user's function; raises UserCodeError (file:line) on any failure."""
@@ -433,17 +421,23 @@ class UserController(Controller):
         return self._tracked
 
     def _call(self, t: float, q: np.ndarray, dq: np.ndarray, tracked: tuple[Any, Any, Any] | None) -> np.ndarray:
-        """The user's call with q, q̇ already read-only and not aliasing any state."""
-        n = self.n
-        if self.file.n_args == 3:  # the course's notebook: (n, 1) columns
-            args: tuple[Any, ...] = (t, q.reshape(n, 1), dq.reshape(n, 1))
-        else:
-            args = (t, q, dq, Reference(self, t, tracked), self.gains_view)
+        """The user's call with q, q̇ already read-only and not aliasing any state, checked."""
+        return self._checked(t, self._raw_call(t, q, dq, tracked))
+
+    def _raw_call(self, t: float, q: np.ndarray, dq: np.ndarray, tracked: tuple[Any, Any, Any] | None) -> Any:
+        """What the user's function returns (unchecked); its exception as one UserCodeError."""
         try:
-            out = self._invoke(*args)
+            if self.file.n_args == 3:  # the course's notebook: (n, 1) columns
+                n = self.n
+                return self._invoke(t, q.reshape(n, 1), dq.reshape(n, 1))
+            return self._invoke(t, q, dq, Reference(self, t, tracked), self.gains_view)
         except Exception as exc:  # noqa: BLE001 — the user's controller may raise anything: one sentence
             raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {type(exc).__name__} in "
                              f"{self.code.function}(t = {t:.4f} s): {exc}") from None
+
+    def _checked(self, t: float, out: Any) -> np.ndarray:
+        """`out` as n finite torques [N·m]: a list, an (n,) or an (n, 1) array; else a UserCodeError."""
+        n = self.n
         if (type(out) is np.ndarray and out.dtype == np.float64 and out.shape == self._shape
                 and math.isfinite(float(out @ out))):  # the common case, checked in one dot product
             return out
@@ -470,22 +464,36 @@ class UserController(Controller):
         self.error = UserCodeError(message)
         return self.error
 
-    def native_callback(self) -> Callable[..., np.ndarray]:
-        """fn(t, q, dq, p, v, a) for the compiled loop: never raises (NaN + `error` instead)."""
+    def native_callbacks(self) -> tuple[Callable[..., Any], Callable[[float, Any], np.ndarray]]:
+        """(fn, check) for the compiled loop, neither of which raises (NaN + `error` instead):
+        fn(t, q, dq, p, v, a) returns what the user's function returns; the loop takes n finite
+        float64 values as they are and hands anything else to check(t, out) (`_checked`)."""
         nan = np.full(self.n, np.nan)
+        failed = object()  # what `call` returns when `error` already holds the sentence
+        raw_call = self._raw_call
+        checked = self._checked
 
-        def call(t: float, q: np.ndarray, dq: np.ndarray, p: Any, v: Any, a: Any) -> np.ndarray:
-            try:  # q, dq, p, v, a are fresh arrays made for this call: sealed, not copied
-                q.setflags(write=False)
-                dq.setflags(write=False)
-                return self._call(t, q, dq, (p, v, a))
+        def call(t: float, q: np.ndarray, dq: np.ndarray, p: Any, v: Any, a: Any) -> Any:
+            try:  # q, dq, p, v, a: fresh read-only arrays the compiled loop made for this call
+                return raw_call(t, q, dq, (p, v, a))
+            except UserCodeError:
+                return failed
+            except BaseException as exc:  # noqa: BLE001 — a KeyboardInterrupt must not unwind C++
+                self.error = UserCodeError(f"{self.code.label} interrupted: {type(exc).__name__}")
+                return failed
+
+        def check(t: float, out: Any) -> np.ndarray:
+            if out is failed:
+                return nan
+            try:
+                return checked(t, out)
             except UserCodeError:
                 return nan
-            except BaseException as exc:  # noqa: BLE001 — a KeyboardInterrupt must not unwind C++
+            except BaseException as exc:  # noqa: BLE001 — as above
                 self.error = UserCodeError(f"{self.code.label} interrupted: {type(exc).__name__}")
                 return nan
 
-        return call
+        return call, check
 
     def probe_instance(self) -> UserController:
         """A controller on the probe module, its globals copied from the real one now."""
@@ -497,7 +505,7 @@ class UserController(Controller):
             other.gains = self.gains  # (the same immutable Struct: the identity test above holds)
             self._probe = other
         other.schedule, other.plan_info = self.schedule, self.plan_info
-        other._tracked = None
+        other._tracked = other._sampled = None
         other.joint_schedule, other.task_schedule = self.joint_schedule, self.task_schedule
         other.dt = self.dt
         return other

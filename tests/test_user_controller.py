@@ -81,6 +81,41 @@ def test_margin_of_a_user_pd_is_the_built_in_pd_margin():
     assert mine.margin == pytest.approx(ref.margin, rel=1e-6)
 
 
+@pytest.mark.parametrize("engine", ENGINES)
+def test_ref_gives_both_plans_the_model_and_dt_and_cannot_be_written(tmp_path, engine):
+    """A joint-space file reads the task plan, the model and dt from `ref` (what a student's
+    resolved-rate or impedance law needs); each tick's values are recorded by the file."""
+    path = write(tmp_path, "probe.py", """
+        import numpy as np
+        SPACE = "joint"
+        GAINS = {"P": 100.0, "D": 2.0}
+        seen = []
+        def controller(t, q, dq, ref, gains):
+            try:
+                ref.x = None
+                wrote = True
+            except AttributeError:
+                wrote = False
+            seen.append((t, ref.t, ref.dt, ref.q.copy(), ref.x.copy(), ref.dx.copy(), ref.model.fk(q), wrote,
+                         ref.x.flags.writeable))
+            return gains["P"] * (ref.q - q) + gains["D"] * (ref.dq - dq)
+    """)
+    runner = Runner(user_scenario(path, robot="iiwa14-course", dt=1e-3, duration=0.3, engine=engine))
+    runner.run()
+    seen = runner.controller.file.real["seen"]
+    assert len(seen) == 300
+    task, joint, robot = runner.controller.task_schedule, runner.controller.joint_schedule, runner.robot
+    for t, ref_t, dt, q_ref, x_ref, dx_ref, fk, wrote, writeable in seen[::37]:
+        assert ref_t == t and dt == 1e-3 and not wrote and not writeable
+        np.testing.assert_allclose(q_ref, joint.sample(t)[0], atol=1e-12)
+        x, dx, _ = task.sample(t)
+        np.testing.assert_allclose(x_ref, x, atol=1e-12)
+        np.testing.assert_allclose(dx_ref, dx, atol=1e-12)
+        assert fk.shape == (3,)
+    # mid-motion the two plans differ (why a file says which one it tracks)
+    assert np.linalg.norm(seen[-1][4] - robot.ee_position(seen[-1][3])) > 1e-4
+
+
 # -- failures: one sentence with file:line, the log kept up to the failing tick ---------------
 
 @pytest.mark.parametrize("engine", ENGINES)

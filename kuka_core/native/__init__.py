@@ -95,9 +95,16 @@ def configure_controller(engine: Any, controller: Controller) -> None:
     if is_builtin(controller):
         engine.set_controller(*controller_params(controller))
         return
-    callback = getattr(controller, "native_callback", None)
-    fn = callback() if callback is not None else (lambda t, q, dq, p, v, a: controller.compute(t, q, dq))
-    engine.set_user_controller(fn, controller.space == "joint")
+    callbacks = getattr(controller, "native_callbacks", None)
+    if callbacks is not None:  # a user's file: its own checks and sentences
+        fn, check = callbacks()
+    else:  # a Python Controller class: its compute(), converted by the loop
+        def fn(t: float, q: np.ndarray, dq: np.ndarray, p: Any, v: Any, a: Any) -> Any:
+            return controller.compute(t, q, dq)
+
+        def check(t: float, out: Any) -> np.ndarray:
+            return np.asarray(out, dtype=float).reshape(-1)
+    engine.set_user_controller(fn, check, controller.space == "joint")
 
 
 def controller_params(controller: Controller) -> tuple[int, dict[str, Any]]:

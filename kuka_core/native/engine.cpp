@@ -70,6 +70,14 @@ using Mat3 = Eigen::Matrix3d;
 using Mat3X = Eigen::Matrix<double, 3, Eigen::Dynamic>;
 using RowArray = py::array_t<double, py::array::c_style | py::array::forcecast>;
 
+// A fresh read-only numpy copy of x[0..n): what a user's code receives (it can keep it, never
+// write it, and it never aliases the engine's state or a reference block that is freed).
+static py::array_t<double> frozen_copy(const double *x, Eigen::Index n) {
+  py::array_t<double> a(static_cast<py::ssize_t>(n), x);
+  py::detail::array_proxy(a.ptr())->flags &= ~py::detail::npy_api::NPY_ARRAY_WRITEABLE_;
+  return a;
+}
+
 // USER: a Python callable per tick (a user's controller), called with the GIL held for the
 // call only; it must return n finite torques (the Python wrapper checks and reports).
 enum Kind { PD = 0, RRC = 1, IMPEDANCE = 2, COMPUTED_TORQUE = 3, OSC = 4, USER = 5 };
@@ -258,18 +266,22 @@ class Engine {
     ref_dim_ = (kind == PD || kind == COMPUTED_TORQUE) ? n_ : 3;
     joint_space_ = ref_dim_ == n_;
     user_fn_ = py::none();
+    user_check_ = py::none();
     des_cache_valid_ = false;
   }
 
   // A user's controller: fn(t, q, dq, p, v, a) -> n torques, with the reference rows of the
-  // plan it tracks ("joint": n wide, "task": 3 wide). The sentences for a bad return value
-  // come from the Python wrapper (kuka_core/user_controller.py), which never raises here:
-  // it returns NaN torques, which stop the run as NONFINITE_TORQUE, and keeps the reason.
-  void set_user_controller(py::function fn, bool joint_space) {
+  // plan it tracks ("joint": n wide, "task": 3 wide). A float64 (n,) array of finite values is
+  // taken as it is (the common case, checked here in ns); anything else goes to check(t, out),
+  // the Python wrapper (kuka_core/user_controller.py) that converts a list or an (n, 1) column
+  // or makes the sentence for a bad value and returns NaN torques, which stop the run as
+  // NONFINITE_TORQUE. Neither callable raises here.
+  void set_user_controller(py::function fn, py::function check, bool joint_space) {
     kind_ = USER;
     joint_space_ = joint_space;
     ref_dim_ = joint_space ? n_ : 3;
     user_fn_ = std::move(fn);
+    user_check_ = std::move(check);
     des_cache_valid_ = false;
   }
 
@@ -334,11 +346,17 @@ class Engine {
         py::gil_scoped_acquire gil;
         const long d = ref_dim_;
         try {
-          // Fresh copies (rvalues: pybind11 moves each into a new numpy array it owns), so what
-          // the user's code keeps never aliases the engine's state or a freed reference block.
-          py::object out = user_fn_(t, Vec(q), Vec(dq), Vec(Eigen::Map<const Vec>(p, d)),
-                                    Vec(Eigen::Map<const Vec>(v, d)), Vec(Eigen::Map<const Vec>(acc, d)));
-          Vec tau = py::cast<Vec>(out);
+          py::object out = user_fn_(t, frozen_copy(q.data(), n), frozen_copy(dq.data(), n), frozen_copy(p, d),
+                                    frozen_copy(v, d), frozen_copy(acc, d));
+          if (py::isinstance<py::array_t<double>>(out)) {
+            auto arr = py::reinterpret_borrow<py::array>(out);
+            if (arr.ndim() == 1 && arr.shape(0) == n) {
+              Vec tau(n);
+              for (Eigen::Index i = 0; i < n; ++i) tau[i] = *static_cast<const double *>(arr.data(i));
+              if (tau.allFinite()) return tau;
+            }
+          }
+          Vec tau = py::cast<Vec>(user_check_(t, out));  // converted, or NaN with the reason kept
           if (tau.size() == n) return tau;
         } catch (py::error_already_set &) {  // the wrapper's own bug: NaN stops the run
         } catch (py::cast_error &) {
@@ -681,6 +699,7 @@ class Engine {
   double k_null_ = 0, d_null_ = 0, pinv_damping_ = 0.02, reg_ = 1e-3, max_posture_error_ = 0.2;
   bool nullspace_ = false, joint_damping_term_ = false, joint_space_ = false;
   py::object user_fn_ = py::none();
+  py::object user_check_ = py::none();
   // desired-FK cache
   bool des_cache_valid_ = false;
   Vec des_q_;
@@ -714,9 +733,11 @@ PYBIND11_MODULE(_engine, m) {
       .def("set_flags", &Engine::set_flags)
       .def("attach_log", &Engine::attach_log)
       .def("run", &Engine::run)
-      .def("set_user_controller", &Engine::set_user_controller, py::arg("fn"), py::arg("joint_space"),
+      .def("set_user_controller", &Engine::set_user_controller, py::arg("fn"), py::arg("check"),
+           py::arg("joint_space"),
            "Use a Python callable fn(t, q, dq, p, v, a) -> n torques as the controller (called once per "
-           "tick, with the GIL taken for the call only).")
+           "tick, with the GIL taken for the call only). A result that is not n finite float64 values goes "
+           "to check(t, out) -> n torques (NaN to stop the run).")
       .def("damping_matrix", &Engine::damping_matrix, py::arg("q"), py::arg("dq"), py::arg("p"), py::arg("v"),
            py::arg("a"), py::arg("eps"), "D_eff = -d tau / d dq by central differences [N m s/rad].")
       .def("stiffness_matrix", &Engine::stiffness_matrix, py::arg("q"), py::arg("dq"), py::arg("p"),
