@@ -30,9 +30,10 @@ import msgspec
 import numpy as np
 
 from kuka_core.controllers import GainError
+from kuka_core.events import AnyEvent
 from kuka_core.robot import Robot, RobotLoadError, load_robot
 from kuka_core.runner import Runner
-from kuka_core.scenario import Event, Scenario
+from kuka_core.scenario import Scenario, make_event
 from kuka_core.stability import MARGIN_UNSTABLE, choose_control_period, control_period_at
 from kuka_core.user_controller import UserCode, UserController
 
@@ -150,7 +151,7 @@ class SimLoop:
         self.generation = 0
         self.task_running = False
         self.task_scenario: Scenario | None = None
-        self.recorded: list[Event] = []
+        self.recorded: list[AnyEvent] = []
         self.latencies: deque[tuple[float, float]] = deque(maxlen=10000)  # (latency s, dt s)
         self.errors: deque[str] = deque(maxlen=50)
         self._rtf_samples: deque[tuple[float, float]] = deque(maxlen=400)
@@ -329,7 +330,7 @@ class SimLoop:
                 for key, value in d.items():
                     setattr(self.settings, key, value)
                 if "dt" in d and d["dt"] is not None:
-                    self._record(Event(step=r.ticks, kind="dt", data={"dt": float(d["dt"])}))
+                    self._record(make_event(r.ticks, "dt", {"dt": float(d["dt"])}))
                 elif "dt" in d:
                     self._auto_dt(r.controller.name)
             elif k == "controller":
@@ -343,13 +344,13 @@ class SimLoop:
                 code = self.settings.user_code.get(name)
                 if code is not None and r.user_code.get(name) != code:
                     data["code"] = msgspec.to_builtins(code)  # a version this run has not seen yet
-                self._record(Event(step=r.ticks, kind="controller", data=data))
+                self._record(make_event(r.ticks, "controller", data))
             elif k == "user_code":
                 self._user_code_reloaded(d["code"], list(d["gain_names"]))
             elif k == "gains":
                 name = r.controller.name
                 merged = {**self.settings.gains.get(name, {}), **d}
-                self._record(Event(step=r.ticks, kind="gains", data=dict(d)))  # GainError: nothing changes
+                self._record(make_event(r.ticks, "gains", dict(d)))  # GainError: nothing changes
                 self.settings.gains[name] = merged
                 if self.settings.dt is None:
                     # "auto (stable)": a gain that would push dt·λmax(M⁻¹D) past 1.2 shortens
@@ -359,7 +360,7 @@ class SimLoop:
                     self._auto_dt_pending = (name, merged)
                     self._auto_dt_due()
             elif k == "switches":
-                self._record(Event(step=r.ticks, kind="switches", data=dict(d)))  # RotorInertiaError: nothing changes
+                self._record(make_event(r.ticks, "switches", dict(d)))  # RotorInertiaError: nothing changes
                 for key in ("gravity_comp", "joint_damping", "saturate", "rotor_inertia"):
                     if key in d:
                         setattr(self.settings, key, bool(d[key]))
@@ -378,15 +379,14 @@ class SimLoop:
                 self.settings.goals = goals
                 if mode in ("task", "restore") and self.task_running and (mode == "restore" or not r.holding):
                     due = [(k + 1) * float(self.task_scenario.segment_time) for k in range(len(goals))]
-                    self._record(Event(step=r.ticks, kind="goals", data={"goals": goals, "due": due}))
+                    self._record(make_event(r.ticks, "goals", {"goals": goals, "due": due}))
                 elif mode == "follow":
                     target = int(d.get("target", len(goals) - 1))
                     if not 0 <= target < len(goals):
                         raise ValueError(f"follow target must be a goal number 1…{len(goals)}, got {target + 1}")
-                    self._record(Event(step=r.ticks, kind="goals",
-                                       data={"goals": [goals[target]], "segment_time": float(d.get("segment_time", 1.0))}))
+                    self._record(make_event(r.ticks, "goals", {"goals": [goals[target]], "segment_time": float(d.get("segment_time", 1.0))}))
             elif k == "force":
-                self._record(Event(step=r.ticks, kind="force", data={"force": [float(v) for v in d["force"]]}))
+                self._record(make_event(r.ticks, "force", {"force": [float(v) for v in d["force"]]}))
             elif k == "defaults":  # "Restore defaults": the defaults for the plant as it is now
                 self._record(self._defaults_event(r))
                 self.settings.gains[r.controller.name] = {}
@@ -435,21 +435,20 @@ class SimLoop:
             self._notify("info", f"reloaded {label}; the run had stopped: press Reset to run it")
             return
         old_gravity, held_gravity = r.controller.sim_gravity_comp, r.sim.options.gravity_comp
-        self._record(Event(step=r.ticks, kind="controller",
-                           data={"name": label, "gains": kept, "code": msgspec.to_builtins(code)}))
+        self._record(make_event(r.ticks, "controller", {"name": label, "gains": kept, "code": msgspec.to_builtins(code)}))
         if r.controller.sim_gravity_comp == old_gravity and r.sim.options.gravity_comp != held_gravity:
             # GRAVITY_COMP did not change: keep the user's switch (a switch event, so it replays).
-            self._record(Event(step=r.ticks, kind="switches", data={"gravity_comp": held_gravity}))
+            self._record(make_event(r.ticks, "switches", {"gravity_comp": held_gravity}))
         if stopped and r.resume_after_user_code():
             self.paused = False
             self._notify("info", f"reloaded {label}: the run goes on from t = {r.sim.t:.3f} s with the new version")
         else:
             self._notify("info", f"reloaded {label}: the new version runs from t = {r.sim.t:.3f} s")
 
-    def _defaults_event(self, r: Runner) -> Event:
+    def _defaults_event(self, r: Runner) -> AnyEvent:
         """A gains event that restores the controller's defaults for the plant as it is now."""
         gains = self._make_controller(r.controller.name, {}).gains
-        return Event(step=r.ticks, kind="gains", data=msgspec.to_builtins(gains))
+        return make_event(r.ticks, "gains", msgspec.to_builtins(gains))
 
     def _auto_dt(self, controller_name: str, gains: dict[str, Any] | None = None) -> None:
         """Record a "dt" event if the stable control period for these gains differs."""
@@ -461,7 +460,7 @@ class SimLoop:
         dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q,
                                    gravity_comp=r.sim.options.gravity_comp)
         if dt != r.dt:
-            self._record(Event(step=r.ticks, kind="dt", data={"dt": dt}))
+            self._record(make_event(r.ticks, "dt", {"dt": dt}))
             self._notify("info", f"control period set to {dt * 1e3:g} ms for {controller_name} (stability margin)")
 
     def _auto_dt_due(self) -> None:
@@ -486,9 +485,9 @@ class SimLoop:
         poses = [r.sim.q, *(r.plan.q_goals if r.plan is not None else [])]
         dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t, gravity_comp=r.sim.options.gravity_comp)
         if dt != r.dt:
-            self._record(Event(step=r.ticks, kind="dt", data={"dt": dt}))
+            self._record(make_event(r.ticks, "dt", {"dt": dt}))
 
-    def _record(self, event: Event, apply: bool = True) -> None:
+    def _record(self, event: AnyEvent, apply: bool = True) -> None:
         if apply:
             self.runner.apply_event(event)
         if self.task_scenario is not None:

@@ -23,11 +23,21 @@ from .controllers import (
 )
 from .engines import Engine, NativeEngine, PythonEngine, TickResult
 from .errors import KukaLabError
+from .events import (
+    AnyEvent,
+    ControllerEvent,
+    DtEvent,
+    Event,
+    ForceEvent,
+    GainsEvent,
+    GoalsEvent,
+    SwitchesEvent,
+)
 from .ik import IKResult, solve_ik, solve_ik_nullspace
 from .log import Log
 from .robot import ROBOTS, Robot, RobotLoadError, RotorInertiaError, available_robots, load_robot
 from .runner import Runner, RunResult, run_scenario
-from .scenario import Event, Scenario, ScenarioError
+from .scenario import Scenario, ScenarioError, make_event
 from .session import SessionError, load_session, read_session, save_session
 from .sim import Diverged, SimOptions, Simulator
 from .stability import choose_control_period, stability_margin
@@ -46,11 +56,17 @@ __all__ = [
     "BUILTINS",
     "CONTROLLERS",
     "ROBOTS",
+    "AnyEvent",
     "Controller",
+    "ControllerEvent",
     "Diverged",
+    "DtEvent",
     "Engine",
     "Event",
+    "ForceEvent",
     "GainError",
+    "GainsEvent",
+    "GoalsEvent",
     "IKResult",
     "KukaLabError",
     "Log",
@@ -67,6 +83,7 @@ __all__ = [
     "SessionError",
     "SimOptions",
     "Simulator",
+    "SwitchesEvent",
     "TickResult",
     "UnknownControllerError",
     "UserCode",
@@ -78,6 +95,7 @@ __all__ = [
     "load_robot",
     "load_session",
     "make_controller",
+    "make_event",
     "min_jerk_profile",
     "point_to_point",
     "read_session",

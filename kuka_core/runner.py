@@ -1,7 +1,7 @@
 """The Runner: one scenario's run — its models, controller, events, engine, margin, log.
 
 A `Runner` advances a `Scenario` one control tick at a time (`tick`) or several (`advance`),
-applying its `Event`s at the tick they were recorded on. The per-tick work is an `Engine`'s
+applying its events (`events.py`) at the tick they were recorded on. The per-tick work is an `Engine`'s
 (`engines.py`: the compiled one when it is built, else the Python reference), run in blocks
 between the ticks where Python has work (an event, a stability-margin update every 0.1 s of
 sim time); the Runner itself has no engine branches.
@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from itertools import pairwise
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -20,10 +20,11 @@ from . import native
 from .budget import check_log_budget
 from .controllers import Controller, GainError, make_controller
 from .engines import CHATTER_S, ENGINE_TYPES, Engine, NativeEngine, TickResult
+from .events import ControllerEvent, DtEvent, Event, ForceEvent, GainsEvent, GoalsEvent, SwitchesEvent
 from .log import Log
 from .metrics import compute_metrics
 from .robot import ROBOTS, Robot, RotorInertiaError, load_robot
-from .scenario import Event, Scenario, ScenarioError, event_code
+from .scenario import Scenario, ScenarioError
 from .sim import Diverged, SimOptions, Simulator
 from .stability import MARGIN_UNSTABLE, choose_control_period, feedback_margin
 from .user_controller import UserCode, UserCodeError, UserController, make_user_controller
@@ -39,9 +40,7 @@ class Runner:
         """`max_log_bytes`: the cap on a headless run's log (default `budget.DEFAULT_MAX_LOG_BYTES`,
         2 GB); a scenario that needs more is refused with `budget.LogBudgetError` before allocating."""
         scenario.validate()
-        scenario = scenario.typed()  # (events given as dicts become Events)
-        for e in scenario.events:  # each kind's data through its schema (ScenarioError naming it)
-            e.typed_data()
+        scenario = scenario.typed()  # (events given as dicts become typed events, checked)
         self.scenario = scenario
         # The version of each user file in use now: the scenario's, until a "controller" event
         # brings a new one (hot reload). `scenario` itself stays as given (sessions record it).
@@ -105,11 +104,9 @@ class Runner:
         spare: Controller | None = None
         for e in self.events:
             try:
-                if e.kind == "controller":
-                    code = e.data.get("code")
-                    spare = self._make_controller(str(e.data.get("name")), dict(e.data.get("gains") or {}),
-                                                  None if code is None else event_code(code))
-                elif e.kind == "gains":
+                if isinstance(e, ControllerEvent):
+                    spare = self._make_controller(e.data.name, dict(e.data.gains), e.data.code)
+                elif isinstance(e, GainsEvent):
                     if spare is None:
                         spare = self._make_controller(self.scenario.controller, dict(self.scenario.gains))
                     spare.set_gains(e.data)
@@ -198,40 +195,50 @@ class Runner:
 
     # -- events ----------------------------------------------------------------------------
     def apply_event(self, event: Event) -> None:
-        """Apply one change now (raises ValueError/GainError; the state is unchanged on error)."""
-        d = event.data
-        if event.kind == "gains":
-            self.controller.set_gains(d)
-        elif event.kind == "switches":
-            if "rotor_inertia" in d and bool(d["rotor_inertia"]) != self.rotor_inertia:
-                self.set_rotor_inertia(bool(d["rotor_inertia"]))  # first: it can refuse (no rotor data)
-            for key in ("gravity_comp", "joint_damping", "saturate"):
-                if key in d:
-                    setattr(self.sim.options, key, bool(d[key]))
-        elif event.kind == "goals":
-            self.holding = False
-            goals = np.asarray(d["goals"], dtype=float)
-            if "due" in d:  # moved goals of a running task: keep the schedule's due times
-                self._plan_remaining(self.controller, goals, [float(x) for x in d["due"]])
-            else:  # follow: min-jerk from the current state, one segment per goal
-                self.plan = self.controller.plan(self.sim.t, self.sim.q, goals, d.get("segment_time", 2.0), self.sim.dq)
-                self.goal_times = list(self.plan.times[1:])
-                self.warnings.extend(self.plan.warnings())
-        elif event.kind == "controller":
-            code = None if d.get("code") is None else event_code(d["code"])
-            if code is not None and code.label != d["name"]:
-                raise ScenarioError(f"a controller event for {d['name']!r} carries the code of {code.label!r}")
-            self.switch_controller(d["name"], d.get("gains") or {}, code)
-        elif event.kind == "dt":
-            self.set_dt(float(d["dt"]))
-        elif event.kind == "force":
-            self.force = np.asarray(d.get("force", [0, 0, 0]), dtype=float).reshape(3)
-            self._has_force = bool(np.any(self.force != 0))
+        """Apply one event now, by the method for its kind (raises ValueError/GainError; the
+        state is unchanged on error)."""
+        self._APPLY[type(event)](self, event)
         self.backend.sync(self.controller)
-        if event.kind in ("controller", "dt", "switches"):
+        if isinstance(event, (ControllerEvent, DtEvent, SwitchesEvent)):
             # Gains, goals and forces wait for the periodic update (≤ MARGIN_EVERY_S of sim
             # time): a slider sends one event per tick and the margin costs 2n torque calls.
             self._update_margin()
+
+    def _apply_gains(self, event: GainsEvent) -> None:
+        self.controller.set_gains(event.data)
+
+    def _apply_switches(self, event: SwitchesEvent) -> None:
+        changes = event.data.changes()
+        if "rotor_inertia" in changes and changes["rotor_inertia"] != self.rotor_inertia:
+            self.set_rotor_inertia(changes["rotor_inertia"])  # first: it can refuse (no rotor data)
+        for key in ("gravity_comp", "joint_damping", "saturate"):
+            if key in changes:
+                setattr(self.sim.options, key, changes[key])
+
+    def _apply_goals(self, event: GoalsEvent) -> None:
+        d = event.data
+        self.holding = False
+        goals = np.asarray(d.goals, dtype=float)
+        if d.due is not None:  # moved goals of a running task: keep the schedule's due times
+            self._plan_remaining(self.controller, goals, [float(x) for x in d.due])
+        else:  # follow: min-jerk from the current state, one segment per goal
+            self.plan = self.controller.plan(self.sim.t, self.sim.q, goals, d.segment_time, self.sim.dq)
+            self.goal_times = list(self.plan.times[1:])
+            self.warnings.extend(self.plan.warnings())
+
+    def _apply_controller(self, event: ControllerEvent) -> None:
+        self.switch_controller(event.data.name, dict(event.data.gains), event.data.code)
+
+    def _apply_dt(self, event: DtEvent) -> None:
+        self.set_dt(event.data.dt)
+
+    def _apply_force(self, event: ForceEvent) -> None:
+        self.force = np.asarray(event.data.force, dtype=float).reshape(3)
+        self._has_force = bool(np.any(self.force != 0))
+
+    _APPLY: ClassVar[dict[type[Event], Any]] = {GainsEvent: _apply_gains, SwitchesEvent: _apply_switches,
+                                      GoalsEvent: _apply_goals, ControllerEvent: _apply_controller,
+                                      DtEvent: _apply_dt, ForceEvent: _apply_force}
 
     def switch_controller(self, name: str, gains: dict[str, Any], code: UserCode | None = None) -> None:
         """Swap the controller mid-motion: the new one plans from the current state toward
@@ -414,12 +421,7 @@ class RunResult:
 
 def _event_dts(scenario: Scenario) -> list[float]:
     """The positive control periods that "dt" events switch to (a shorter one means more ticks)."""
-    out = []
-    for e in scenario.events:
-        dt = e.data.get("dt") if e.kind == "dt" else None
-        if isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0:
-            out.append(float(dt))
-    return out
+    return [e.data.dt for e in scenario.events if isinstance(e, DtEvent)]
 
 
 def run_scenario(scenario: Scenario, max_log_bytes: int | None = None) -> RunResult:

@@ -27,7 +27,6 @@ iiwa14-course) run of a version-1/2 file differs from its recording; `version_no
 from __future__ import annotations
 
 import datetime as _dt
-import math
 import platform
 from pathlib import Path
 from typing import Any, Literal
@@ -37,15 +36,15 @@ import msgspec
 from .controllers import CONTROLLERS, GainError, make_controller
 from .controllers.base import validate_gains
 from .errors import KukaLabError
+from .events import ControllerEvent, Event, GainsEvent, SwitchesEvent
 from .files import write_files
 from .robot import ROBOTS, Robot
 from .runner import Runner
-from .scenario import Event, Scenario
+from .scenario import Scenario, schema_sentence
 from .sim import SimOptions
 
 FORMAT: Literal["kuka-lab-session"] = "kuka-lab-session"
 VERSION = 3  # 2: the engine that ran it; 3: the model (rotor inertia, armature, controller model)
-SWITCH_KEYS = ("gravity_comp", "joint_damping", "saturate", "rotor_inertia")
 
 
 class SessionError(KukaLabError, ValueError):
@@ -188,7 +187,7 @@ def parse_session(raw: Any, where: str = "session") -> Session:
     try:
         session = msgspec.convert(raw, Session)
     except msgspec.ValidationError as exc:
-        raise SessionError(f"{where}: {exc}") from None
+        raise SessionError(f"{where}: {schema_sentence(exc, raw)}") from None
     try:
         check_scenario(session.scenario)
         try:
@@ -232,55 +231,26 @@ def check_scenario(scenario: Scenario) -> None:
 def _check_event(event: Event, gains_type: type[msgspec.Struct] | None, gains: msgspec.Struct | None,
                  scenario_robot: str = "", scenario: Scenario | None = None
                  ) -> tuple[type[msgspec.Struct] | None, msgspec.Struct | None]:
-    """Check one event's data; returns the (gains type, gains) in force after it."""
-    d, where = event.data, f"event at step {event.step} ({event.kind})"
-    if event.step < 0:
-        raise ValueError(f"{where}: step must be ≥ 0")
-    event.typed_data()  # the kind's schema first: types and names of the fields (ScenarioError)
-    if event.kind == "gains":
+    """What an event's schema (checked when it was decoded) leaves to the scenario: gains
+    against the controller in force, rotor data on the robot, a controller's name. Returns
+    the (gains type, gains) in force after it."""
+    where = f"event at step {event.step} ({event.kind})"
+    if isinstance(event, GainsEvent):
         if gains_type is not None:  # (a user's controller: checked when it is loaded)
-            gains = validate_gains(gains_type, d, gains)
-    elif event.kind == "switches":
-        bad = [k for k, v in d.items() if k not in SWITCH_KEYS or not isinstance(v, bool)]
-        if bad:
-            raise ValueError(f"{where}: switches are {', '.join(SWITCH_KEYS)} with true/false values, got {bad[0]!r}")
+            gains = validate_gains(gains_type, event.data, gains)
+    elif isinstance(event, SwitchesEvent):
         spec = ROBOTS.get(scenario_robot)
-        if d.get("rotor_inertia") and (spec is None or spec.armature is None):
+        if event.data.rotor_inertia and (spec is None or spec.armature is None):
             raise ValueError(f"{where}: robot {scenario_robot!r} has no rotor inertia data")
-    elif event.kind == "goals":
-        goals = d.get("goals")
-        if not isinstance(goals, list) or not goals or not all(_finite_vector(g, 3) for g in goals):
-            raise ValueError(f"{where}: goals must be a list of [x, y, z] finite numbers")
-        seg = d.get("segment_time", 2.0)
-        if not all(_finite(s) and s > 0 for s in (seg if isinstance(seg, list) else [seg])):
-            raise ValueError(f"{where}: segment_time must be positive seconds")
-        if "due" in d and not (isinstance(d["due"], list) and all(_finite(s) for s in d["due"])):
-            raise ValueError(f"{where}: due must be a list of times [s]")
-    elif event.kind == "controller":
-        name = d.get("name")
-        if scenario is not None and isinstance(name, str) and (scenario.user_controller(name) is not None
-                                                               or d.get("code") is not None):
+    elif isinstance(event, ControllerEvent):
+        name = event.data.name
+        if scenario is not None and (scenario.user_controller(name) is not None or event.data.code is not None):
             return None, None  # a user's file (or a hot reload's new version, checked by validate)
-        if not isinstance(name, str) or name not in CONTROLLERS:
+        if name not in CONTROLLERS:
             raise ValueError(f"{where}: unknown controller {name!r}; choose one of: {', '.join(CONTROLLERS)}")
         gains_type = CONTROLLERS[name].gains_type
-        gains = validate_gains(gains_type, d.get("gains") or {}, gains_type())
-    elif event.kind == "dt":
-        dt = d.get("dt")
-        if not isinstance(dt, (int, float)) or not _finite(dt):
-            raise ValueError(f"{where}: dt must be a number of seconds, got {dt!r}")
-        SimOptions(dt=float(dt)).validate()
-    elif event.kind == "force" and not _finite_vector(d.get("force", [0, 0, 0]), 3):
-        raise ValueError(f"{where}: force must be three finite numbers [N]")
+        gains = validate_gains(gains_type, event.data.gains, gains_type())
     return gains_type, gains
-
-
-def _finite(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _finite_vector(v: Any, n: int) -> bool:
-    return isinstance(v, list) and len(v) == n and all(_finite(x) for x in v)
 
 
 __all__ = ["FORMAT", "VERSION", "Resolved", "Session", "SessionError", "check_scenario", "initial_gains",

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kuka_core import Event, Log, Runner, Scenario, run_scenario
+from kuka_core import Log, Runner, Scenario, make_event, run_scenario
 from kuka_core.budget import (
     DEFAULT_MAX_LOG_BYTES,
     LogBudgetError,
@@ -65,7 +65,7 @@ def test_runner_refuses_before_allocating_the_log():
 
 def test_runner_counts_a_shorter_dt_event_in_the_budget():
     # 0.5 s (two 0.2 s goals and 0.1 s hold) at 1 ms is 277 kB; at 1 µs after an event ~277 MB.
-    events = [Event(step=10, kind="dt", data={"dt": 1e-6})]
+    events = [make_event(10, "dt", {"dt": 1e-6})]
     Runner(Scenario(controller="pd", **SHORT), max_log_bytes=300_000)
     with pytest.raises(LogBudgetError, match="1e-06 s"):
         Runner(Scenario(controller="pd", events=events, **SHORT), max_log_bytes=300_000)

@@ -242,14 +242,14 @@ def test_compare_arguments(argv):
 # -- session files ---------------------------------------------------------------------------------
 def _base_session() -> dict:
     """A valid, tiny session (0.05 s on iiwa14-course) as decoded JSON, with events of every kind."""
-    from kuka_core import Event, Runner, Scenario
+    from kuka_core import Runner, Scenario, make_event
     from kuka_core.session import session_bytes
 
     scenario = Scenario(robot="iiwa14-course", controller="pd", dt=1e-3, duration=0.05, events=[
-        Event(step=5, kind="gains", data={"P": 120.0}), Event(step=10, kind="switches", data={"joint_damping": True}),
-        Event(step=15, kind="force", data={"force": [1.0, 0.0, 0.0]}), Event(step=20, kind="dt", data={"dt": 5e-4}),
-        Event(step=25, kind="goals", data={"goals": [[0.5, 0.3, 0.8]], "segment_time": 1.0}),
-        Event(step=30, kind="controller", data={"name": "computed_torque", "gains": {}})])
+        make_event(5, "gains", {"P": 120.0}), make_event(10, "switches", {"joint_damping": True}),
+        make_event(15, "force", {"force": [1.0, 0.0, 0.0]}), make_event(20, "dt", {"dt": 5e-4}),
+        make_event(25, "goals", {"goals": [[0.5, 0.3, 0.8]], "segment_time": 1.0}),
+        make_event(30, "controller", {"name": "computed_torque", "gains": {}})])
     return json.loads(session_bytes(Runner(scenario)))
 
 

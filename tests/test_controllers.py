@@ -21,7 +21,7 @@ import math
 import numpy as np
 import pytest
 
-from kuka_core import Event, Runner, Scenario
+from kuka_core import Runner, Scenario, make_event
 from kuka_core.controllers import CONTROLLERS, GainError, UnknownControllerError, make_controller
 from kuka_core.robot import load_robot
 from kuka_core.scenario import COURSE_GOALS
@@ -219,7 +219,7 @@ SWITCHES = [("pd", "impedance"), ("impedance", "pd"), ("rrc", "osc"), ("osc", "c
 def test_switching_controller_mid_motion_does_not_make_the_reference_jump(before, after):
     step = 5000  # t = 2.5 s, halfway to goal 1, the arm moving
     result = run(controller=before, robot="iiwa14-course", dt=5e-4,
-                 events=[Event(step=step, kind="controller", data={"name": after})])
+                 events=[make_event(step, "controller", {"name": after})])
     assert not result.diverged
     assert type(result.runner.controller) is CONTROLLERS[after]
     x, x_des = result.log.column("x"), result.log.column("x_des")
@@ -236,7 +236,7 @@ def test_goals_event_replans_from_the_current_state(name):
     dt, step = 1e-3, 3000
     new_goal = [0.5, -0.3, 0.8]
     result = run(controller=name, robot="iiwa14-course", dt=dt, hold_time=3.0,
-                 events=[Event(step=step, kind="goals", data={"goals": [new_goal], "segment_time": 2.0})])
+                 events=[make_event(step, "goals", {"goals": [new_goal], "segment_time": 2.0})])
     assert not result.diverged
     x, x_des = result.log.column("x"), result.log.column("x_des")
     assert np.linalg.norm(x[step] - x_des[step]) < 1e-3  # starts where the arm is
@@ -270,8 +270,8 @@ def test_unreachable_goal_warns_and_tracks_the_closest_point(name):
 @pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_same_scenario_gives_bit_identical_logs(name):
     scenario = {"controller": name, "robot": "iiwa14-course", "dt": 1e-3, "segment_time": 1.5, "hold_time": 0.5,
-                "events": [Event(step=800, kind="force", data={"force": [0.0, 5.0, 0.0]}),
-                           Event(step=1200, kind="force", data={"force": [0.0, 0.0, 0.0]})]}
+                "events": [make_event(800, "force", {"force": [0.0, 5.0, 0.0]}),
+                           make_event(1200, "force", {"force": [0.0, 0.0, 0.0]})]}
     first, second = run(**scenario), run(**scenario)
     a, b = first.log.as_dict(), second.log.as_dict()
     assert set(LOG_COLUMNS) <= set(a)
@@ -284,7 +284,7 @@ def test_a_controller_switch_mid_motion_continues_at_the_current_velocity():
     """The new plan starts where the arm is *and* how fast it moves (no braking to rest)."""
     step = 2500  # mid-way to goal 1, ee moving at ~0.15 m/s
     result = run(controller="impedance", robot="iiwa14", dt=1e-3, hold_time=1.0,
-                 events=[Event(step=step, kind="controller", data={"name": "osc"})])
+                 events=[make_event(step, "controller", {"name": "osc"})])
     assert not result.diverged
     dx, dx_des = result.log.column("dx"), result.log.column("dx_des")
     speed = np.linalg.norm(dx[step])

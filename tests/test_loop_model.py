@@ -53,7 +53,7 @@ def test_live_run_with_a_rotor_switch_replays_bit_for_bit(loop):
     step(loop, 200)
     loop.post("switches", {"rotor_inertia": True})
     step(loop, 100)
-    kinds = [(e.kind, e.data.get("rotor_inertia")) for e in loop.recorded]
+    kinds = [(e.kind, getattr(e.data, "rotor_inertia", None)) for e in loop.recorded]
     assert ("switches", False) in kinds and ("switches", True) in kinds
     live = loop.window(seconds=1e6, max_points=10**9)
     replay = Runner(loop.session_scenario()).run()

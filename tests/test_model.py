@@ -17,7 +17,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from kuka_core import Event, Runner, Scenario, native
+from kuka_core import Runner, Scenario, make_event, native
 from kuka_core.controllers.defaults import ROBOT_DEFAULT_GAINS
 from kuka_core.robot import IIWA14_ARMATURE, MODELS_DIR, RotorInertiaError, load_robot
 from kuka_core.session import parse_session, session_bytes
@@ -103,8 +103,8 @@ def switch_scenario(engine: str, controller: str = "computed_torque", **kw) -> S
     # computed torque uses the controller's M: it sees the switch on both sides (plant and model).
     return Scenario(robot="iiwa14", controller=controller, dt=1e-3, duration=1.0, engine=engine,
                     gains=STABLE_ON_BOTH.get(controller, {}),
-                    events=[Event(step=300, kind="switches", data={"rotor_inertia": False}),
-                            Event(step=700, kind="switches", data={"rotor_inertia": True})], **kw)
+                    events=[make_event(300, "switches", {"rotor_inertia": False}),
+                            make_event(700, "switches", {"rotor_inertia": True})], **kw)
 
 
 def test_mid_run_switch_changes_the_plant_s_acceleration_at_that_tick():

@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kuka_core import Event, Runner, Scenario, native
+from kuka_core import Runner, Scenario, make_event, native
 from kuka_core.controllers import CONTROLLERS, PD, make_controller
 from kuka_core.metrics import compute_metrics
 from kuka_core.robot import load_robot
@@ -92,14 +92,14 @@ def test_whole_run_matches_the_python_engine(controller):
 @needs_native
 def test_events_rk4_substeps_damping_and_push_match_python():
     """Every event kind, RK4 with two sub-steps, model damping and a push, on both engines."""
-    events = [Event(step=300, kind="gains", data={"P": 150.0}),
-              Event(step=500, kind="force", data={"force": [0.0, 30.0, -10.0]}),
-              Event(step=900, kind="force", data={"force": [0.0, 0.0, 0.0]}),
-              Event(step=1200, kind="switches", data={"joint_damping": False}),
-              Event(step=1500, kind="goals", data={"goals": [[0.5, -0.3, 0.8]], "segment_time": 1.0}),
-              Event(step=2100, kind="dt", data={"dt": 5e-4}),
-              Event(step=2600, kind="controller", data={"name": "osc", "gains": {}}),
-              Event(step=3300, kind="controller", data={"name": "impedance", "gains": {"K": 800.0}})]
+    events = [make_event(300, "gains", {"P": 150.0}),
+              make_event(500, "force", {"force": [0.0, 30.0, -10.0]}),
+              make_event(900, "force", {"force": [0.0, 0.0, 0.0]}),
+              make_event(1200, "switches", {"joint_damping": False}),
+              make_event(1500, "goals", {"goals": [[0.5, -0.3, 0.8]], "segment_time": 1.0}),
+              make_event(2100, "dt", {"dt": 5e-4}),
+              make_event(2600, "controller", {"name": "osc", "gains": {}}),
+              make_event(3300, "controller", {"name": "impedance", "gains": {"K": 800.0}})]
     kw = {"controller": "pd", "goals": [[0.6, 0.2, 0.7]], "segment_time": 1.0, "duration": 3.0, "integrator": "rk4",
           "substeps": 2, "joint_damping": True, "events": events}
     py, nat = _pair(**kw)
@@ -112,7 +112,7 @@ def test_events_rk4_substeps_damping_and_push_match_python():
 @needs_native
 def test_blocks_equal_ticks_bit_for_bit():
     """Runner.run's blocks (between events and margin updates) = tick() one by one."""
-    events = [Event(step=250, kind="gains", data={"D": 15.0}), Event(step=777, kind="force", data={"force": [10, 0, 0]})]
+    events = [make_event(250, "gains", {"D": 15.0}), make_event(777, "force", {"force": [10, 0, 0]})]
     scenario = Scenario(controller="rrc", goals=[[0.6, 0.2, 0.7]], segment_time=0.8, duration=1.5, events=events)
     blocks = Runner(scenario)
     blocks.run()

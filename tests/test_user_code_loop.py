@@ -15,7 +15,7 @@ import pytest
 from kuka_lab_app.loop import Command, Settings, SimLoop
 from kuka_lab_app.user_code import CallTimeout, UserFiles, Watchdog
 
-from kuka_core import Event, Runner, Scenario, native
+from kuka_core import Runner, Scenario, make_event, native
 from kuka_core.cli import main
 from kuka_core.session import session_bytes
 from kuka_core.user_controller import UserCode, UserCodeError, set_call_guard
@@ -107,8 +107,8 @@ def test_reload_takes_over_at_the_next_tick_and_the_session_replays_it_bit_for_b
     assert new is not None and new.source == PD_V2
     # The switch is a recorded "controller" event at tick 200 that carries the new source.
     event = hand.loop.recorded[-1]
-    assert (event.step, event.kind, event.data["name"]) == (200, "controller", "my_pd.py")
-    assert event.data["code"]["sha256"] == new.sha256
+    assert (event.step, event.kind, event.data.name) == (200, "controller", "my_pd.py")
+    assert event.data.code.sha256 == new.sha256
     assert hand.runner.controller.code == new
     assert hand.ticks(300)
     live = hand.live_log()
@@ -326,8 +326,7 @@ def test_the_export_of_a_reloaded_run_replays_bit_for_bit_from_the_cli_only_with
 def test_a_session_whose_only_user_code_is_in_an_event_is_refused_without_allow_code(pd_file, tmp_path, capsys):
     code = UserCode.from_file(str(pd_file))
     scenario = Scenario(robot="iiwa14-course", dt=1e-3, duration=0.2,
-                        events=[Event(step=50, kind="controller",
-                                      data={"name": code.label, "code": msgspec.to_builtins(code)})])
+                        events=[make_event(50, "controller", {"name": code.label, "code": msgspec.to_builtins(code)})])
     session = tmp_path / "s.json"
     session.write_bytes(session_bytes(Runner(scenario)))
     assert main(["run", "--session", str(session)]) == 2
