@@ -30,9 +30,11 @@ from .loop import Settings, SimLoop
 from .panel import ControlPanel
 from .plots import LivePlots
 from .push import unmovable_fraction
-from .scene import PushHandle, RobotScene, push_offset, set_initial_camera
+from .push_handle import PushHandle, push_offset
+from .scene import RobotScene
 from .theme import GOAL_COLORS, apply_theme
 from .user_code import UserFiles, Watchdog
+from .world import set_initial_camera
 
 SCENE_HZ = 40.0
 PLOT_HZ = 10.0

@@ -12,8 +12,9 @@ import time
 
 import numpy as np
 import viser
-from kuka_lab_app.scene import RobotScene, set_initial_camera
+from kuka_lab_app.scene import RobotScene
 from kuka_lab_app.theme import GOAL_COLORS, apply_theme
+from kuka_lab_app.world import set_initial_camera
 
 from kuka_core.robot import load_robot
 
