@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -136,7 +135,7 @@ class GoalHandle:
         self._callbacks.append((callback, final_only))
         return callback
 
-    def _on_gizmo(self, event: Any) -> None:
+    def _on_gizmo(self, event: viser.TransformControlsEvent) -> None:
         phase = getattr(event, "phase", "update")
         if phase == "start":
             return

@@ -22,6 +22,8 @@ import numpy as np
 import viser
 from viser import _messages
 
+from .sanitize import PointLike
+
 FIELD_LABEL = "goal {n} xyz [m]"
 _NUMBER = r"[-+−]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
@@ -62,7 +64,7 @@ _SUBMIT_ON_ENTER_JS = r"""
 """
 
 
-def format_xyz(p: Sequence[float]) -> str:
+def format_xyz(p: PointLike) -> str:
     """A position [m] as the field shows it: "0.700, 0.200, 0.700" (mm resolution)."""
     return ", ".join(f"{float(v):.3f}" for v in p)
 
@@ -97,7 +99,9 @@ class GoalsPanel:
             self.reachability = gui.add_markdown(self._reach_text())
             self.reset_button = gui.add_button("Reset goals", icon=viser.Icon.TARGET, color="gray")  # secondary
         for k, field in enumerate(self.fields):
-            field.on_update(lambda e, k=k: self._typed(k, e.client is not None))
+            def typed(e: viser.GuiEvent[viser.GuiTextHandle], k: int = k) -> None:
+                self._typed(k, e.client is not None)
+            field.on_update(typed)
         self.reset_button.on_click(lambda _e: self._reset() if self._reset is not None else None)
 
     def on_submit(self, callback: Callable[[int, np.ndarray], str | None]) -> None:
@@ -108,10 +112,11 @@ class GoalsPanel:
     def on_reset(self, callback: Callable[[], None]) -> None:
         self._reset = callback
 
-    def show(self, k: int, position: Sequence[float], reachable: bool, gap_m: float | None = None) -> None:
+    def show(self, k: int, position: PointLike, reachable: bool, gap_m: float | None = None) -> None:
         """Show goal k's position and whether IK reaches it (`gap_m`: how far the closest
         reachable point is [m])."""
-        self.fields[k].value = format_xyz(position)
+        # viser 1.1 defines `value`'s setter apart from its getter, so mypy reads it as read-only.
+        self.fields[k].value = format_xyz(position)  # type: ignore[misc]
         self._reach[k] = "reachable" if reachable else (
             "**unreachable**" + ("" if gap_m is None else f", {1e3 * gap_m:.0f} mm out of reach (closest point in grey)"))
         text = self._reach_text()

@@ -15,22 +15,24 @@ Gain widgets come from the metadata declared with each controller's gains
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final, Literal
 
 import msgspec
 import numpy as np
 import viser
 
-from kuka_core.controllers import CONTROLLERS, GainError
+from kuka_core.controllers import CONTROLLERS, Controller, GainError
 from kuka_core.controllers.gain_meta import SCALE_RANGE, GainSpec, check_value, gain_specs
 from kuka_core.robot import ROBOTS, Robot, available_robots
+from kuka_core.user_controller import UserController
 
 from .client_hooks import install_client_hooks
 from .goals_panel import GoalsPanel
-from .loop import SimLoop
+from .loop import SimLoop, Status
 from .user_code import make_any_controller, source_markdown, user_gain_specs
 
 SPEEDS = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "as fast as possible": math.inf}
@@ -46,8 +48,12 @@ DT_CHOICES = {"auto (stable)": None, "1 ms (1 kHz)": 1e-3, "0.5 ms (2 kHz)": 5e-
               "0.125 ms (8 kHz)": 1.25e-4}
 SEGMENT_TIME_RANGE = (0.2, 60.0)  # [s]
 SCALE_STEP = 0.05  # log10 step of a scale slider: ×1.12 per step, 40 steps from ×0.1 to ×10
-SECONDARY = "gray"  # every button but Run task: one primary action per panel
+SECONDARY: Final = "gray"  # every button but Run task: one primary action per panel
 MARGIN_UNSTABLE = 2.0
+NoticeColor = Literal["red", "yellow", "blue", "gray"]
+NOTICE_COLORS: dict[str, NoticeColor] = {"error": "red", "warning": "yellow", "info": "blue"}
+# viser 1.1 defines a GUI input's `value` setter apart from its getter, so mypy reads `value`
+# as read-only; the assignments marked `# type: ignore[misc]` below are that, nothing else.
 
 
 def parse_number(text: str) -> float | None:
@@ -180,7 +186,7 @@ class ControlPanel:
         choice) and is disabled where there is no rotor data."""
         if hasattr(self, "rotor_inertia"):
             self.rotor_inertia.disabled = not self._rotor_available(robot_name)
-            self.rotor_inertia.value = self._rotor_default(robot_name)
+            self.rotor_inertia.value = self._rotor_default(robot_name)  # type: ignore[misc]
 
     def rebuild_gains(self, robot: Robot) -> None:
         """(Re)build every controller's gain widgets from its defaults on `robot` (the
@@ -201,7 +207,7 @@ class ControlPanel:
         """The dropdown: the built-ins, then the user's files (serve --controller-file)."""
         return (*CONTROLLERS, *self.loop.settings.user_code)
 
-    def _make(self, name: str, robot: Robot | None = None, gains: dict[str, Any] | None = None):
+    def _make(self, name: str, robot: Robot | None = None, gains: dict[str, Any] | None = None) -> Controller:
         """A spare controller by name (built-in or user file) for defaults and metadata."""
         return make_any_controller(name, robot or self._robot, gains, self.loop.settings.user_code)
 
@@ -226,8 +232,9 @@ class ControlPanel:
     def _build_gains(self, name: str, robot: Robot) -> GainWidgets:
         gui = self.server.gui
         spare = self._make(name, robot)
-        user = name in self.loop.settings.user_code
-        specs = {s.name: s for s in (user_gain_specs(spare) if user else gain_specs(CONTROLLERS[name].gains_type))}
+        user = isinstance(spare, UserController)  # a file given to serve --controller-file
+        spec_list = user_gain_specs(spare) if isinstance(spare, UserController) else gain_specs(CONTROLLERS[name].gains_type)
+        specs = {s.name: s for s in spec_list}
         defaults = msgspec.structs.asdict(spare.gains)
         current = self._current_gains(name, robot)
         gw = GainWidgets(gui.add_folder(f"{name} gains", visible=False), specs, defaults)
@@ -252,17 +259,16 @@ class ControlPanel:
                     gw.fields[key] = [gui.add_text(spec.component_name(i) if size > 1 else "value",
                                                    format_number(values[i]), hint=hint) for i in range(size)]
                 gw.forms.append(form)
-                form.on_submit(lambda e, name=name, gw=gw, key=key: self._submit_gain(e, name, gw, key))
+                form.on_submit(functools.partial(self._submit_gain, name=name, gw=gw, key=key))
             if not specs:
                 gui.add_markdown(f"<small>{name} declares no GAINS.</small>")
             gw.restore = gui.add_button("Restore defaults", color=SECONDARY, icon=viser.Icon.ARROW_BACK_UP,
                                         hint=f"{name}'s default gains on {robot.name}")
         for key, box in gw.switches.items():
-            box.on_update(lambda e, name=name, key=key, box=box:
-                          e.client is not None and self._post_gain(name, key, bool(box.value), e.client))
+            box.on_update(functools.partial(self._switch_gain, name=name, key=key))
         for group, slider in gw.scales.items():
-            slider.on_update(lambda e, name=name, gw=gw, group=group: self._scale_moved(e, name, gw, group))
-        gw.restore.on_click(lambda e, name=name: self.restore_defaults(name, e.client))
+            slider.on_update(functools.partial(self._scale_moved, name=name, gw=gw, group=group))
+        gw.restore.on_click(lambda e: self.restore_defaults(name, e.client))
         return gw
 
     @staticmethod
@@ -285,7 +291,13 @@ class ControlPanel:
     def _scale_label(group: str, factor: float) -> str:
         return f"{group} × default: ×{factor:.3g}"
 
-    def _scale_moved(self, e, name: str, gw: GainWidgets, group: str) -> None:
+    def _switch_gain(self, e: viser.GuiEvent[viser.GuiCheckboxHandle], *, name: str, key: str) -> None:
+        """A gain's checkbox was ticked or unticked by a user (not from Python)."""
+        if e.client is not None:
+            self._post_gain(name, key, bool(e.target.value), e.client)
+
+    def _scale_moved(self, e: viser.GuiEvent[viser.GuiSliderHandle[float]], *, name: str, gw: GainWidgets,
+                     group: str) -> None:
         if e.client is None:  # set from Python (build, restore), not by a user
             return
         slider = gw.scales[group]
@@ -300,7 +312,7 @@ class ControlPanel:
                     box.value = format_number(v)
         self._post_gains(name, changes, e.client)
 
-    def _submit_gain(self, e, name: str, gw: GainWidgets, key: str) -> None:
+    def _submit_gain(self, e: viser.GuiEvent[Any], *, name: str, gw: GainWidgets, key: str) -> None:
         """A form was submitted (Enter/blur): parse its fields, say what is wrong in words,
         and change nothing unless every value is acceptable."""
         spec = gw.specs[key]
@@ -372,39 +384,46 @@ class ControlPanel:
         loop = self.loop
 
         @self.controller.on_update
-        def _(e) -> None:
+        def _(e: viser.GuiEvent[Any]) -> None:
             name = self.controller.value
             self._show_gains(name)
             self.controller_help.content = self._controller_help(name)
             loop.post("controller", {"name": name}, key="controller")
             course = self._course_gravity(name)
             changed = bool(self.gravity_comp.value) != course
-            self.gravity_comp.value = course
+            self.gravity_comp.value = course  # type: ignore[misc]
             self.gravity_note.content = self._gravity_note(name, changed)
             if changed and e.client is not None:
                 self._tell(e.client, "info", f"Simulator gravity compensation is now {'on' if course else 'off'} "
                                              f"for {name} (the course's setting; see Switches).")
             self._tell_others(e.client, f"switched the controller to {name}")
 
-        def run(e) -> None:
+        def run(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
             self._run_task()
             self._tell_others(e.client, "started the task")
 
         self.run_button.on_click(run)
-        self.pause_button.on_click(lambda e: (loop.post("toggle_pause"), self._tell_others(e.client, "paused/resumed")))
+        def pause(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+            loop.post("toggle_pause")
+            self._tell_others(e.client, "paused/resumed")
+
+        def restore_and_reset(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+            self.restore_defaults(self.controller.value, e.client)
+            self._reset(e.client)
+
+        self.pause_button.on_click(pause)
         self.step_button.on_click(lambda _e: loop.post("step", {"n": 10}))
         self.reset_button.on_click(lambda e: self._reset(e.client))
-        self.reset_restore.on_click(lambda e: (self.restore_defaults(self.controller.value, e.client),
-                                               self._reset(e.client)))
+        self.reset_restore.on_click(restore_and_reset)
         self.speed.on_update(lambda _e: loop.post("speed", {"speed": SPEEDS[self.speed.value]}, key="speed"))
 
         @self.dt.on_update
-        def _(e) -> None:
+        def _(e: viser.GuiEvent[Any]) -> None:
             loop.post("settings", {"dt": DT_CHOICES[self.dt.value]}, key="dt")
             self._tell_others(e.client, f"set the control period to {self.dt.value}")
 
         @self.segment_form.on_submit
-        def _(e) -> None:
+        def _(e: viser.GuiEvent[Any]) -> None:
             lo, hi = SEGMENT_TIME_RANGE
             v = parse_number(self.segment_time.value)
             if v is None:
@@ -414,16 +433,16 @@ class ControlPanel:
             if not (math.isfinite(v) and lo <= v <= hi):
                 self._tell(e.client, "error", f"segment time must be between {lo:g} and {hi:g} s, got {v:g}")
                 return
-            self.segment_time.value = format_number(v)
+            self.segment_time.value = format_number(v)  # type: ignore[misc]
             loop.post("settings", {"segment_time": v}, key="segment_time")
 
         @self.robot.on_update
-        def _(e) -> None:
+        def _(e: viser.GuiEvent[Any]) -> None:
             self._on_robot_change(self.robot.value)
             self._tell_others(e.client, f"switched the robot to {self.robot.value}")
 
         @self.rotor_inertia.on_update
-        def _(e) -> None:
+        def _(e: viser.GuiEvent[Any]) -> None:
             on = bool(self.rotor_inertia.value)
             loop.post("switches", {"rotor_inertia": on}, key="switch:rotor_inertia")
             # The defaults shown (and "Restore defaults") are those of the plant as it is now.
@@ -432,13 +451,14 @@ class ControlPanel:
                 self._tell_others(e.client, f"turned the motor rotor inertia {'on' if on else 'off'}")
 
         @self.controller_model.on_update
-        def _(e) -> None:
+        def _(e: viser.GuiEvent[Any]) -> None:
             loop.post("settings", {"controller_model": CONTROLLER_MODELS[self.controller_model.value]})
             if e.client is not None:
                 self._tell_others(e.client, f"set the controller's model to {self.controller_model.value}")
 
         for box, key in ((self.gravity_comp, "gravity_comp"), (self.joint_damping, "joint_damping"), (self.saturate, "saturate")):
-            def on_switch(e, box=box, key=key) -> None:
+            def on_switch(e: viser.GuiEvent[viser.GuiCheckboxHandle], box: viser.GuiCheckboxHandle = box,
+                          key: str = key) -> None:
                 loop.post("switches", {key: bool(box.value)}, key=f"switch:{key}")
                 if e.client is not None:
                     self._tell_others(e.client, f"turned {box.label.split(' (')[0].lower()} "
@@ -459,7 +479,7 @@ class ControlPanel:
         self.loop.post("reset")
         self._tell_others(client, "reset the run")
 
-    def _check_reset(self, st) -> None:
+    def _check_reset(self, st: Status) -> None:
         if self._reset_check is None or st.generation <= self._reset_check[0]:
             return
         client = self._reset_check[1]
@@ -490,7 +510,7 @@ class ControlPanel:
         """A notification in one tab (nothing if the tab has gone)."""
         if client is None:
             return
-        color = {"error": "red", "warning": "yellow", "info": "blue"}.get(level, "gray")
+        color = NOTICE_COLORS.get(level, "gray")
         title = {"error": "Error", "warning": "Warning", "info": "Note"}.get(level, level)
         with contextlib.suppress(Exception):  # a client that just left
             client.add_notification(title, message, auto_close_seconds=8.0 if level != "error" else 15.0, color=color)
@@ -540,7 +560,7 @@ class ControlPanel:
     STATUS_ROWS = 5  # fixed: a longer state never wraps and moves the tabs below
 
     @classmethod
-    def _status_html(cls, st, viewers: int = 1) -> str:
+    def _status_html(cls, st: Status | None, viewers: int = 1) -> str:
         rows = ["starting…"] if st is None else cls._status_rows(st, viewers)
         rows = rows + [""] * (cls.STATUS_ROWS - len(rows))
         cells = "".join(
@@ -551,7 +571,7 @@ class ControlPanel:
                 + cells + "</div>")
 
     @staticmethod
-    def _status_rows(st, viewers: int) -> list[str]:
+    def _status_rows(st: Status, viewers: int) -> list[str]:
         m = st.margin
         color = "#1a7f37" if m < 1.0 else ("#a66f00" if m < 1.6 else "#c00000")
         if st.diverged:
@@ -583,7 +603,8 @@ class ControlPanel:
                         "Reset to start again.</span>")
         return rows
 
-    def update_status(self, st) -> None:
+    def update_status(self, st: Status) -> None:
+        """Show the sim's status `st` (only when its text changed) and the checks that wait on it."""
         html = self._status_html(st, len(self.server.get_clients()))
         if html != self.status.content:
             self.status.content = html

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypedDict
 
 import numpy as np
 import viser
@@ -20,7 +21,17 @@ JOINT_COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"
                 "#7f7f7f", "#bcbd22"]
 AXIS_COLORS = ["#d62728", "#2ca02c", "#1f77b4"]
 
-Series = list[tuple[str, np.ndarray, dict]]  # (label, values, style)
+
+
+class LineStyle(TypedDict, total=False):
+    """How a series is drawn: the `viser.uplot.Series` options the charts use."""
+
+    stroke: str  # CSS colour
+    width: float  # [px]
+    dash: tuple[float, ...]  # dash and gap lengths [px]
+
+
+Series = list[tuple[str, np.ndarray, LineStyle]]  # (label, values, style)
 ERROR_FLOOR_MM = 1e-3  # the log-scale error chart shows errors down to 1 µm (log 0 is −∞; uPlot labels
 # ticks with 3 decimals, so a lower floor would read "0")
 
@@ -51,7 +62,9 @@ class ChartSpec:
     log_y: bool = False
 
 
-def _joint_pair(actual: str, desired: str):
+def _joint_pair(actual: str, desired: str) -> Callable[[dict[str, np.ndarray], Arm], Series]:
+    """A chart's `build` for a joint-space pair: each joint's `actual` log field solid,
+    its `desired` one dashed in the same colour."""
     def build(w: dict[str, np.ndarray], arm: Arm) -> Series:
         n = w[actual].shape[1]
         out: Series = []
@@ -149,8 +162,14 @@ class LivePlots:
                 aspect=2.0, height=height, visible=spec.default_on,
             )
             self.handles[spec.key] = handle
-            toggle = self.toggles[spec.key]
-            toggle.on_update(lambda _e, h=handle, tg=toggle: setattr(h, "visible", tg.value))
+            self._show_with_toggle(handle, self.toggles[spec.key])
+
+    @staticmethod
+    def _show_with_toggle(handle: viser.GuiUplotHandle, toggle: viser.GuiCheckboxHandle) -> None:
+        """The chart `handle` is visible while its checkbox `toggle` is ticked."""
+        def follow(_event: viser.GuiEvent[viser.GuiCheckboxHandle]) -> None:
+            handle.visible = toggle.value
+        toggle.on_update(follow)
 
     def update(self, window: dict[str, np.ndarray]) -> int:
         """Push new data to the visible charts; returns how many were updated."""

@@ -8,6 +8,7 @@ reads snapshots and refreshes the scene (~`SCENE_HZ`), the status line and the p
 
 from __future__ import annotations
 
+import functools
 import io
 import ipaddress
 import logging
@@ -128,7 +129,7 @@ class Dashboard:
         self.goals = [self.scene.add_goal(f"goal {k + 1}", g, GOAL_COLORS[k % len(GOAL_COLORS)])
                       for k, g in enumerate(settings.goals)]
         for k, goal in enumerate(self.goals):
-            goal.on_move(lambda p, k=k: self._goal_moved(k, p))
+            goal.on_move(functools.partial(self._goal_moved, k))
         # The push spring: engaged from the first drag until Release (or Push off). While
         # not engaged the handle rides along next to the end effector with zero force.
         self.push = PushHandle(self.server.scene, "/push")
@@ -256,7 +257,7 @@ class Dashboard:
             self.loop.post("goals", {"goals": goals, "mode": "restore"}, key="goals")
 
     # -- the push spring -----------------------------------------------------------------------
-    def _push_phase(self, event) -> None:
+    def _push_phase(self, event: viser.TransformControlsEvent) -> None:
         phase = getattr(event, "phase", "update")
         if phase == "start":
             self._push_dragging = True

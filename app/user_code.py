@@ -33,7 +33,7 @@ import msgspec
 import watchfiles
 
 from kuka_core.controllers import CONTROLLERS, Controller, make_controller
-from kuka_core.controllers.gain_meta import GainSpec, gain_specs
+from kuka_core.controllers.gain_meta import GainSpec, Kind, gain_specs
 from kuka_core.robot import Robot
 from kuka_core.user_controller import LoadedFile, UserCode, UserCodeError, UserController, make_user_controller
 
@@ -131,7 +131,7 @@ def user_gain_specs(controller: UserController) -> list[GainSpec]:
     for spec in gain_specs(type(controller.gains)):
         value = defaults[spec.name]
         top = max(100.0, 10.0 * max(value if isinstance(value, list) else [value]))
-        kind = "vector" if isinstance(value, list) else "scalar"
+        kind: Kind = "vector" if isinstance(value, list) else "scalar"
         specs.append(GainSpec(spec.name, spec.name, "", kind, "joint" if kind == "vector" else "none",
                               (0.0, top), 0.0, spec.name, help=f"GAINS[{spec.name!r}] in {controller.code.label}"))
     return specs
@@ -203,8 +203,8 @@ class UserFiles:
                 cb(label, f"{exc}. The previous version of {label} keeps running.")
             return None
         f.code = code
-        for cb in self.on_reload:
-            cb(code, list(loaded.gains))
+        for reloaded in self.on_reload:
+            reloaded(code, list(loaded.gains))
         return code
 
     def _watch(self) -> None:
