@@ -169,7 +169,8 @@ text_file = st.tuples(
     r if isinstance(r, str) else r[1].join(r[0]) + (r[1] if r[2] else "") for r in t[1]))
 good_npy = st.integers(1, 4).flatmap(lambda n: hnp.arrays(np.float64, st.sampled_from([(n, 3), (3, n)]),
                                                               elements=st.floats(-1.2, 1.2)))
-any_npy = hnp.arrays(dtype=st.sampled_from([np.float64, np.float32, np.int64, np.bool_, np.complex128, "U3"]),
+any_npy: st.SearchStrategy[np.ndarray] = hnp.arrays(
+                     dtype=st.sampled_from([np.dtype(t) for t in (np.float64, np.float32, np.int64, np.bool_, np.complex128, "U3")]),
                      shape=hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=5))
 npy_array = st.one_of(good_npy, any_npy)
 

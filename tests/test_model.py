@@ -12,6 +12,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Literal
 
 import msgspec
 import numpy as np
@@ -99,7 +100,7 @@ def test_a_switch_on_a_clone_never_leaks_into_the_original_or_a_runner_s_caller(
 STABLE_ON_BOTH = {"pd": ROBOT_DEFAULT_GAINS["iiwa14"]["pd"], "impedance": {"K": 1000.0, "d": 63.0, "D": 0.1}}
 
 
-def switch_scenario(engine: str, controller: str = "computed_torque", **kw) -> Scenario:
+def switch_scenario(engine: Literal["auto", "native", "python"], controller: str = "computed_torque", **kw) -> Scenario:
     # computed torque uses the controller's M: it sees the switch on both sides (plant and model).
     return Scenario(robot="iiwa14", controller=controller, dt=1e-3, duration=1.0, engine=engine,
                     gains=STABLE_ON_BOTH.get(controller, {}),
@@ -168,7 +169,7 @@ def test_controller_model_links_only_keeps_the_plant_s_rotor_inertia():
 
 
 def test_computed_torque_with_a_links_only_model_tracks_worse_than_with_the_true_model():
-    def rms(model: str) -> float:
+    def rms(model: Literal["plant", "links_only", "course"]) -> float:
         sc = Scenario(robot="iiwa14", controller="computed_torque", dt=1e-3, controller_model=model)
         return Runner(sc).run().metrics["rms_error_m"]
 

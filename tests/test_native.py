@@ -207,12 +207,14 @@ def test_session_records_the_engine_and_replays_on_it():
 
 def _free_native_log(robot, q0, dq0, integrator: str, seconds: float, dt: float = 1e-3, gravity_comp: bool = False):
     """The bare arm on the native engine (zero command, no damping/saturation/limit stops)."""
+    import kuka_core.native._engine as compiled  # the extension itself (native re-exports none of it)
+
     from kuka_core.log import Log
 
     eng = native.make_engine(robot)
     eng.set_options(dt, 1, integrator, gravity_comp, False, False, False, 100.0, 1e6)
     n = robot.nq
-    eng.set_controller(native._engine.KINDS["pd"], {"P": np.zeros(n), "D": np.zeros(n)})
+    eng.set_controller(compiled.KINDS["pd"], {"P": np.zeros(n), "D": np.zeros(n)})
     eng.set_state(np.asarray(q0, float), np.asarray(dq0, float), 0.0, 0)
     ticks = int(round(seconds / dt))
     log = Log(n, ticks + 1)

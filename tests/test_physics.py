@@ -87,7 +87,7 @@ def zero_gravity(robot: Robot) -> Robot:
 
 def free_sim(robot: Robot, q0, dq0, integrator: str = "semi_implicit_euler", dt: float = 1e-3, **switches) -> Simulator:
     """The bare arm: no gravity compensation, damping, saturation or limit stops."""
-    options = {"dt": dt, "integrator": integrator, "gravity_comp": False, "joint_damping": False, "saturate": False,
+    options: dict[str, Any] = {"dt": dt, "integrator": integrator, "gravity_comp": False, "joint_damping": False, "saturate": False,
                "joint_limits": "ignore"}
     options.update(switches)
     return Simulator(robot, SimOptions(**options), q0, dq0)

@@ -101,9 +101,9 @@ def test_trail_needs_two_points_to_draw_a_segment(server: viser.ViserServer) -> 
 def test_force_arrow_length_is_proportional_then_capped_and_a_tiny_force_hides_it(server: viser.ViserServer) -> None:
     arrow = ForceArrow(server.scene, "/test/force", metres_per_newton=0.01, max_length=0.5)
     arrow.set((0.0, 0.0, 1.0), (20.0, 0.0, 0.0))
-    np.testing.assert_allclose(arrow._handle.points[0], [[0, 0, 1], [0.2, 0, 1]], atol=1e-6)
+    np.testing.assert_allclose(arrow._handle.points[0], [[0.0, 0.0, 1.0], [0.2, 0.0, 1.0]], atol=1e-6)
     arrow.set((0.0, 0.0, 1.0), (0.0, -100.0, 0.0))
-    np.testing.assert_allclose(arrow._handle.points[0][1], [0, -0.5, 1], atol=1e-6)
+    np.testing.assert_allclose(arrow._handle.points[0][1], [0.0, -0.5, 1.0], atol=1e-6)
     assert arrow._handle.visible
     arrow.set((0.0, 0.0, 1.0), (0.05, 0.0, 0.0))  # 0.5 mm long
     assert not arrow._handle.visible
