@@ -1,13 +1,15 @@
 """Show the arm in the browser with the two course goals, sweeping joint 2.
 
-    python examples/01_show_robot.py [PORT] [--robot panda]
+    python examples/01_show_robot.py [PORT] [--robot panda] [--seconds S]
 
 Then open http://127.0.0.1:PORT (default 8081). Drag a goal: its new position is printed.
+Runs until Ctrl-C, or S seconds (wall time), then prints what it showed and exits 0.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 import numpy as np
@@ -24,7 +26,10 @@ def main() -> None:
     parser.add_argument("port", nargs="?", type=int, default=8081)
     parser.add_argument("--robot", default="iiwa14")
     parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--seconds", type=float, default=float("inf"), help="stop after this many seconds")
     args = parser.parse_args()
+    if not args.seconds > 0:
+        parser.error(f"--seconds must be a positive number of seconds, got {args.seconds}")
 
     robot = load_robot(args.robot)
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
@@ -37,18 +42,18 @@ def main() -> None:
         goal = view.add_goal(name, position, color)
         goal.on_move(lambda p, name=name: print(f"{name} → {np.round(p, 3).tolist()}"), final_only=True)
 
-    print(f"{robot.name} at http://{args.host}:{args.port}  (Ctrl-C to stop)")
+    print(f"{robot.name} at http://{args.host}:{args.port}  (Ctrl-C to stop)", flush=True)
     q = robot.home()
     t0 = time.perf_counter()
-    try:
-        while True:
-            t = time.perf_counter() - t0
+    with contextlib.suppress(KeyboardInterrupt):
+        while (t := time.perf_counter() - t0) < args.seconds:
             q[1] = 0.6 * np.sin(0.5 * t)  # joint 2 (the shoulder), slow ±0.6 rad sweep
             view.set_q(q)
             view.trail.append(robot.ee_position(q))
             time.sleep(1 / 30)
-    except KeyboardInterrupt:
-        pass
+    x = view.trail.points[:, 0]
+    print(f"showed {robot.name} with {', '.join(view.goals)}; trail {len(x)} points, ee x {x.min():.3f} … {x.max():.3f} m")
+    server.stop()
 
 
 if __name__ == "__main__":

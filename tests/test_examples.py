@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
+import re
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -19,11 +26,44 @@ def load(name: str):
     return module
 
 
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("0*.py")), ids=lambda p: p.name)
 def test_every_numbered_example_is_short_and_documented(path):
     text = path.read_text()
     assert len(text.splitlines()) <= 60
     assert text.startswith('"""')
+
+
+@pytest.mark.slow
+def test_01_show_robot_serves_the_page_sweeps_the_shoulder_and_exits_0_after_its_seconds() -> None:
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, str(EXAMPLES / "01_show_robot.py"), str(port), "--seconds", "5"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        status, deadline = None, time.monotonic() + 60.0
+        while status is None and proc.poll() is None and time.monotonic() < deadline:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2.0) as reply:
+                    status = reply.status
+            except (urllib.error.URLError, ConnectionError):
+                time.sleep(0.1)
+        out, _ = proc.communicate(timeout=60.0)
+    finally:
+        proc.kill()
+    assert status == 200, out
+    assert proc.returncode == 0, out
+    shown = re.search(r"showed iiwa14 with goal 1, goal 2; trail (\d+) points, ee x (\S+) … (\S+) m", out)
+    assert shown is not None, out
+    # q2 = 0.6·sin(0.5 t) rad from home (x = 0): the tip, 0.941 m from the shoulder, swings out to
+    # x = 0.941·sin(q2), 0.531 m at the peak (t = π s); a frame within 1 s of it is past 0.45 m.
+    assert int(shown[1]) >= 2 and float(shown[2]) == pytest.approx(0.0, abs=0.02)
+    assert 0.45 < float(shown[3]) <= 0.532
 
 
 def test_02_run_a_scenario_reaches_both_goals_within_2_mm():
