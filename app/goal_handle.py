@@ -19,6 +19,7 @@ import pinocchio as pin
 import viser
 
 from . import theme
+from .markers import dash_segments
 from .sanitize import PointLike, finite_point, node_name
 from .theme import Rgb
 from .world import NO_LIMITS, Box, clamp_to_box
@@ -186,16 +187,10 @@ class GoalHandle:
         if self._reachable or closest is None:
             return
         goal = self.position
-        delta = closest - goal
-        length = float(np.linalg.norm(delta))
-        if length < 1e-6:
+        if float(np.linalg.norm(closest - goal)) < 1e-6:
             self._gap.visible = False
             return
-        n = max(1, min(60, int(length / 0.02)))  # 2 cm per dash + gap
-        t0 = np.arange(n) / n
-        t1 = t0 + 0.55 / n
-        pts = np.stack([goal + t0[:, None] * delta, goal + t1[:, None] * delta], axis=1).astype(np.float32)
-        self._gap.points = pts
+        self._gap.points = dash_segments(goal, closest, fill=0.55, max_dashes=60)
         self._gap.visible = True
 
     def remove(self) -> None:

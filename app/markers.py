@@ -17,6 +17,18 @@ from . import theme
 from .sanitize import PointLike, finite_point
 from .theme import Rgb
 
+DASH_PERIOD_M = 0.02  # one dash and its gap
+
+
+def dash_segments(start: np.ndarray, end: np.ndarray, *, fill: float, max_dashes: int) -> np.ndarray:
+    """A dashed line from `start` to `end` [m] as line segments, shape (n, 2, 3) float32: one
+    dash per `DASH_PERIOD_M` of length (1 … `max_dashes` of them), each `fill` (0–1) of its
+    period long, the first starting at `start`."""
+    delta = end - start
+    n = max(1, min(max_dashes, int(float(np.linalg.norm(delta)) / DASH_PERIOD_M)))
+    t0 = np.arange(n) / n
+    return np.stack([start + t0[:, None] * delta, start + (t0 + fill / n)[:, None] * delta], axis=1).astype(np.float32)
+
 
 class PointMarker:
     """A sphere at a point that can be moved or hidden (e.g. the desired ee point x_d)."""

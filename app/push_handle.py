@@ -14,6 +14,7 @@ import numpy as np
 import viser
 
 from . import theme
+from .markers import dash_segments
 from .sanitize import PointLike, finite_point
 from .theme import Rgb
 
@@ -76,12 +77,7 @@ class PushHandle:
         if e is None or not self.visible:
             self._tether.visible = False
             return
-        delta = self.position - e
-        length = float(np.linalg.norm(delta))
-        n = max(1, min(40, int(length / 0.02)))
-        t0 = np.arange(n) / n
-        pts = np.stack([e + t0[:, None] * delta, e + (t0 + 0.5 / n)[:, None] * delta], axis=1)
-        self._tether.points = pts.astype(np.float32)
+        self._tether.points = dash_segments(e, self.position, fill=0.5, max_dashes=40)
         self._tether.visible = True
 
     def remove(self) -> None:

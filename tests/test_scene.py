@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import viser
 from kuka_lab_app.goal_handle import GoalHandle
-from kuka_lab_app.markers import ForceArrow, PointMarker, Trail
+from kuka_lab_app.markers import ForceArrow, PointMarker, Trail, dash_segments
 from kuka_lab_app.push_handle import push_offset
 from kuka_lab_app.sanitize import finite_point, node_name
 from kuka_lab_app.scene import RobotScene
@@ -77,6 +77,15 @@ def test_push_offset_with_no_clear_side_picks_the_one_farthest_from_the_nearest_
     goals = [ee + 0.2 * np.array(d) for d in ((0, 0, 1), (0, 1, 0), (0, -1, 0), (1, 0, 0), (-1, 0, 0))]
     goals.append(np.array([0.0, 0.1, -0.2]))  # near "down" too, but 0.1 m off it: down is the farthest
     np.testing.assert_allclose(push_offset(ee, goals), [0.0, 0.0, -0.2])
+
+
+def test_dashes_are_one_per_2_cm_each_a_fill_of_its_period_and_capped_in_number() -> None:
+    segs = dash_segments(np.zeros(3), np.array([0.1, 0.0, 0.0]), fill=0.5, max_dashes=40)
+    assert segs.shape == (5, 2, 3) and segs.dtype == np.float32
+    np.testing.assert_allclose(segs[:, :, 0], [[0.0, 0.01], [0.02, 0.03], [0.04, 0.05], [0.06, 0.07], [0.08, 0.09]],
+                               atol=1e-7)
+    assert len(dash_segments(np.zeros(3), np.array([0.0, 0.0, 5.0]), fill=0.5, max_dashes=40)) == 40
+    assert len(dash_segments(np.zeros(3), np.zeros(3), fill=0.5, max_dashes=40)) == 1
 
 
 def test_trail_skips_close_and_non_finite_points_and_keeps_the_newest(server: viser.ViserServer) -> None:
