@@ -233,6 +233,7 @@ class ControlPanel:
         gui = self.server.gui
         spare = self._make(name, robot)
         user = isinstance(spare, UserController)  # a file given to serve --controller-file
+        # (isinstance again, not `user`: mypy narrows `spare` only on the call itself)
         spec_list = user_gain_specs(spare) if isinstance(spare, UserController) else gain_specs(CONTROLLERS[name].gains_type)
         specs = {s.name: s for s in spec_list}
         defaults = msgspec.structs.asdict(spare.gains)
@@ -402,7 +403,6 @@ class ControlPanel:
             self._run_task()
             self._tell_others(e.client, "started the task")
 
-        self.run_button.on_click(run)
         def pause(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
             loop.post("toggle_pause")
             self._tell_others(e.client, "paused/resumed")
@@ -411,6 +411,7 @@ class ControlPanel:
             self.restore_defaults(self.controller.value, e.client)
             self._reset(e.client)
 
+        self.run_button.on_click(run)
         self.pause_button.on_click(pause)
         self.step_button.on_click(lambda _e: loop.post("step", {"n": 10}))
         self.reset_button.on_click(lambda e: self._reset(e.client))
