@@ -94,10 +94,10 @@ def schema_sentence(exc: msgspec.ValidationError, raw: Any) -> str:
         name = expected.split("`")[1] if "`" in expected else "?"
         return f"{field + ': ' if field != '$' else ''}missing field {name!r}"
     if expected.startswith("Invalid enum value"):
-        allowed = typing.get_args(typing.get_type_hints(Scenario).get(top, type(None)))
-        if allowed and local == top:
+        choices = typing.get_args(typing.get_type_hints(Scenario).get(top, type(None)))
+        if choices and local == top:
             where = "" if field == top else f"{field}: "
-            return f"{where}unknown {top.replace('_', ' ')} {value!r}; choose one of: {', '.join(map(str, allowed))}"
+            return f"{where}unknown {top.replace('_', ' ')} {value!r}; choose one of: {', '.join(map(str, choices))}"
     expected = expected.split(", got ")[0]
     words = (expected.replace("Expected `", "expected ").replace("`", "").replace("float", "a number")
              .replace("int", "an integer").replace("null", "null").replace("array", "a list")
