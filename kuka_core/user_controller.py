@@ -138,7 +138,7 @@ class LoadedFile:
             # dont_inherit: the user's file must not get this module's `from __future__ import annotations`.
             self.compiled = compile(code.source, code.filename, "exec", dont_inherit=True)
         except SyntaxError as exc:
-            raise UserCodeError(f"{Path(code.filename).name}:{exc.lineno} syntax error in {code.label}: {exc.msg}") from None
+            raise UserCodeError(f"{Path(code.filename).name}:{exc.lineno} syntax error: {exc.msg}") from None
         stem = Path(code.filename).stem
         self.real = _exec_module(code, self.compiled, f"kuka_user_{stem}")
         self.probe = _exec_module(code, self.compiled, f"kuka_user_{stem}_probe")
@@ -433,7 +433,16 @@ class UserController(Controller):
             return self._invoke(t, q, dq, Reference(self, t, tracked), self.gains_view)
         except Exception as exc:  # noqa: BLE001 — the user's controller may raise anything: one sentence
             raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {type(exc).__name__} in "
-                             f"{self.code.function}(t = {t:.4f} s): {exc}") from None
+                             f"{self.code.function}(t = {t:.4f} s): {exc}{self._hint(exc)}") from None
+
+    def _hint(self, exc: Exception) -> str:
+        """What a KeyError on `gains` most likely means: a gain the file's GAINS does not declare."""
+        if isinstance(exc, KeyError) and exc.args and isinstance(exc.args[0], str) and self.file.n_args == 5 \
+                and exc.args[0] not in self.gains_view:
+            declared = ", ".join(self.gains_view) or "none"
+            return (f" (gains has the file's GAINS only: {declared}; declare it, e.g. "
+                    f"GAINS = {{{exc.args[0]!r}: 1.0}})")
+        return ""
 
     def _checked(self, t: float, out: Any) -> np.ndarray:
         """`out` as n finite torques [N·m]: a list, an (n,) or an (n, 1) array; else a UserCodeError."""

@@ -272,7 +272,7 @@ def test_a_broken_controller_file_is_refused_at_start_in_one_sentence(tmp_path, 
     path = write(tmp_path / "typo.py", "def controller(t, q, dq)\n    return q\n")
     assert main(["serve", "--port", "0", "--controller-file", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["kuka-lab: error: typo.py:1 syntax error in typo.py: expected ':'"]
+    assert err == ["kuka-lab: error: typo.py:1 syntax error: expected ':'"]
     assert main(["serve", "--port", "0", "--controller-file", str(tmp_path / "nope.py")]) == 2
     assert "controller file not found" in capsys.readouterr().err
 

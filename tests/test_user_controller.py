@@ -126,6 +126,9 @@ def test_ref_gives_both_plans_the_model_and_dt_and_cannot_be_written(tmp_path, e
     ("def controller(t, q, dq):\n    return np.full(7, np.nan)\n", "bad.py:2 controller returned a non-finite torque", 0.0),
     ("def controller(t, q, dq):\n    q[0] = 1.0\n    return np.zeros(7)\n", "bad.py:3 ValueError in controller", 0.0),
     ("def controller(t, q, dq):\n    return 'torques'\n", "bad.py:2 controller returned str, expected 7 torques", 0.0),
+    ("GAINS = {'D': 2.0}\ndef controller(t, q, dq, ref, gains):\n    return gains['P'] * (ref.q - q)\n",
+     ("bad.py:4 KeyError in controller(t = 0.0000 s): 'P' (gains has the file's GAINS only: D; declare it, "
+     "e.g. GAINS = {'P': 1.0})"), 0.0),
 ])
 def test_a_failing_controller_stops_the_run_with_file_and_line(tmp_path, engine, body, message, t_fail):
     path = write(tmp_path, "bad.py", "import numpy as np\n" + body)

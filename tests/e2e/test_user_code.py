@@ -135,7 +135,7 @@ def test_a_syntax_error_on_save_keeps_the_old_code_running_and_says_so(pg, user_
     loop = user_dash.loop
     running = loop.runner.controller.code
     save(files, PD + "\nif True\n")
-    notification(pg, r"student_pd\.py:6 syntax error .*previous version of student_pd\.py keeps running").wait_for()
+    notification(pg, r"student_pd\.py:6 syntax error: .*previous version of student_pd\.py keeps running").wait_for()
     ticks = loop.runner.ticks
     wait_until(lambda: loop.runner.ticks > ticks + 100, pg, what="the old code to keep running")
     assert loop.runner.controller.code == running
