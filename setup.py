@@ -42,9 +42,14 @@ def _extensions() -> list:
         print("kuka-lab: Pinocchio or Eigen headers not found, building without the native engine",
               file=sys.stderr)
         return []
+    # One translation unit; the laws, the simulator etc. are headers beside it (engine.cpp
+    # lists them). `depends` makes a header change rebuild it (setuptools compares mtimes),
+    # and MANIFEST.in puts the headers into the sdist the wheel is built from.
+    headers = sorted(str(p) for p in Path("kuka_core/native").rglob("*.hpp"))
     ext = Pybind11Extension(
         "kuka_core.native._engine",
         ["kuka_core/native/engine.cpp"],
+        depends=headers,
         include_dirs=[pinocchio_inc, str(Path(eigen_inc) / "eigen3")],
         define_macros=[("NDEBUG", "1"), ("BOOST_MPL_LIMIT_LIST_SIZE", "30"), ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
                        ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None), ("BOOST_FUSION_INVOKE_MAX_ARITY", "12")],

@@ -1,0 +1,219 @@
+// The simulated plant: forward dynamics (Pinocchio's ABA), integration, joint limits and the
+// guard. Mirrors kuka_core/sim.py (Simulator), formula for formula.
+//
+// One control tick holds the motor torque for dt seconds (zero-order hold), split into
+// `substeps` physics steps of h = dt/substeps. Per physics step:
+//
+//   τ_motor = sat(τ_ctrl + g(q)·[gravity_comp])                  (command_torque, once per tick)
+//   τ_total = τ_motor + Jᵀf_ext                                  (a push f [N] at the ee point)
+//   q̈ = ABA(q, q̇, τ_total − D_model·q̇·[joint_damping])          [rad/s²]
+//   semi-implicit Euler: q̇ += h·q̈; q += h·q̇   (or classical RK4 on (q, q̇) with τ held)
+//
+// Joint limits ("clamp"): a joint past a limit is put back on it and its outward velocity
+// zeroed (an inelastic stop); the tick is flagged at_limit either way. Guard: a non-finite
+// state, |q̇| > max_velocity [rad/s] or |q̈| > max_acceleration [rad/s²] rejects the step and
+// leaves the state at its last finite values (the Python raises Diverged; here a code).
+#pragma once
+
+#include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
+
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+#include "kinematics.hpp"
+#include "model.hpp"
+
+namespace kuka {
+
+// Why the guard stopped a step (Simulator._guard's three sentences, made in engines.py).
+enum Guard { NONE = 0, NONFINITE = 1, VELOCITY = 2, ACCELERATION = 3 };
+
+// sim.SimOptions, with the joint-limit mode as a flag and the integrator checked.
+struct SimOptions {
+  double dt = 1e-3;  // control period [s]
+  int substeps = 1;
+  bool rk4 = false;  // else semi-implicit Euler
+  bool gravity_comp = true;
+  bool joint_damping = false;
+  bool saturate = true;
+  bool clamp_joint_limits = true;
+  double max_velocity = 100.0;      // guard [rad/s]
+  double max_acceleration = 1e6;    // guard [rad/s²]
+  double v2_max = 1e4, a2_max = 1e12;  // their squares (the cheap check on every step)
+};
+
+class Simulator {
+ public:
+  // The plant `model` with its end-effector frame `ee`; limits per joint: effort tau_max
+  // [N·m], position q_lower/q_upper [rad], viscous damping [N·m·s/rad].
+  Simulator(Model model, pin::FrameIndex ee, const Vec &tau_max, const Vec &q_lower, const Vec &q_upper,
+            const Vec &damping)
+      : model(std::move(model)), ee(ee), tau_max_(tau_max), q_lower_(q_lower), q_upper_(q_upper), damping_(damping) {
+    const Eigen::Index n = this->model.nv;
+    if (tau_max.size() != n || q_lower.size() != n || q_upper.size() != n || damping.size() != n)
+      throw std::invalid_argument("tau_max, q_lower, q_upper and damping need one value per joint (" +
+                                  std::to_string(n) + ")");
+    data = Data(this->model);
+    inv_tau_max_ = tau_max.cwiseInverse();
+    q_mid_ = 0.5 * (q_upper + q_lower);
+    q_half_ = 0.5 * (q_upper - q_lower);
+    q = Vec::Zero(n);
+    dq = Vec::Zero(n);
+    ddq = Vec::Zero(n);
+    tau_applied = Vec::Zero(n);
+  }
+
+  // The control period and switches (sim.SimOptions); the integrator by name.
+  void set_options(double dt, int substeps, const std::string &integrator, bool gravity_comp, bool joint_damping,
+                   bool saturate, bool clamp_joint_limits, double max_velocity, double max_acceleration) {
+    if (!(dt > 0)) throw std::invalid_argument("dt must be > 0 s, got " + std::to_string(dt));
+    if (substeps < 1) throw std::invalid_argument("substeps must be >= 1, got " + std::to_string(substeps));
+    if (integrator != "semi_implicit_euler" && integrator != "rk4")
+      throw std::invalid_argument("unknown integrator " + integrator + "; choose semi_implicit_euler or rk4");
+    options.dt = dt;
+    options.substeps = substeps;
+    options.rk4 = integrator == "rk4";
+    options.gravity_comp = gravity_comp;
+    options.joint_damping = joint_damping;
+    options.saturate = saturate;
+    options.clamp_joint_limits = clamp_joint_limits;
+    options.max_velocity = max_velocity;
+    options.v2_max = max_velocity * max_velocity;
+    options.max_acceleration = max_acceleration;
+    options.a2_max = max_acceleration * max_acceleration;
+  }
+
+  // Simulator.t: from the step count, not by accumulation (identical runs, identical t) [s].
+  double time() const { return t0 + static_cast<double>(steps) * options.dt; }
+
+  // g(q) of the plant [N·m] (what gravity compensation adds).
+  Vec gravity(const Vec &at) { return pin::computeGeneralizedGravity(model, data, at); }
+
+  // Simulator.command_torque: sat(τ_ctrl + g(q)·[gravity_comp]) at the current q [N·m];
+  // sets `saturated`.
+  Vec command_torque(Vec tau) {
+    if (options.gravity_comp) tau += pin::computeGeneralizedGravity(model, data, q);
+    bool sat = false;
+    if (options.saturate && (tau.cwiseAbs().cwiseProduct(inv_tau_max_)).maxCoeff() > 1.0) {
+      sat = true;
+      tau = tau.cwiseMax(-tau_max_).cwiseMin(tau_max_);
+    }
+    saturated = sat;
+    return tau;
+  }
+
+  // Simulator.acceleration: q̈ = ABA(q, q̇, τ − D·q̇·[joint_damping]) [rad/s²].
+  Vec acceleration(const Vec &at_q, const Vec &at_dq, const Vec &tau) {
+    if (options.joint_damping) return pin::aba(model, data, at_q, at_dq, Vec(tau - damping_.cwiseProduct(at_dq)));
+    return pin::aba(model, data, at_q, at_dq, tau);
+  }
+
+  // Simulator.ee_state: x [m] and ẋ [m/s] of the ee point at the current state (world frame).
+  void ee_state(Vec3 &x, Vec3 &dx) {
+    pin::forwardKinematics(model, data, q, dq);
+    x = pin::updateFramePlacement(model, data, ee).translation();
+    dx = pin::getFrameVelocity(model, data, ee, pin::LOCAL_WORLD_ALIGNED).linear();
+  }
+
+  // Simulator.advance: one control tick with `tau_motor` held and an optional push `force`
+  // [N]. Returns the guard code; on a trip the state is left untouched (the last finite one).
+  Guard advance(const Vec &tau_motor, const Vec3 *force) {
+    tau_applied = tau_motor;
+    const double h = options.dt / options.substeps;
+    Vec qs = q, dqs = dq, ddqs = ddq;
+    bool hit_limit = false;
+    for (int s = 0; s < options.substeps; ++s) {
+      Vec tau_total = tau_motor;
+      if (force != nullptr) {
+        Vec3 x;
+        Mat3X J;
+        ee_kinematics(model, data, ee, qs, x, J);
+        tau_total = tau_motor + J.transpose() * (*force);
+      }
+      if (options.rk4) {
+        const Vec a1 = acceleration(qs, dqs, tau_total);
+        const Vec v2 = dqs + 0.5 * h * a1;
+        const Vec a2 = acceleration(qs + 0.5 * h * dqs, v2, tau_total);
+        const Vec v3 = dqs + 0.5 * h * a2;
+        const Vec a3 = acceleration(qs + 0.5 * h * v2, v3, tau_total);
+        const Vec v4 = dqs + h * a3;
+        const Vec a4 = acceleration(qs + h * v3, v4, tau_total);
+        const Vec q_new = qs + (h / 6.0) * (dqs + 2 * v2 + 2 * v3 + v4);
+        const Vec dq_new = dqs + (h / 6.0) * (a1 + 2 * a2 + 2 * a3 + a4);
+        qs = q_new;
+        dqs = dq_new;
+        ddqs = a1;
+      } else {
+        ddqs = acceleration(qs, dqs, tau_total);
+        dqs = dqs + h * ddqs;
+        qs = qs + h * dqs;
+      }
+      // Cheap check first (NaN fails every comparison); the details only when it trips.
+      if (!(dqs.squaredNorm() <= options.v2_max && ddqs.squaredNorm() <= options.a2_max)) {
+        const Guard g = guard(qs, dqs, ddqs);
+        if (g != NONE) return g;
+      }
+      if (((qs - q_mid_).cwiseAbs() - q_half_).maxCoeff() > 0.0) {
+        if (options.clamp_joint_limits) {
+          for (Eigen::Index j = 0; j < qs.size(); ++j) {
+            if (qs[j] < q_lower_[j] && dqs[j] < 0) dqs[j] = 0.0;
+            if (qs[j] > q_upper_[j] && dqs[j] > 0) dqs[j] = 0.0;
+          }
+          qs = qs.cwiseMax(q_lower_).cwiseMin(q_upper_);
+        }
+        hit_limit = true;
+      }
+    }
+    q = qs;
+    dq = dqs;
+    ddq = ddqs;
+    steps += 1;
+    at_limit = hit_limit;
+    return NONE;
+  }
+
+  // Simulator._guard: which check a rejected step failed, with the joint (0-based) and value.
+  Guard guard(const Vec &at_q, const Vec &at_dq, const Vec &at_ddq) {
+    if (!(at_q.allFinite() && at_dq.allFinite() && at_ddq.allFinite())) {
+      guard_joint = -1;
+      guard_value = std::numeric_limits<double>::quiet_NaN();
+      return NONFINITE;
+    }
+    Eigen::Index j;
+    const double vmax = at_dq.cwiseAbs().maxCoeff(&j);
+    if (vmax > options.max_velocity) {
+      guard_joint = static_cast<int>(j);
+      guard_value = vmax;
+      return VELOCITY;
+    }
+    const double amax = at_ddq.cwiseAbs().maxCoeff(&j);
+    if (amax > options.max_acceleration) {
+      guard_joint = static_cast<int>(j);
+      guard_value = amax;
+      return ACCELERATION;
+    }
+    return NONE;
+  }
+
+  Model model;  // the plant (its armature may change mid-run: set_plant_armature)
+  Data data;
+  pin::FrameIndex ee;
+  SimOptions options;
+  // state (sim.Simulator's): q [rad], q̇ [rad/s], q̈ of the last step [rad/s²], the motor
+  // torque held over the last tick [N·m], t0 [s] and the step count since it
+  Vec q, dq, ddq, tau_applied;
+  double t0 = 0.0;
+  long steps = 0;
+  bool at_limit = false, saturated = false;  // sim.StepFlags of the last tick
+  int guard_joint = -1;  // the last guard trip: joint (0-based, -1: non-finite) and value
+  double guard_value = 0.0;
+
+ private:
+  Vec tau_max_, inv_tau_max_, q_lower_, q_upper_, q_mid_, q_half_, damping_;
+};
+
+}  // namespace kuka
