@@ -147,15 +147,17 @@ class NativeEngine(Engine):
 
     def sync(self, controller: Controller) -> None:
         eng, sim, o = self._eng, self.sim, self.sim.options
-        eng.set_options(o.dt, int(o.substeps), o.integrator, o.gravity_comp, o.joint_damping, o.saturate,
-                        o.joint_limits == "clamp", o.max_velocity, o.max_acceleration)
+        eng.set_options(dt=o.dt, substeps=int(o.substeps), integrator=o.integrator, gravity_comp=o.gravity_comp,
+                        joint_damping=o.joint_damping, saturate=o.saturate,
+                        clamp_joint_limits=o.joint_limits == "clamp", max_velocity=o.max_velocity,
+                        max_acceleration=o.max_acceleration)
         native.configure_controller(eng, controller)
-        eng.set_state(sim.q, sim.dq, sim.t0, sim.steps)
-        eng.set_flags(sim.flags.at_limit, sim.flags.saturated, self.saturated_ticks)
+        eng.set_state(q=sim.q, dq=sim.dq, t0=sim.t0, steps=sim.steps)
+        eng.set_flags(at_limit=sim.flags.at_limit, saturated=sim.flags.saturated, saturated_ticks=self.saturated_ticks)
 
     def set_plant_armature(self, armature: np.ndarray) -> None:
         super().set_plant_armature(armature)
-        self._eng.set_plant_armature(np.asarray(self.sim.robot.armature, dtype=float))
+        self._eng.set_plant_armature(armature=np.asarray(self.sim.robot.armature, dtype=float))
 
     def set_controller_model(self, robot: Robot) -> None:
         native.set_controller_model(self._eng, robot)
@@ -166,8 +168,8 @@ class NativeEngine(Engine):
             return super().feedback_matrices(controller, t, q, dq)
         assert controller.schedule is not None, "plan() or hold() first"
         p, v, a = controller.schedule.sample(t)
-        return (self._eng.stiffness_matrix(q, dq, p, v, a, STIFFNESS_FD_EPS),
-                self._eng.damping_matrix(q, dq, p, v, a, DAMPING_FD_EPS))
+        return (self._eng.stiffness_matrix(q=q, dq=dq, p=p, v=v, a=a, eps=STIFFNESS_FD_EPS),
+                self._eng.damping_matrix(q=q, dq=dq, p=p, v=v, a=a, eps=DAMPING_FD_EPS))
 
     def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
             chatter_ticks: int) -> TickResult:
@@ -177,34 +179,38 @@ class NativeEngine(Engine):
         log.reserve(n)
         # The engine writes rows straight into the log's arrays; re-attach after a growth.
         if id(log.t) != self._log_id:
-            a = log.arrays
-            eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
-                           a["dx_des"], log.saturated, log.at_limit, log.ring)
+            cols = log.arrays
+            eng.attach_log(t=log.t, q=cols["q"], dq=cols["dq"], q_des=cols["q_des"], dq_des=cols["dq_des"],
+                           tau=cols["tau"], x=cols["x"], x_des=cols["x_des"], dx=cols["dx"], dx_des=cols["dx_des"],
+                           saturated=log.saturated, at_limit=log.at_limit, ring=log.ring)
             self._log_id = id(log.t)
         assert controller.schedule is not None, "plan() or hold() first"
         P, V, A = controller.schedule.samples(sim.t0, sim.options.dt, sim.steps, n)
-        status, done, rows, t_stop, code, joint, value = eng.run(
-            P, V, A, n, log.count, force, margin >= 2.0, chatter_ticks)
-        log.count += rows
+        r = eng.run(p=P, v=V, a=A, n=n, log_count=log.count, force=force, margin_unstable=margin >= 2.0,
+                    chatter_ticks=chatter_ticks)
+        log.count += r.rows
         sim.q, sim.dq, sim.ddq, sim.tau_applied = eng.q, eng.dq, eng.ddq, eng.tau_applied
         sim.steps = eng.steps
         sim.t = sim.t0 + sim.steps * sim.options.dt
         sim.flags.saturated, sim.flags.at_limit = eng.saturated, eng.at_limit
         self.saturated_ticks = eng.saturated_ticks
-        if status == 0:
-            return TickResult("ok", done, rows)
-        if status == 1:  # the simulator's guard (sim.Simulator._guard's sentences)
-            reason = ("the state became non-finite (NaN/inf)" if code == 1 else
-                      f"joint {joint} velocity {value:.3g} rad/s exceeds the guard {sim.options.max_velocity:g} rad/s"
-                      if code == 2 else f"joint {joint} acceleration {value:.3g} rad/s² exceeds the guard")
-        elif status == 2:
+        status = native.STATUS_NAMES[r.status]
+        if status == "ok":
+            return TickResult("ok", r.ticks, r.rows)
+        if status == "guard":  # the simulator's guard (sim.Simulator._guard's sentences)
+            guard = native.GUARD_NAMES[r.guard]
+            reason = ("the state became non-finite (NaN/inf)" if guard == "nonfinite" else
+                      f"joint {r.guard_joint} velocity {r.guard_value:.3g} rad/s exceeds the guard "
+                      f"{sim.options.max_velocity:g} rad/s" if guard == "velocity" else
+                      f"joint {r.guard_joint} acceleration {r.guard_value:.3g} rad/s² exceeds the guard")
+        elif status == "nonfinite_torque":
             error = getattr(controller, "error", None)
             if error is not None:  # a user's callback failed: its sentence, file:line
-                return TickResult("user_code", done, rows, t_stop, str(error))
+                return TickResult("user_code", r.ticks, r.rows, r.t_stop, str(error))
             reason = "the controller returned a non-finite torque"
-        else:
+        else:  # "chatter"
             reason = chatter_reason(margin)
-        return TickResult("diverged", done, rows, t_stop, reason)
+        return TickResult("diverged", r.ticks, r.rows, r.t_stop, reason)
 
 
 ENGINE_TYPES: dict[str, type[Engine]] = {"python": PythonEngine, "native": NativeEngine}

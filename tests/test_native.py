@@ -16,7 +16,7 @@ import pinocchio as pin
 import pytest
 
 from kuka_core import Event, Runner, Scenario, native
-from kuka_core.controllers import CONTROLLERS, PD, make_controller
+from kuka_core.controllers import BUILTINS, PD, make_controller
 from kuka_core.metrics import compute_metrics
 from kuka_core.robot import load_robot
 from kuka_core.session import make_session
@@ -57,7 +57,7 @@ def test_aba_and_every_controller_torque_agree_with_python(robot):
         ref = pin.aba(r.model, r.data, q, dq, tau)
         assert np.max(np.abs(eng.aba(q, dq, tau) - ref)) <= 1e-12 * np.max(np.abs(ref))
     # Defaults, and every switch and per-axis gain the C++ reads.
-    variants = [(name, {}) for name in CONTROLLERS] + [
+    variants = [(name, {}) for name in native.BUILTIN_KINDS] + [
         ("rrc", {"nullspace": False, "damping": 0.05, "P": [5.0, 10.0, 20.0]}),
         ("osc", {"nullspace": False, "reg": 1e-2, "Kd": [30.0, 40.0, 50.0]}),
         ("osc", {"max_posture_error": 1.0, "k_null": 20.0, "d_null": 3.0}),
@@ -76,7 +76,61 @@ def test_aba_and_every_controller_torque_agree_with_python(robot):
 
 
 @needs_native
-@pytest.mark.parametrize("controller", list(CONTROLLERS))
+def test_every_builtin_is_compiled_and_every_compiled_law_is_a_builtin():
+    """The parity tests here are generated from the compiled registry (controllers/registry.hpp):
+    a built-in without a compiled law, or a compiled law without its Python twin, would
+    escape them, so the two lists must be the same, with the same plan space."""
+    assert set(native.BUILTIN_KINDS) == set(BUILTINS)
+    assert {name: law["kind"] for name, law in native.LAWS.items()} == native._engine.KINDS
+    assert sorted(native._engine.KINDS.values()) == list(range(len(BUILTINS)))
+    for name, law in native.LAWS.items():
+        assert law["space"] == BUILTINS[name].space, name
+        assert set(native.controller_params(make_controller(name, load_robot("iiwa14", with_visuals=False)))[1]) \
+            == set(law["params"]), name
+
+
+@needs_native
+def test_a_bad_compiled_law_parameter_is_one_sentence_and_keeps_the_law():
+    r = load_robot("iiwa14", with_visuals=False)
+    eng = native.make_engine(r)
+    ctrl = make_controller("pd", r)
+    ctrl.plan(0.0, r.home(), np.array([[0.5, 0.2, 0.6]]), 2.0)
+    kind, params = native.controller_params(ctrl)
+    eng.set_controller(kind=kind, params=params)
+    q, dq, ref = r.home() + 0.1, np.full(7, 0.2), ctrl.schedule.sample(0.5)
+    before = eng.torque(q, dq, *ref)
+    with pytest.raises(ValueError, match=r"^controller pd parameter P has 3 values, expected 7$"):
+        eng.set_controller(kind=kind, params={**params, "P": np.ones(3)})
+    with pytest.raises(ValueError, match=r"^controller pd needs the parameter D$"):
+        eng.set_controller(kind=kind, params={"P": params["P"]})
+    with pytest.raises(ValueError, match=r"^controller rrc parameter nullspace must be true or false$"):
+        eng.set_controller(kind=native.LAWS["rrc"]["kind"], params={**native.controller_params(
+            make_controller("rrc", r))[1], "nullspace": "yes"})
+    with pytest.raises(ValueError, match=r"^unknown controller kind 99; the compiled kinds are 0 to 4"):
+        eng.set_controller(kind=99, params=params)
+    assert np.array_equal(eng.torque(q, dq, *ref), before)  # the PD set first is still the law
+    with pytest.raises(ValueError, match=r"needs 7 values each \(joint space\), got 3, 7, 7"):
+        eng.torque(q, dq, np.zeros(3), ref[1], ref[2])
+
+
+@needs_native
+def test_every_binding_has_named_arguments_and_a_docstring():
+    """help(native._engine.Engine) is the compiled engine's reference: no arg0, no empty doc."""
+    eng_type = native._engine.Engine
+    public = [name for name in dir(eng_type) if not name.startswith("_")] + ["__init__"]
+    assert len(public) > 20
+    for name in public:
+        doc = getattr(eng_type, name).__doc__ or ""
+        # pybind11 starts a method's doc with its signature line, then a blank line and the text.
+        body = doc.partition("\n\n")[2] if doc.startswith(f"{name}(") else doc
+        assert body.strip(), f"Engine.{name} has no docstring"
+        assert "arg0" not in doc, f"Engine.{name} has unnamed arguments: {doc.splitlines()[0]}"
+    assert native._engine.RunResult._fields == ("status", "ticks", "rows", "t_stop", "guard", "guard_joint",
+                                                "guard_value")
+
+
+@needs_native
+@pytest.mark.parametrize("controller", native.BUILTIN_KINDS)
 def test_whole_run_matches_the_python_engine(controller):
     py, nat = _pair(controller=controller)
     assert len(py.log) == len(nat.log) == py.n_steps

@@ -1,5 +1,6 @@
 """The compiled control tick: the same controller + simulator + logging as the Python engine,
-in C++ on Pinocchio's templates (`engine.cpp`), for headless runs at full speed.
+in C++ on Pinocchio's templates (`engine.cpp` and the headers beside it, laid out like the
+Python: `sim.hpp`, `controllers/<name>.hpp`, `user.hpp`), for headless runs at full speed.
 
 The Python engine (`sim.py`, `controllers/*.py`) is the reference and stays in use where the
 native one cannot run: a controller it does not know (a user's own subclass), a joint type
@@ -18,6 +19,10 @@ import numpy as np
 from ..controllers import BUILTINS, Controller
 from ..robot import Robot
 
+API_VERSION = 2
+"""The bindings this wrapper calls (engine.cpp's API_VERSION): an extension built from older
+sources (a checkout updated without a rebuild) is reported as such and not used."""
+
 try:
     from . import _engine  # type: ignore[attr-defined]
 except ImportError as exc:  # not compiled (see setup.py): the Python engine is used
@@ -25,6 +30,11 @@ except ImportError as exc:  # not compiled (see setup.py): the Python engine is 
     IMPORT_ERROR: str | None = f"{type(exc).__name__}: {exc}"
 else:
     IMPORT_ERROR = None
+    if getattr(_engine, "API_VERSION", 1) != API_VERSION:
+        IMPORT_ERROR = (f"the compiled engine {_engine.__file__} was built from other sources (API version "
+                        f"{getattr(_engine, 'API_VERSION', 1)}, this kuka_core needs {API_VERSION}); rebuild it "
+                        f"with `python setup.py build_ext --inplace` or reinstall kuka-lab")
+        _engine = None
 
 ENGINES = ("auto", "native", "python")
 
@@ -34,15 +44,24 @@ def available() -> bool:
     return _engine is not None
 
 
-BUILTIN_KINDS = ("pd", "rrc", "impedance", "computed_torque", "osc")
-"""The laws compiled in engine.cpp; every other controller runs through the per-tick callback."""
+LAWS: dict[str, dict[str, Any]] = dict(_engine.LAWS) if _engine is not None else {}
+"""The compiled laws by name (`controllers/registry.hpp`): {"kind": int, "space": "joint" |
+"task", "params": the parameter names the law reads}; empty where the engine is not built."""
+BUILTIN_KINDS: tuple[str, ...] = tuple(LAWS) if _engine is not None else tuple(BUILTINS)
+"""The names of the compiled laws (the built-ins' names where the engine is not built); every
+other controller runs through the per-tick callback."""
+STATUS_NAMES: dict[int, str] = {v: k for k, v in _engine.STATUS.items()} if _engine is not None else {}
+"""Engine.run's status codes by value: "ok", "guard", "nonfinite_torque", "chatter"."""
+GUARD_NAMES: dict[int, str] = {v: k for k, v in _engine.GUARDS.items()} if _engine is not None else {}
+"""The guard's codes by value: "none", "nonfinite", "velocity", "acceleration"."""
 
 
 def is_builtin(controller: Controller) -> bool:
     """Whether `controller` is exactly one of the compiled laws (not a subclass, not a
-    user's law registered under a built-in's name: those take the callback)."""
+    user's law registered under a built-in's name, not a built-in with no compiled twin:
+    those take the callback)."""
     cls = BUILTINS.get(controller.name)
-    return cls is not None and type(controller) is cls
+    return cls is not None and type(controller) is cls and controller.name in BUILTIN_KINDS
 
 
 def unsupported_reason(robot: Robot, controller: Controller) -> str | None:
@@ -72,12 +91,14 @@ def make_engine(robot: Robot) -> Any:
     inertias = [m.inertias[i + 1] for i in range(n)]
     frame = m.frames[robot.ee_id]
     return _engine.Engine(
-        [int(m.parents[i + 1]) for i in range(n)], [j.shortname() for j in joints], axes,
-        [np.array(p.rotation) for p in placements], np.array([p.translation for p in placements]),
-        np.array([Y.mass for Y in inertias]), np.array([Y.lever for Y in inertias]),
-        [np.array(Y.inertia) for Y in inertias], np.array(m.armature, dtype=float),
-        int(frame.parentJoint), np.array(frame.placement.rotation), np.array(frame.placement.translation),
-        np.array(m.gravity.linear), robot.tau_max, robot.q_lower, robot.q_upper, robot.damping)
+        parents=[int(m.parents[i + 1]) for i in range(n)], joint_types=[j.shortname() for j in joints], axes=axes,
+        rotations=[np.array(p.rotation) for p in placements],
+        translations=np.array([p.translation for p in placements]),
+        masses=np.array([Y.mass for Y in inertias]), levers=np.array([Y.lever for Y in inertias]),
+        inertias=[np.array(Y.inertia) for Y in inertias], armature=np.array(m.armature, dtype=float),
+        ee_parent=int(frame.parentJoint), ee_rotation=np.array(frame.placement.rotation),
+        ee_translation=np.array(frame.placement.translation), gravity=np.array(m.gravity.linear),
+        tau_max=robot.tau_max, q_lower=robot.q_lower, q_upper=robot.q_upper, damping=robot.damping)
 
 
 def set_controller_model(engine: Any, robot: Robot) -> None:
@@ -85,15 +106,17 @@ def set_controller_model(engine: Any, robot: Robot) -> None:
     the plant it was built from: a model mismatch experiment)."""
     m = robot.model
     inertias = [m.inertias[i + 1] for i in range(robot.nq)]
-    engine.set_controller_model(np.array([Y.mass for Y in inertias]), np.array([Y.lever for Y in inertias]),
-                                [np.array(Y.inertia) for Y in inertias], np.array(m.armature, dtype=float))
+    engine.set_controller_model(masses=np.array([Y.mass for Y in inertias]), levers=np.array([Y.lever for Y in inertias]),
+                                inertias=[np.array(Y.inertia) for Y in inertias],
+                                armature=np.array(m.armature, dtype=float))
 
 
 def configure_controller(engine: Any, controller: Controller) -> None:
     """Give the engine its controller: a compiled law's parameters, or a per-tick callback
     into Python for any other controller (a user's file, a registered subclass)."""
     if is_builtin(controller):
-        engine.set_controller(*controller_params(controller))
+        kind, params = controller_params(controller)
+        engine.set_controller(kind=kind, params=params)
         return
     callbacks = getattr(controller, "native_callbacks", None)
     if callbacks is not None:  # a user's file: its own checks and sentences
@@ -104,32 +127,31 @@ def configure_controller(engine: Any, controller: Controller) -> None:
 
         def check(t: float, out: Any) -> np.ndarray:
             return np.asarray(out, dtype=float).reshape(-1)
-    engine.set_user_controller(fn, check, controller.space == "joint")
+    engine.set_user_controller(fn=fn, check=check, joint_space=controller.space == "joint")
 
 
 def controller_params(controller: Controller) -> tuple[int, dict[str, Any]]:
-    """(kind, parameters) of a built-in controller, from the arrays its `_apply_gains` made."""
-    assert _engine is not None
-    name = controller.name
-    c: Any = controller
-    g: Any = controller.gains
-    if name == "pd":
-        params = {"P": c.P, "D": c.D}
-    elif name == "computed_torque":
-        params = {"Kp": c.Kp, "Kd": c.Kd}
-    elif name == "rrc":
-        params = {"P": c.P, "D": c.D, "k_null": g.k_null, "nullspace": g.nullspace, "theta0": c.theta0,
-                  "damping": g.damping}
-    elif name == "impedance":
-        params = {"K": c.K, "d": c.d, "D": c.D, "joint_damping": g.joint_damping}
-    elif name == "osc":
-        params = {"Kp": c.Kp, "Kd": c.Kd, "k_null": g.k_null, "d_null": g.d_null, "nullspace": g.nullspace,
-                  "theta0": c.theta0, "reg": g.reg, "max_posture_error": g.max_posture_error}
-    else:
-        raise ValueError(f"controller {name!r} has no native implementation")
-    return int(_engine.KINDS[name]), {k: (np.asarray(v, dtype=float) if isinstance(v, np.ndarray) else v)
-                                      for k, v in params.items()}
+    """(kind, parameters) of a compiled law, for Engine.set_controller.
+
+    The names come from the law's header (`LAWS[name]["params"]`); each is the controller's
+    attribute of that name (the per-joint or per-axis arrays its `_apply_gains` made, e.g.
+    `P`, `theta0`) or else its gains field (`k_null`, `nullspace`, ...), so the Python and the
+    C++ law share their parameter names and no table maps one to the other.
+    """
+    law = LAWS.get(controller.name)
+    if law is None:
+        raise ValueError(f"controller {controller.name!r} has no native implementation; compiled: "
+                         f"{', '.join(BUILTIN_KINDS) or 'none (the native engine is not built)'}")
+    params: dict[str, Any] = {}
+    for key in law["params"]:
+        source: Any = controller if hasattr(controller, key) else controller.gains
+        if not hasattr(source, key):  # the header and the Python class disagree: a developer's slip
+            raise ValueError(f"the compiled law {controller.name!r} reads the parameter {key!r}, which "
+                             f"{type(controller).__name__} has neither as an attribute nor as a gain")
+        value = getattr(source, key)
+        params[key] = np.asarray(value, dtype=float) if isinstance(value, np.ndarray) else value
+    return int(law["kind"]), params
 
 
-__all__ = ["BUILTIN_KINDS", "ENGINES", "IMPORT_ERROR", "available", "configure_controller", "controller_params",
+__all__ = ["BUILTIN_KINDS", "ENGINES", "GUARD_NAMES", "IMPORT_ERROR", "LAWS", "STATUS_NAMES", "available", "configure_controller", "controller_params",
            "is_builtin", "make_engine", "set_controller_model", "unsupported_reason"]

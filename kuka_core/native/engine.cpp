@@ -438,6 +438,9 @@ PYBIND11_MODULE(_engine, m) {
                              "Consecutive saturated ticks up to now (the chatter stop's count).")
       .def_property_readonly("nq", &Engine::nq, "The number of joints n.");
 
+  // What kuka_core/native/__init__.py expects of this module (bumped when a binding changes):
+  // a stale build from older sources is then reported as "rebuild", not as a TypeError.
+  m.attr("API_VERSION") = 2;
   auto [kinds, laws] = kuka::describe_builtin_laws();
   m.attr("KINDS") = kinds;  // {name: kind} of the compiled laws
   m.attr("LAWS") = laws;    // {name: {"kind", "space", "params"}}
