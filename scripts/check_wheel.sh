@@ -15,6 +15,21 @@ echo "check_wheel: building sdist and wheel (compiles the native engine)" >&2
 "$py" -m build --outdir "$work/dist" . >"$work/build.log" 2>&1 || { tail -30 "$work/build.log"; exit 1; }
 ls "$work/dist"
 wheel=$(ls "$work"/dist/*.whl)
+sdist=$(ls "$work"/dist/*.tar.gz)
+
+# The sdist carries the native engine's headers (the wheel is built from it, and without them
+# the optional extension would be skipped silently), and the wheel holds the compiled engine.
+"$py" - "$sdist" "$wheel" <<'PY'
+import os, sys, tarfile, zipfile
+from pathlib import Path
+names = {n.split("/", 1)[1] for n in tarfile.open(sys.argv[1]).getnames() if "/" in n}
+headers = sorted(str(p) for p in Path("kuka_core/native").rglob("*.hpp"))
+missing = [h for h in ["kuka_core/native/engine.cpp", *headers] if h not in names]
+assert headers and not missing, f"the sdist lacks {missing}"
+engine = [n for n in zipfile.ZipFile(sys.argv[2]).namelist() if n.startswith("kuka_core/native/_engine")]
+assert engine or os.environ.get("KUKA_LAB_NO_NATIVE"), "the wheel has no compiled engine (see the build log)"
+print(f"check_wheel: sdist holds engine.cpp and {len(headers)} headers; wheel engine: {engine or 'none'}")
+PY
 
 # What the wheel holds: our two packages, the URDFs, the static files; no top-level `app`.
 "$py" - "$wheel" <<'PY'
