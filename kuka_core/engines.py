@@ -6,9 +6,10 @@ q̇), adds the simulator's gravity compensation and saturation, logs the row (th
 and the torque held over [t, t + dt)), integrates, and checks the guard and the chatter stop.
 
 - `PythonEngine`: `sim.py` + the controller's `compute` (the reference, formula by formula).
-- `NativeEngine`: `native/engine.cpp` (the same tick in C++ on Pinocchio's templates); the
-  five built-in laws are compiled, any other controller (a user's file, a registered
-  subclass) is called back into Python once per tick.
+- `NativeEngine`: `native/engine.cpp` (the same tick in C++ on Pinocchio's templates, laid out
+  like the Python: `native/sim.hpp`, one header per law in `native/controllers/`); the five
+  built-in laws are compiled, any other controller (a user's file, a registered subclass) is
+  called back into Python once per tick.
 
 Both share the state holder, `Simulator` (the native engine writes its state back after each
 block), so a Runner reads q, q̇, t and the flags the same way whichever engine runs. Both can

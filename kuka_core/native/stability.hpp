@@ -13,32 +13,30 @@
 
 namespace kuka {
 
+// −∂f/∂x at x [f's unit / x's unit] by central differences with step eps, column by column.
+template <typename F>
+Mat negative_central_jacobian(F &&f, const Vec &x, double eps) {
+  const Eigen::Index n = x.size();
+  Mat out(n, n);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    Vec xp = x, xm = x;
+    xp[i] += eps;
+    xm[i] -= eps;
+    const Vec fp = f(xp);
+    const Vec fm = f(xm);
+    out.col(i) = -(fp - fm) / (2 * eps);
+  }
+  return out;
+}
+
 template <typename Torque>
 Mat damping_matrix(Torque &&torque, const Vec &q, const Vec &dq, double eps) {
-  const Eigen::Index n = q.size();
-  Mat D(n, n);
-  for (Eigen::Index i = 0; i < n; ++i) {
-    Vec dp = dq, dm = dq;
-    dp[i] += eps;
-    dm[i] -= eps;
-    D.col(i) = -(torque(q, dp) - torque(q, dm)) / (2 * eps);
-  }
-  return D;
+  return negative_central_jacobian([&](const Vec &v) { return torque(q, v); }, dq, eps);
 }
 
 template <typename Torque>
 Mat stiffness_matrix(Torque &&torque, const Vec &q, const Vec &dq, double eps) {
-  const Eigen::Index n = q.size();
-  Mat K(n, n);
-  for (Eigen::Index i = 0; i < n; ++i) {
-    Vec qp = q, qm = q;
-    qp[i] += eps;
-    qm[i] -= eps;
-    const Vec tp = torque(qp, dq);
-    const Vec tm = torque(qm, dq);
-    K.col(i) = -(tp - tm) / (2 * eps);
-  }
-  return K;
+  return negative_central_jacobian([&](const Vec &p) { return torque(p, dq); }, q, eps);
 }
 
 }  // namespace kuka
