@@ -1,0 +1,42 @@
+// The feedback matrices of the stability margin, by central differences of a torque law.
+// Mirrors kuka_core/stability.py (damping_matrix, stiffness_matrix).
+//
+//   D_eff = −∂τ/∂q̇ ≈ −(τ(q, q̇ + εeᵢ) − τ(q, q̇ − εeᵢ)) / 2ε   column i     [N·m·s/rad]
+//   K_eff = −∂τ/∂q ≈ −(τ(q + εeᵢ, q̇) − τ(q − εeᵢ, q̇)) / 2ε   column i     [N·m/rad]
+//
+// `torque(q, dq)` is the law at fixed t and plan row; for K_eff the caller includes the
+// simulator's gravity compensation g(q) when it is on (it is held over the tick too).
+// ε: q̇ step [rad/s] or q step [rad] (stability.DAMPING_FD_EPS, STIFFNESS_FD_EPS).
+#pragma once
+
+#include "model.hpp"
+
+namespace kuka {
+
+// −∂f/∂x at x [f's unit / x's unit] by central differences with step eps, column by column.
+template <typename F>
+Mat negative_central_jacobian(F &&f, const Vec &x, double eps) {
+  const Eigen::Index n = x.size();
+  Mat out(n, n);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    Vec xp = x, xm = x;
+    xp[i] += eps;
+    xm[i] -= eps;
+    const Vec fp = f(xp);
+    const Vec fm = f(xm);
+    out.col(i) = -(fp - fm) / (2 * eps);
+  }
+  return out;
+}
+
+template <typename Torque>
+Mat damping_matrix(Torque &&torque, const Vec &q, const Vec &dq, double eps) {
+  return negative_central_jacobian([&](const Vec &v) { return torque(q, v); }, dq, eps);
+}
+
+template <typename Torque>
+Mat stiffness_matrix(Torque &&torque, const Vec &q, const Vec &dq, double eps) {
+  return negative_central_jacobian([&](const Vec &p) { return torque(p, dq); }, q, eps);
+}
+
+}  // namespace kuka
