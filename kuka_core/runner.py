@@ -78,7 +78,7 @@ class Runner:
                              max_log_bytes)
         self.log = Log(self.robot.nq, log_capacity or self.n_steps, ring=ring)
         self.events = sorted(scenario.events, key=lambda e: e.step)
-        self._check_event_gains()
+        self._check_events()
         self._next_event = 0
         self.ticks = 0  # control ticks done; events are keyed by it (dt may change mid-run)
         self.force = np.zeros(3)
@@ -98,12 +98,16 @@ class Runner:
         if not ring and self.controller.schedule is not None:  # headless: every tick time is known,
             self.controller.schedule.tabulate(0.0, self.dt, self.n_steps + 1)  # so precompute the reference
 
-    def _check_event_gains(self) -> None:
-        """Gains events applied in order to a spare controller now, so that a bad one (a
-        per-joint list of the wrong length) is refused before simulating, not mid-run."""
+    def _check_events(self) -> None:
+        """What the events' schema leaves to the robot and the controller, checked before
+        simulating, not mid-run: gains events applied in order to a spare controller (a gain
+        name, a per-joint list of the wrong length), a rotor switch on an arm without data."""
         spare: Controller | None = None
         for e in self.events:
             try:
+                if isinstance(e, SwitchesEvent) and e.data.rotor_inertia and self.rotor_armature is None:
+                    raise RotorInertiaError(f"robot {self.robot.name!r} has no rotor inertia data (only the iiwa14 "
+                                            f"arms do)")
                 if isinstance(e, ControllerEvent):
                     spare = self._make_controller(e.data.name, dict(e.data.gains), e.data.code)
                 elif isinstance(e, GainsEvent):

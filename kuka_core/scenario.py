@@ -76,7 +76,7 @@ def schema_sentence(exc: msgspec.ValidationError, raw: Any) -> str:
     value = _at(raw, field)
     local = field.removeprefix("scenario.")  # (a session file's scenario: the same fields)
     top = local.split(".")[0].split("[")[0]
-    if field.endswith(".kind") and expected.startswith("Invalid value"):  # an event's tag
+    if (field == "kind" or field.endswith(".kind")) and expected.startswith("Invalid value"):  # an event's tag
         return f"{field}: unknown event kind {value!r}; choose one of: {', '.join(EVENT_TYPES)}"
     if not expected.startswith(("Expected", "Invalid", "Object")):  # a sentence of our own (__post_init__)
         return f"{field}: {expected}" if field != "$" else expected

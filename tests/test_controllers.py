@@ -184,6 +184,19 @@ BAD_GAINS = {
 }
 
 
+@pytest.mark.parametrize("name, gains, sentence", [
+    ("pd", {"Q": 1.0}, "unknown gain 'Q' (the gains are P, D)"),
+    ("pd", {"P": -1.0}, "P must be a number ≥ 0, got -1.0"),
+    ("pd", {"P": "x"}, "P must be a number or a list of numbers, got 'x'"),
+    ("pd", {"D": [1.0, "a", 3.0, 4.0, 5.0, 6.0, 7.0]}, "D[1] must be a number, got 'a'"),
+    ("rrc", {"nullspace": 3}, "nullspace must be true or false, got 3"),
+])
+def test_a_bad_gain_is_one_sentence_naming_it(name, gains, sentence):
+    with pytest.raises(GainError) as exc:
+        make_controller(name, load_robot("iiwa14", with_visuals=False), gains)
+    assert str(exc.value) == sentence
+
+
 @pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_bad_gains_raise_gain_error_and_set_gains_keeps_the_old_ones(name):
     robot = load_robot("iiwa14", with_visuals=False)

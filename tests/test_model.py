@@ -18,7 +18,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from kuka_core import Runner, Scenario, make_event, native
+from kuka_core import Runner, Scenario, ScenarioError, make_event, native
 from kuka_core.controllers.defaults import ROBOT_DEFAULT_GAINS
 from kuka_core.robot import IIWA14_ARMATURE, MODELS_DIR, RotorInertiaError, load_robot
 from kuka_core.session import parse_session, session_bytes
@@ -78,6 +78,13 @@ def test_rotor_inertia_is_on_for_iiwa14_and_off_for_the_course_arm_by_default():
 def test_rotor_inertia_on_an_arm_without_rotor_data_is_refused_with_a_sentence():
     with pytest.raises(RotorInertiaError, match="'panda' has no rotor inertia data"):
         load_robot("panda", with_visuals=False, rotor_inertia=True)
+
+
+def test_a_rotor_switch_event_on_an_arm_without_rotor_data_is_refused_before_simulating():
+    scenario = Scenario(robot="panda", duration=0.1,
+                        events=[make_event(30, "switches", {"rotor_inertia": True})])
+    with pytest.raises(ScenarioError, match=r"^event at step 30 \(switches\): robot 'panda' has no rotor inertia"):
+        Runner(scenario)
 
 
 def test_a_switch_on_a_clone_never_leaks_into_the_original_or_a_runner_s_caller():

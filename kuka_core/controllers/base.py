@@ -11,6 +11,7 @@ The stability margin of any controller (its finite differences in q and q̇) is 
 
 from __future__ import annotations
 
+import contextlib
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -47,12 +48,32 @@ def validate_gains(gains_type: type[msgspec.Struct], values: dict[str, Any] | ms
     try:
         gains = msgspec.convert(merged, gains_type)
     except msgspec.ValidationError as exc:
-        raise GainError(f"invalid {gains_type.__name__}: {exc}") from None
+        raise GainError(_gain_sentence(exc, merged, gains_type)) from None
     for name, value in msgspec.structs.asdict(gains).items():
         for v in np.atleast_1d(np.asarray(value, dtype=object)).ravel():
             if isinstance(v, float) and not math.isfinite(v):
                 raise GainError(f"invalid {gains_type.__name__}: {name} must be finite, got {v}")
     return gains
+
+
+def _gain_sentence(exc: msgspec.ValidationError, merged: dict[str, Any], gains_type: type[msgspec.Struct]) -> str:
+    """msgspec's "Expected `float` >= 0.0 - at `$.P`" as "P must be a number ≥ 0, got -1";
+    an unknown name lists the gains there are."""
+    expected, _, where = str(exc).partition(" - at `")
+    field = where.rstrip("`").removeprefix("$.").removeprefix("$")
+    if expected.startswith("Object contains unknown field"):
+        name = expected.split("`")[1] if "`" in expected else "?"
+        return f"unknown gain {name!r} (the gains are {', '.join(gains_type.__struct_fields__)})"
+    value = merged.get(field.split("[")[0]) if field else merged
+    if "[" in field and isinstance(value, (list, tuple)):
+        with contextlib.suppress(ValueError, IndexError):
+            value = value[int(field.split("[")[1].rstrip("]"))]
+    words = expected.removeprefix("Expected ").split(", got")[0].replace("`", "")
+    for old, new in (("float", "a number"), ("int", "an integer"), ("array", "a list of numbers"),
+                     ("bool", "true or false"), ("str", "text"), (" | ", " or "), (">= 0.0", "≥ 0"), (">=", "≥"),
+                     ("<=", "≤")):
+        words = words.replace(old, new)
+    return f"{field or 'gains'} must be {words}, got {value!r}"
 
 
 def per_joint(value: float | list[float], n: int, name: str) -> np.ndarray:
