@@ -1,17 +1,18 @@
-"""The dashboard's simulation thread: a command mailbox, wall-clock pacing, snapshots.
+"""The dashboard's simulation thread: it owns the Runner, applies commands, paces, snapshots.
 
-Data flow (docs/architecture.md): a GUI callback only `post`s a `Command` to the `Mailbox`; the sim
-thread applies pending commands at the start of a control tick, the Runner computes τ and
-integrates, and the UI reads `snapshot()` / `window()` at its own rates. Only the sim thread
-touches the Runner. The loop never waits on a browser.
+Data flow (docs/architecture.md): a GUI callback only `post`s a command; `post` decodes it
+into a typed command (`commands.py`; a bad one is refused there, in the caller's thread, with
+one sentence) and puts it in the coalescing `Mailbox` (`mailbox.py`). The sim thread applies
+pending commands at the start of a control tick, each by one `_apply_*` method (`_APPLY`),
+the Runner computes τ and integrates, and the UI reads `snapshot()` / `window()` at its own
+rates. Only the sim thread touches the Runner. The loop never waits on a browser.
 
-Pacing: the sim thread keeps sim time = anchor_sim + speed·(wall − anchor_wall), running
-the ticks that are due and sleeping on an Event until the next one (a posted command wakes
-it, so a command is applied at the next tick boundary). If it falls more than `MAX_LAG_S`
-behind, it re-anchors (the real-time factor shown drops below 1 instead of the sim racing
-to catch up). `speed=math.inf` runs as fast as possible, yielding the GIL regularly.
+Pacing (`pacing.py`): the ticks that are due at the wall-clock time run as blocks, then the
+thread sleeps on the mailbox's event until the next one (a posted command wakes it, so it is
+applied at the next tick boundary). `speed=math.inf` runs as fast as possible, yielding the
+GIL regularly. The clock is a parameter, so a test can drive `_cycle()` with a fake one.
 
-Everything the user does during a task run is recorded as an `Event` keyed by tick, so
+Everything the user does during a task run is recorded as a typed event keyed by tick, so
 `session_scenario()` replays the live run headlessly, bit for bit.
 """
 
@@ -24,70 +25,77 @@ import traceback
 from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from itertools import accumulate
+from typing import Any, ClassVar, NamedTuple
 
 import msgspec
 import numpy as np
 
 from kuka_core.controllers import GainError
-from kuka_core.events import AnyEvent
-from kuka_core.robot import Robot, RobotLoadError, load_robot
+from kuka_core.errors import KukaLabError
+from kuka_core.events import (
+    AnyEvent,
+    ControllerData,
+    ControllerEvent,
+    DtData,
+    DtEvent,
+    ForceEvent,
+    GainsEvent,
+    GoalsData,
+    GoalsEvent,
+    SwitchesData,
+    SwitchesEvent,
+)
+from kuka_core.robot import Robot, load_robot
 from kuka_core.runner import Runner
-from kuka_core.scenario import Scenario, make_event
+from kuka_core.scenario import Scenario
 from kuka_core.stability import MARGIN_UNSTABLE, choose_control_period, control_period_at
 from kuka_core.user_controller import UserCode, UserController
 
+from .commands import (
+    AnyCommand,
+    Command,
+    CommandError,
+    ControllerCommand,
+    DefaultsCommand,
+    ForceCommand,
+    GainsCommand,
+    GoalsCommand,
+    PauseCommand,
+    ResetCommand,
+    ResumeCommand,
+    RobotCommand,
+    RunTaskCommand,
+    SettingsCommand,
+    SpeedCommand,
+    StepCommand,
+    SwitchesCommand,
+    TogglePauseCommand,
+    UserCodeCommand,
+    decode_command,
+)
+from .mailbox import Mailbox
+from .pacing import Pacer
 from .user_code import make_any_controller
 
-MAX_LAG_S = 0.1  # wall seconds behind before re-anchoring the pacing clock
 MAX_SLEEP_S = 0.002
+IDLE_SLEEP_S = 0.05  # paused or stopped: how long to sleep when no command wakes the thread
 FAST_BATCH_S = 0.004  # in "as fast as possible" mode, yield the GIL this often
 FAST_BLOCK_TICKS = 100  # most ticks per Runner.advance call (~0.5 ms natively; the mailbox is read between)
 AUTO_DT_EVERY_S = 0.02  # at most this often a gain change re-checks the stable period [s]
 ROBOT_CACHE_SIZE = 2  # robots kept loaded for quick switching (the current one and the last one)
+RTF_SAMPLE_EVERY_S = 0.005  # wall seconds between the real-time factor's clock samples
+
+# The errors a command can meet when applied (a user's input the running controller or robot
+# refuses): a notification, and nothing changes. Anything else is an internal error.
+COMMAND_ERRORS = (KukaLabError, ValueError, GainError, KeyError, TypeError)
 
 
-@dataclass
-class Command:
-    """A request from the UI. `key`: a newer pending command with the same key replaces
-    this one (slider spam collapses to its latest value)."""
+class Posted(NamedTuple):
+    """A command in the mailbox, with when it was posted (the latency's start)."""
 
-    kind: str
-    data: dict[str, Any] = field(default_factory=dict)
-    key: str | None = None
-    posted_at: float = field(default_factory=time.perf_counter)
-
-
-class Mailbox:
-    """Thread-safe, coalescing command queue (many producers, one consumer)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._items: dict[Any, Command] = {}
-        self._seq = 0
-        self.wake = threading.Event()
-
-    def post(self, command: Command) -> None:
-        with self._lock:
-            if command.key is not None:
-                self._items.pop(command.key, None)  # re-insert at the end: keep arrival order
-                self._items[command.key] = command
-            else:
-                self._seq += 1
-                self._items[("seq", self._seq)] = command
-        self.wake.set()
-
-    def drain(self) -> list[Command]:
-        """All pending commands in arrival order (and the queue emptied)."""
-        if not self._items:  # unlocked peek: a miss is caught on the next tick
-            return []
-        with self._lock:
-            items = list(self._items.values())
-            self._items.clear()
-        return items
-
-    def __len__(self) -> int:
-        return len(self._items)
+    command: AnyCommand
+    at: float
 
 
 class Status(msgspec.Struct):
@@ -136,28 +144,40 @@ class Settings:
 
 
 class SimLoop:
-    """Owns the Runner on a background thread; the UI posts commands and reads snapshots."""
+    """Owns the Runner on a background thread; the UI posts commands and reads snapshots.
+
+    `on_event(level, message)`: a notification for the viewers (from the sim thread, or from
+    the poster's thread when `post` refuses a command). `on_applied(command)`: called in the
+    sim thread after a command took effect (never for a refused one); `command.viewer` says
+    which tab sent it, so the dashboard can tell the others what changed. `clock`: wall time
+    [s] (monotonic), a parameter so tests can drive `_cycle()` without waiting."""
 
     def __init__(self, settings: Settings | None = None, window_s: float = 10.0,
-                 on_event: Callable[[str, str], None] | None = None) -> None:
+                 on_event: Callable[[str, str], None] | None = None,
+                 on_applied: Callable[[AnyCommand], None] | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         self.settings = settings or Settings()
         self.window_s = window_s
-        self.mailbox = Mailbox()
-        self.on_event = on_event  # (level, message) → UI notification; called from the sim thread
+        self.mailbox: Mailbox[Posted] = Mailbox()
+        self.on_event = on_event
+        self.on_applied = on_applied
+        self.clock = clock
         self._lock = threading.Lock()  # guards runner swaps and log reads
         self._stop = threading.Event()
         self.paused = False
-        self.speed = 1.0
+        self.pacer = Pacer()
+        self._idle = True  # the last cycle ran no paced ticks: re-anchor before the next ones
         self.generation = 0
         self.task_running = False
         self.task_scenario: Scenario | None = None
         self.recorded: list[AnyEvent] = []
         self.latencies: deque[tuple[float, float]] = deque(maxlen=10000)  # (latency s, dt s)
         self.errors: deque[str] = deque(maxlen=50)
-        self._rtf_samples: deque[tuple[float, float]] = deque(maxlen=400)
+        self._rtf_samples: deque[tuple[float, float]] = deque(maxlen=400)  # (wall s, sim t s)
+        self._last_sample = -math.inf
         self._robots: OrderedDict[str, Robot] = OrderedDict()  # least recently used first
         self._auto_dt_pending: tuple[str, dict[str, Any]] | None = None
-        self._auto_dt_last = 0.0
+        self._auto_dt_last = -math.inf
         self.runner = self._new_runner(task=False)
         self._thread = threading.Thread(target=self._run, name="kuka-lab-sim", daemon=True)
 
@@ -175,8 +195,26 @@ class SimLoop:
     def alive(self) -> bool:
         return self._thread.is_alive()
 
-    def post(self, kind: str, data: dict[str, Any] | None = None, key: str | None = None) -> None:
-        self.mailbox.post(Command(kind, data or {}, key))
+    @property
+    def speed(self) -> float:
+        """Sim seconds per wall second (math.inf: as fast as possible)."""
+        return self.pacer.speed
+
+    def post(self, kind: str, data: dict[str, Any] | None = None, key: str | None = None,
+             viewer: int | None = None) -> str | None:
+        """Ask the sim thread to apply the command `kind` with `data` at the next tick
+        (`commands.py` lists them); `viewer`: the viser client id of the tab asking.
+
+        The command is decoded here, in the caller's thread: a bad one is refused with one
+        sentence (notified, and returned) and never reaches the sim thread; None when posted.
+        `key`: a newer pending command with the same key replaces this one."""
+        try:
+            command = decode_command(kind, data, viewer)
+        except CommandError as exc:
+            self._notify("error", str(exc))
+            return str(exc)
+        self.mailbox.post(Posted(command, self.clock()), key)
+        return None
 
     def snapshot(self) -> dict[str, np.ndarray] | None:
         """The newest logged row (copies), or None before the first tick."""
@@ -285,7 +323,7 @@ class SimLoop:
         self.generation += 1
         return runner
 
-    # -- sim thread ------------------------------------------------------------------------
+    # -- applying commands (sim thread) ----------------------------------------------------
     def _notify(self, level: str, message: str) -> None:
         if self.on_event is not None:
             try:
@@ -293,109 +331,138 @@ class SimLoop:
             except Exception:  # a UI callback must never kill the sim thread
                 self.errors.append(traceback.format_exc(limit=3))
 
-    def _apply(self, cmd: Command) -> None:
-        """Apply one command in the sim thread; user errors become notifications."""
-        r = self.runner
-        k, d = cmd.kind, cmd.data
-        # Latency from post (UI thread) to the moment the sim thread starts applying it.
-        self.latencies.append((time.perf_counter() - cmd.posted_at, r.dt))
+    def _apply(self, cmd: AnyCommand) -> None:
+        """Apply one command in the sim thread, by its kind's method; what the running
+        controller or robot refuses becomes a notification, and nothing changes."""
         try:
-            if k == "pause":
-                self.paused = True
-            elif k == "resume":
-                if r.diverged is None:
-                    self.paused = False
-            elif k == "toggle_pause":
-                self.paused = not self.paused if r.diverged is None else True
-            elif k == "step":
-                if r.diverged is None:
-                    self.paused = True
-                    self._advance(max(1, int(d.get("n", 1))))
-            elif k == "speed":
-                self.speed = float(d["speed"])
-            elif k in ("run_task", "reset"):
-                # A run the guard stopped was paused by the guard, not by the user: Reset resumes.
-                self.paused = False if k == "run_task" or r.diverged is not None else self.paused
-                self._replace_runner(task=(k == "run_task"))
-            elif k == "robot":
-                name = str(d["name"])
-                self.robot(name)  # raises RobotLoadError before anything changes
-                self.settings.robot = name
-                self.settings.rotor_inertia = None  # the new arm's default (others have no rotor data)
-                if self.settings.controller_model == "course" and not name.startswith("iiwa14"):
-                    self.settings.controller_model = "plant"
-                self._replace_runner(task=False)
-            elif k == "settings":
-                # Changes that take effect on the next Run/Reset (dt mode, segment time, goals).
-                for key, value in d.items():
-                    setattr(self.settings, key, value)
-                if "dt" in d and d["dt"] is not None:
-                    self._record(make_event(r.ticks, "dt", {"dt": float(d["dt"])}))
-                elif "dt" in d:
-                    self._auto_dt(r.controller.name)
-            elif k == "controller":
-                name = str(d["name"])
-                gains = self.settings.gains.get(name, {})
-                self._make_controller(name, gains)  # validate before recording
-                if self.settings.dt is None:  # new period first: the margin is never shown over 2 by mistake
-                    self._auto_dt(name)
-                self.settings.controller = name
-                data: dict[str, Any] = {"name": name, "gains": gains}
-                code = self.settings.user_code.get(name)
-                if code is not None and r.user_code.get(name) != code:
-                    data["code"] = msgspec.to_builtins(code)  # a version this run has not seen yet
-                self._record(make_event(r.ticks, "controller", data))
-            elif k == "user_code":
-                self._user_code_reloaded(d["code"], list(d["gain_names"]))
-            elif k == "gains":
-                name = r.controller.name
-                merged = {**self.settings.gains.get(name, {}), **d}
-                self._record(make_event(r.ticks, "gains", dict(d)))  # GainError: nothing changes
-                self.settings.gains[name] = merged
-                if self.settings.dt is None:
-                    # "auto (stable)": a gain that would push dt·λmax(M⁻¹D) past 1.2 shortens
-                    # the control period first (and a smaller gain lengthens it again).
-                    # Throttled to one check per AUTO_DT_EVERY_S (slider spam would otherwise
-                    # starve the GUI threads); the trailing value is always checked.
-                    self._auto_dt_pending = (name, merged)
-                    self._auto_dt_due()
-            elif k == "switches":
-                self._record(make_event(r.ticks, "switches", dict(d)))  # RotorInertiaError: nothing changes
-                for key in ("gravity_comp", "joint_damping", "saturate", "rotor_inertia"):
-                    if key in d:
-                        setattr(self.settings, key, bool(d[key]))
-                if "rotor_inertia" in d:
-                    self._rotor_switched(r)
-            elif k == "goals":
-                # `goals` is always every goal shown (the next Run task runs them all).
-                # mode "settings": only remembered for the next Run; "task": a running task's
-                # goals moved (keep due times); "follow": go to goals[target] now from the
-                # current state; "restore" (Follow switched off): a running task goes back
-                # to its schedule — the goals not yet due, at their due times.
-                goals = [list(map(float, g)) for g in d["goals"]]
-                if not goals or not all(len(g) == 3 and all(math.isfinite(v) for v in g) for g in goals):
-                    raise ValueError(f"goals must be finite x y z triples, got {goals}")
-                mode = d.get("mode", "settings")
-                self.settings.goals = goals
-                if mode in ("task", "restore") and self.task_running and (mode == "restore" or not r.holding):
-                    due = [(k + 1) * float(self.task_scenario.segment_time) for k in range(len(goals))]
-                    self._record(make_event(r.ticks, "goals", {"goals": goals, "due": due}))
-                elif mode == "follow":
-                    target = int(d.get("target", len(goals) - 1))
-                    if not 0 <= target < len(goals):
-                        raise ValueError(f"follow target must be a goal number 1…{len(goals)}, got {target + 1}")
-                    self._record(make_event(r.ticks, "goals", {"goals": [goals[target]], "segment_time": float(d.get("segment_time", 1.0))}))
-            elif k == "force":
-                self._record(make_event(r.ticks, "force", {"force": [float(v) for v in d["force"]]}))
-            elif k == "defaults":  # "Restore defaults": the defaults for the plant as it is now
-                self._record(self._defaults_event(r))
-                self.settings.gains[r.controller.name] = {}
-                if self.settings.dt is None:
-                    self._auto_dt(r.controller.name)
-            else:
-                raise ValueError(f"unknown command {k!r}")
-        except (ValueError, GainError, RobotLoadError, KeyError, TypeError) as exc:
+            self._APPLY[type(cmd)](self, cmd)
+        except COMMAND_ERRORS as exc:
             self._notify("error", str(exc))
+            return
+        if self.on_applied is not None:
+            try:
+                self.on_applied(cmd)
+            except Exception:  # a UI callback must never kill the sim thread
+                self.errors.append(traceback.format_exc(limit=3))
+
+    def _apply_pause(self, cmd: PauseCommand) -> None:
+        self.paused = True
+
+    def _apply_resume(self, cmd: ResumeCommand) -> None:
+        if self.runner.diverged is None:  # a run the guard stopped stays stopped until Reset
+            self.paused = False
+
+    def _apply_toggle_pause(self, cmd: TogglePauseCommand) -> None:
+        self.paused = not self.paused if self.runner.diverged is None else True
+
+    def _apply_step(self, cmd: StepCommand) -> None:
+        if self.runner.diverged is None:
+            self.paused = True
+            self._advance(cmd.data.n)
+
+    def _apply_speed(self, cmd: SpeedCommand) -> None:
+        self.pacer.speed = cmd.data.speed
+        self._idle = True  # re-anchor: the new speed counts from now
+
+    def _apply_run_task(self, cmd: RunTaskCommand) -> None:
+        self.paused = False
+        self._replace_runner(task=True)
+
+    def _apply_reset(self, cmd: ResetCommand) -> None:
+        # A run the guard stopped was paused by the guard, not by the user: Reset resumes.
+        if self.runner.diverged is not None:
+            self.paused = False
+        self._replace_runner(task=False)
+
+    def _apply_robot(self, cmd: RobotCommand) -> None:
+        name = cmd.data.name
+        self.robot(name)  # raises RobotLoadError before anything changes
+        self.settings.robot = name
+        self.settings.rotor_inertia = None  # the new arm's default (others have no rotor data)
+        if self.settings.controller_model == "course" and not name.startswith("iiwa14"):
+            self.settings.controller_model = "plant"
+        self._replace_runner(task=False)
+
+    def _apply_settings(self, cmd: SettingsCommand) -> None:
+        """Changes that take effect on the next Run/Reset (dt mode, segment time, …); a
+        fixed dt also at once (a recorded event), dt auto re-checks the stable period."""
+        changes = cmd.data.changes()
+        for key, value in changes.items():
+            setattr(self.settings, key, value)
+        if "dt" in changes and changes["dt"] is not None:
+            self._record(DtEvent(step=self.runner.ticks, data=DtData(dt=changes["dt"])))
+        elif "dt" in changes:
+            self._auto_dt(self.runner.controller.name)
+
+    def _apply_controller(self, cmd: ControllerCommand) -> None:
+        r, name = self.runner, cmd.data.name
+        gains = self.settings.gains.get(name, {})
+        self._make_controller(name, gains)  # validate before recording
+        if self.settings.dt is None:  # new period first: the margin is never shown over 2 by mistake
+            self._auto_dt(name)
+        self.settings.controller = name
+        code = self.settings.user_code.get(name)
+        new_code = code if code is not None and r.user_code.get(name) != code else None  # a version not seen yet
+        self._record(ControllerEvent(step=r.ticks, data=ControllerData(name=name, gains=gains, code=new_code)))
+
+    def _apply_user_code(self, cmd: UserCodeCommand) -> None:
+        self._user_code_reloaded(cmd.data.code, cmd.data.gain_names)
+
+    def _apply_gains(self, cmd: GainsCommand) -> None:
+        r = self.runner
+        name = r.controller.name
+        merged = {**self.settings.gains.get(name, {}), **cmd.data}
+        self._record(GainsEvent(step=r.ticks, data=dict(cmd.data)))  # GainError: nothing changes
+        self.settings.gains[name] = merged
+        if self.settings.dt is None:
+            # "auto (stable)": a gain that would push dt·λmax(M⁻¹D) past 1.2 shortens
+            # the control period first (and a smaller gain lengthens it again).
+            # Throttled to one check per AUTO_DT_EVERY_S (slider spam would otherwise
+            # starve the GUI threads); the trailing value is always checked.
+            self._auto_dt_pending = (name, merged)
+            self._auto_dt_due()
+
+    def _apply_switches(self, cmd: SwitchesCommand) -> None:
+        r = self.runner
+        changes = cmd.data.changes()
+        self._record(SwitchesEvent(step=r.ticks, data=cmd.data))  # RotorInertiaError: nothing changes
+        for key, on in changes.items():
+            setattr(self.settings, key, on)
+        if "rotor_inertia" in changes:
+            self._rotor_switched(r)
+
+    def _apply_goals(self, cmd: GoalsCommand) -> None:
+        """`goals` is always every goal shown (the next Run task runs them all); what else
+        happens is the request's `mode` (commands.GoalsRequest)."""
+        r, d = self.runner, cmd.data
+        goals = [list(g) for g in d.goals]
+        self.settings.goals = goals
+        task = self.task_scenario
+        if d.mode in ("task", "restore") and self.task_running and task is not None \
+                and (d.mode == "restore" or not r.holding):
+            self._record(GoalsEvent(step=r.ticks, data=GoalsData(goals=d.goals, due=task_due_times(task, len(goals)))))
+        elif d.mode == "follow":
+            self._record(GoalsEvent(step=r.ticks, data=GoalsData(goals=[d.goals[d.follow_target()]],
+                                                                 segment_time=d.segment_time)))
+
+    def _apply_force(self, cmd: ForceCommand) -> None:
+        self._record(ForceEvent(step=self.runner.ticks, data=cmd.data))
+
+    def _apply_defaults(self, cmd: DefaultsCommand) -> None:
+        """"Restore defaults": the defaults for the plant as it is now."""
+        r = self.runner
+        self._record(self._defaults_event(r))
+        self.settings.gains[r.controller.name] = {}
+        if self.settings.dt is None:
+            self._auto_dt(r.controller.name)
+
+    _APPLY: ClassVar[dict[type[Command], Callable[[SimLoop, Any], None]]] = {
+        PauseCommand: _apply_pause, ResumeCommand: _apply_resume, TogglePauseCommand: _apply_toggle_pause,
+        StepCommand: _apply_step, SpeedCommand: _apply_speed, RunTaskCommand: _apply_run_task,
+        ResetCommand: _apply_reset, RobotCommand: _apply_robot, SettingsCommand: _apply_settings,
+        ControllerCommand: _apply_controller, UserCodeCommand: _apply_user_code, GainsCommand: _apply_gains,
+        SwitchesCommand: _apply_switches, GoalsCommand: _apply_goals, ForceCommand: _apply_force,
+        DefaultsCommand: _apply_defaults}
 
     def _rotor_switched(self, r: Runner) -> None:
         """Say at once what a rotor-inertia switch does to stability (the margin was just
@@ -435,20 +502,20 @@ class SimLoop:
             self._notify("info", f"reloaded {label}; the run had stopped: press Reset to run it")
             return
         old_gravity, held_gravity = r.controller.sim_gravity_comp, r.sim.options.gravity_comp
-        self._record(make_event(r.ticks, "controller", {"name": label, "gains": kept, "code": msgspec.to_builtins(code)}))
+        self._record(ControllerEvent(step=r.ticks, data=ControllerData(name=label, gains=kept, code=code)))
         if r.controller.sim_gravity_comp == old_gravity and r.sim.options.gravity_comp != held_gravity:
             # GRAVITY_COMP did not change: keep the user's switch (a switch event, so it replays).
-            self._record(make_event(r.ticks, "switches", {"gravity_comp": held_gravity}))
+            self._record(SwitchesEvent(step=r.ticks, data=SwitchesData(gravity_comp=held_gravity)))
         if stopped and r.resume_after_user_code():
             self.paused = False
             self._notify("info", f"reloaded {label}: the run goes on from t = {r.sim.t:.3f} s with the new version")
         else:
             self._notify("info", f"reloaded {label}: the new version runs from t = {r.sim.t:.3f} s")
 
-    def _defaults_event(self, r: Runner) -> AnyEvent:
+    def _defaults_event(self, r: Runner) -> GainsEvent:
         """A gains event that restores the controller's defaults for the plant as it is now."""
         gains = self._make_controller(r.controller.name, {}).gains
-        return make_event(r.ticks, "gains", msgspec.to_builtins(gains))
+        return GainsEvent(step=r.ticks, data=msgspec.structs.asdict(gains))
 
     def _auto_dt(self, controller_name: str, gains: dict[str, Any] | None = None) -> None:
         """Record a "dt" event if the stable control period for these gains differs."""
@@ -460,14 +527,14 @@ class SimLoop:
         dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q,
                                    gravity_comp=r.sim.options.gravity_comp)
         if dt != r.dt:
-            self._record(make_event(r.ticks, "dt", {"dt": dt}))
+            self._record(DtEvent(step=r.ticks, data=DtData(dt=dt)))
             self._notify("info", f"control period set to {dt * 1e3:g} ms for {controller_name} (stability margin)")
 
     def _auto_dt_due(self) -> None:
         """Run a pending gains-driven period check if the throttle allows it now."""
         if self._auto_dt_pending is None:
             return
-        now = time.perf_counter()
+        now = self.clock()
         if now - self._auto_dt_last < AUTO_DT_EVERY_S:
             return
         self._auto_dt_last = now
@@ -485,7 +552,7 @@ class SimLoop:
         poses = [r.sim.q, *(r.plan.q_goals if r.plan is not None else [])]
         dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t, gravity_comp=r.sim.options.gravity_comp)
         if dt != r.dt:
-            self._record(make_event(r.ticks, "dt", {"dt": dt}))
+            self._record(DtEvent(step=r.ticks, data=DtData(dt=dt)))
 
     def _record(self, event: AnyEvent, apply: bool = True) -> None:
         if apply:
@@ -498,75 +565,90 @@ class SimLoop:
         with self._lock:
             self.runner = new
         self._rtf_samples.clear()
-        self._anchor()
-
-    def _anchor(self) -> None:
-        self._anchor_wall = time.perf_counter()
-        self._anchor_sim = self.runner.sim.t
+        self._idle = True  # the new run's clock starts now
 
     def _advance(self, ticks: int) -> bool:
-        """`ticks` control ticks under the lock (the native engine runs them as one block)."""
+        """`ticks` control ticks under the lock (the native engine runs them as one block);
+        False when the run stopped (diverged, or a user file failed): paused, and said why."""
         with self._lock:
             ok = self.runner.advance(ticks)
-        if not ok:
-            self.paused = True
-            d = self.runner.diverged
-            if self.runner.stopped_by == "user_code":  # nothing is lost: the failing tick did nothing
-                self._notify("error", f"Paused at t = {d.t:.3f} s: {d.reason}. Save a fixed file to go on from "
-                                      f"this tick, or press Reset.")
-                return ok
-            hint = ""
-            if self.runner.margin >= 2.0:
-                hint = (f" The stability margin is {self.runner.margin:.2f} ≥ 2 at dt = {self.runner.dt * 1e3:g} ms: "
-                        "lower the damping gains or shorten the control period (or set it to auto) first, "
-                        "or the next run diverges too.")
-            self._notify("error", f"Stopped: {d.reason} at t = {d.t:.3f} s. Press Reset to start again.{hint}")
+        d = self.runner.diverged
+        if ok or d is None:
+            return ok
+        self.paused = True
+        if self.runner.stopped_by == "user_code":  # nothing is lost: the failing tick did nothing
+            self._notify("error", f"Paused at t = {d.t:.3f} s: {d.reason}. Save a fixed file to go on from "
+                                  f"this tick, or press Reset.")
+            return ok
+        hint = ""
+        if self.runner.margin >= MARGIN_UNSTABLE:
+            hint = (f" The stability margin is {self.runner.margin:.2f} ≥ 2 at dt = {self.runner.dt * 1e3:g} ms: "
+                    "lower the damping gains or shorten the control period (or set it to auto) first, "
+                    "or the next run diverges too.")
+        self._notify("error", f"Stopped: {d.reason} at t = {d.t:.3f} s. Press Reset to start again.{hint}")
         return ok
 
+    # -- the sim thread --------------------------------------------------------------------
+    def _cycle(self) -> float:
+        """One pass of the sim thread: apply the pending commands, then run the ticks that
+        are due (`pacing.Pacer`; all it can for FAST_BATCH_S at speed inf). Returns how long
+        to sleep [s] unless a command arrives (0: go on at once)."""
+        for posted in self.mailbox.drain():
+            # Latency from post (UI thread) to the moment the sim thread starts applying it.
+            self.latencies.append((self.clock() - posted.at, self.runner.dt))
+            self._apply(posted.command)
+        self._auto_dt_due()
+        r = self.runner
+        now = self.clock()
+        if self.paused or r.diverged is not None:
+            self._sample(now)
+            self._idle = True
+            return IDLE_SLEEP_S
+        if math.isinf(self.speed):
+            end = now + FAST_BATCH_S
+            while self.clock() < end and not len(self.mailbox):
+                if not self._advance(FAST_BLOCK_TICKS):
+                    break
+            self._sample(self.clock())
+            self._idle = True  # back at a finite speed, the pacing starts from then
+            return 0.0
+        if self._idle:
+            self.pacer.anchor(now, r.sim.t)
+            self._idle = False
+        # The ticks whose start t satisfies t + dt/2 ≤ due, in blocks (capped so a command
+        # waits at most a block's wall time, ≤ 0.5 ms natively).
+        while not len(self.mailbox) and (k := self.pacer.ticks_due(now, r.sim.t, r.dt)) > 0:
+            if not self._advance(min(FAST_BLOCK_TICKS, k)):
+                break
+        self._sample(now)  # (the sim time caught up with `now`)
+        if len(self.mailbox):
+            return 0.0
+        return min(self.pacer.wait_s(self.clock(), r.sim.t, r.dt), MAX_SLEEP_S)
+
+    def _sample(self, wall: float) -> None:
+        """A (wall, sim t) sample for the real-time factor, at most every RTF_SAMPLE_EVERY_S."""
+        if wall - self._last_sample > RTF_SAMPLE_EVERY_S:
+            self._rtf_samples.append((wall, self.runner.sim.t))
+            self._last_sample = wall
+
     def _run(self) -> None:
-        self._anchor()
-        last_sample = 0.0
         while not self._stop.is_set():
             try:
-                for cmd in self.mailbox.drain():
-                    self._apply(cmd)
-                self._auto_dt_due()
-                r = self.runner
-                now = time.perf_counter()
-                if now - last_sample > 0.005:
-                    self._rtf_samples.append((now, r.sim.t))
-                    last_sample = now
-                if self.paused or r.diverged is not None:
-                    self.mailbox.wake.wait(0.05)
-                    self.mailbox.wake.clear()
-                    self._anchor()
-                    continue
-                if math.isinf(self.speed):
-                    end = now + FAST_BATCH_S
-                    while time.perf_counter() < end and not len(self.mailbox):
-                        if not self._advance(FAST_BLOCK_TICKS):
-                            break
-                    time.sleep(0)  # let the UI threads have the GIL
-                    self._anchor()
-                    continue
-                due = self._anchor_sim + (now - self._anchor_wall) * self.speed
-                if due - r.sim.t > MAX_LAG_S * self.speed:
-                    self._anchor()  # too far behind: drop the debt rather than race
-                    due = r.sim.t + r.dt
-                while r.sim.t + 0.5 * r.dt <= due and not len(self.mailbox):
-                    # The ticks whose start t satisfies t + dt/2 ≤ due, as one block (capped so a
-                    # command waits at most a block's wall time, ≤ 0.5 ms natively).
-                    k = min(FAST_BLOCK_TICKS, max(1, int(math.floor((due - r.sim.t) / r.dt + 0.5))))
-                    if not self._advance(k):
-                        break
-                if len(self.mailbox):
-                    continue
-                wait = (r.sim.t + r.dt - self._anchor_sim) / self.speed + self._anchor_wall - time.perf_counter()
-                if wait > 0:
-                    self.mailbox.wake.wait(min(wait, MAX_SLEEP_S))
-                    self.mailbox.wake.clear()
+                wait = self._cycle()
             except Exception:  # never let the sim thread die: report, pause, carry on
                 self.errors.append(traceback.format_exc(limit=5))
                 self.paused = True
                 self._notify("error", "internal error in the simulation thread (paused): "
                              + self.errors[-1].strip().splitlines()[-1])
+                continue
+            if wait > 0:
+                self.mailbox.wake.wait(wait)
+                self.mailbox.wake.clear()
+
+
+def task_due_times(task: Scenario, n_goals: int) -> list[float]:
+    """When each of `n_goals` goals is due in the task run `task` [s]: the running sums of
+    its segment times (one per goal, the last one repeated for goals the task did not have)."""
+    seg = task.segment_times()
+    seg = (seg + [seg[-1]] * n_goals)[:n_goals]
+    return list(accumulate(seg))

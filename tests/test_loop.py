@@ -1,7 +1,9 @@
-"""The dashboard's sim thread without a browser: the command mailbox and wall-clock pacing.
+"""The dashboard's sim thread without a browser: the command mailbox, the pacing, the commands.
 
-Each test runs a real `SimLoop` thread for a second or two and reads it from outside, the
-way the UI does (`post`, `status`, `snapshot`, `window`).
+The pacing tests drive a loop that is never started with a fake clock (`SimLoop._cycle()` is
+one pass of the sim thread), so they pin the arithmetic without waiting on a wall clock; the
+other tests run a real `SimLoop` thread and read it from outside, the way the UI does (`post`,
+`status`, `snapshot`, `window`), and wait only for conditions, never for durations.
 """
 
 from __future__ import annotations
@@ -12,7 +14,10 @@ import time
 
 import numpy as np
 import pytest
-from kuka_lab_app.loop import Command, Mailbox, SimLoop
+from kuka_lab_app.commands import decode_command
+from kuka_lab_app.loop import SimLoop
+from kuka_lab_app.mailbox import Mailbox
+from kuka_lab_app.pacing import MAX_LAG_S, Pacer
 
 from kuka_core import Runner
 from kuka_core.controllers import CONTROLLERS
@@ -26,24 +31,11 @@ def wait_until(predicate, timeout: float = 5.0, what: str = "condition") -> None
         time.sleep(0.002)
 
 
-def sim_rate(loop: SimLoop, seconds: float) -> float:
-    """Sim seconds per wall second over `seconds` of wall time."""
-    w0, t0 = time.perf_counter(), loop.status().t
-    time.sleep(seconds)
-    w1, t1 = time.perf_counter(), loop.status().t
-    return (t1 - t0) / (w1 - w0)
-
-
-def assert_paced(loop: SimLoop, expected: float, seconds: float, rel: float = 0.05, tries: int = 3) -> None:
-    """Sim rate within `rel` of `expected` over one of up to `tries` windows: a starved
-    machine (CI neighbours) can deschedule the thread for >0.1 s, and the loop then drops
-    that debt by design instead of racing; a second window tells load from a pacing bug."""
-    rates = []
-    for _ in range(tries):
-        rates.append(sim_rate(loop, seconds))
-        if abs(rates[-1] - expected) <= rel * expected:
-            return
-    raise AssertionError(f"sim time per wall second {rates}, expected {expected} ± {100 * rel:g} %")
+def assert_running(loop: SimLoop, ticks: int = 20) -> None:
+    """The sim thread is alive and advancing (`ticks` more ticks), not paused or stopped."""
+    start = loop.status().ticks
+    wait_until(lambda: loop.status().ticks >= start + ticks, what=f"{ticks} more ticks")
+    assert loop.alive and not loop.status().paused
 
 
 def start_task(loop: SimLoop) -> None:
@@ -51,25 +43,43 @@ def start_task(loop: SimLoop) -> None:
     wait_until(lambda: loop.task_running and loop.status().ticks > 0, what="the task to start")
 
 
+class FakeClock:
+    """Wall time [s] that moves only when the test says so."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def hand_loop():
+    """A loop whose thread never starts, on a fake clock: the test runs each `_cycle()`."""
+    clock = FakeClock()
+    lp = SimLoop(clock=clock)
+    lp._cycle()  # the first pass anchors the sim clock at (100 s, t = 0)
+    return lp, clock
+
+
 # -- mailbox ---------------------------------------------------------------------------------
 
 def test_mailbox_same_key_keeps_only_the_latest_at_its_arrival_position():
-    box = Mailbox()
-    box.post(Command("gains", {"P": 1.0}, key="P"))
-    box.post(Command("pause"))
-    box.post(Command("gains", {"D": 1.0}, key="D"))
-    box.post(Command("gains", {"P": 2.0}, key="P"))
-    box.post(Command("step", {"n": 3}))
+    box: Mailbox[tuple[str, dict]] = Mailbox()
+    box.post(("gains", {"P": 1.0}), key="P")
+    box.post(("pause", {}))
+    box.post(("gains", {"D": 1.0}), key="D")
+    box.post(("gains", {"P": 2.0}), key="P")
+    box.post(("step", {"n": 3}))
     assert len(box) == 4
-    got = [(c.kind, c.data) for c in box.drain()]
-    assert got == [("pause", {}), ("gains", {"D": 1.0}), ("gains", {"P": 2.0}), ("step", {"n": 3})]
+    assert box.drain() == [("pause", {}), ("gains", {"D": 1.0}), ("gains", {"P": 2.0}), ("step", {"n": 3})]
     assert box.drain() == [] and len(box) == 0
 
 
 def test_mailbox_loses_no_unkeyed_command_from_many_threads_while_draining():
-    box = Mailbox()
+    box: Mailbox[tuple[str | None, int, int]] = Mailbox()
     n_threads, per_thread = 8, 2500
-    received: list[Command] = []
+    received: list[tuple[str | None, int, int]] = []
     done = threading.Event()
 
     def consumer() -> None:
@@ -79,8 +89,8 @@ def test_mailbox_loses_no_unkeyed_command_from_many_threads_while_draining():
 
     def producer(i: int) -> None:
         for k in range(per_thread):
-            box.post(Command("force", {"thread": i, "k": k}))
-            box.post(Command("gains", {"thread": i, "k": k}, key=f"slider{i}"))
+            box.post((None, i, k))
+            box.post((f"slider{i}", i, k), key=f"slider{i}")
 
     reader = threading.Thread(target=consumer)
     reader.start()
@@ -93,54 +103,118 @@ def test_mailbox_loses_no_unkeyed_command_from_many_threads_while_draining():
     reader.join()
     received.extend(box.drain())
 
-    unkeyed = [c.data for c in received if c.key is None]
+    unkeyed = [(i, k) for key, i, k in received if key is None]
     assert len(unkeyed) == n_threads * per_thread
     for i in range(n_threads):
-        ks = [d["k"] for d in unkeyed if d["thread"] == i]
+        ks = [k for j, k in unkeyed if j == i]
         assert ks == list(range(per_thread)), f"thread {i}: lost or reordered commands"
-        keyed = [c.data["k"] for c in received if c.key == f"slider{i}"]
+        keyed = [k for key, _, k in received if key == f"slider{i}"]
         assert keyed == sorted(keyed) and keyed[-1] == per_thread - 1, "a keyed command lost its latest value"
 
 
-# -- pacing ----------------------------------------------------------------------------------
+# -- pacing (deterministic: a fake clock) -------------------------------------------------------
 
-def test_speed_one_keeps_sim_time_within_5_percent_of_wall_time(loop):
-    time.sleep(0.2)  # past start-up
-    assert_paced(loop, 1.0, 2.0)
-    assert loop.real_time_factor() == pytest.approx(1.0, rel=0.05)
-
-
-def test_speed_half_runs_sim_time_at_half_wall_time(loop):
-    loop.post("speed", {"speed": 0.5}, key="speed")
-    wait_until(lambda: loop.speed == 0.5, what="the speed change")
-    time.sleep(0.2)
-    assert_paced(loop, 0.5, 1.5)
-    assert loop.status().speed == 0.5
+def test_pacer_runs_a_tick_once_its_midpoint_is_due():
+    p = Pacer(speed=1.0)
+    p.anchor(wall=10.0, sim_t=2.0)
+    dt = 1e-3
+    assert p.ticks_due(10.0, 2.0, dt) == 0
+    assert p.ticks_due(10.0 + 0.49 * dt, 2.0, dt) == 0
+    assert p.ticks_due(10.0 + 0.51 * dt, 2.0, dt) == 1
+    assert p.ticks_due(10.0105, 2.0, dt) == 11  # ticks starting at 2.000 … 2.010 s
+    assert p.ticks_due(10.0105, 2.011, dt) == 0  # already ahead: none
+    assert p.wait_s(10.0105, 2.011, dt) == pytest.approx(0.0015)
 
 
-def test_pause_stops_sim_time_and_resume_restarts_it(loop):
-    loop.post("pause")
-    wait_until(lambda: loop.status().paused, what="pause")
-    t_paused = loop.status().t
-    time.sleep(0.3)
-    assert loop.status().t == t_paused
-    assert loop.real_time_factor() == 0.0
-    loop.post("resume")
-    wait_until(lambda: not loop.status().paused, what="resume")
-    assert_paced(loop, 1.0, 0.5, rel=0.1)
+def test_pacer_at_half_speed_is_due_half_the_wall_time():
+    p = Pacer(speed=0.5)
+    p.anchor(wall=0.0, sim_t=0.0)
+    assert p.due(0.08) == pytest.approx(0.04)
+    assert p.ticks_due(0.08, 0.0, 1e-3) == 40
 
 
-def test_step_advances_exactly_n_ticks_and_stays_paused(loop):
-    loop.post("pause")
-    wait_until(lambda: loop.status().paused, what="pause")
-    ticks = loop.status().ticks
-    loop.post("step", {"n": 25})
-    wait_until(lambda: loop.status().ticks != ticks, what="the step")
-    time.sleep(0.1)
-    st = loop.status()
+def test_pacer_more_than_max_lag_behind_reanchors_and_runs_one_tick():
+    p = Pacer(speed=1.0)
+    p.anchor(wall=0.0, sim_t=0.0)
+    assert p.ticks_due(MAX_LAG_S + 0.5, 0.0, 1e-3) == 1  # not 600: the debt is dropped
+    assert (p.anchor_wall, p.anchor_sim) == (MAX_LAG_S + 0.5, 0.0)
+    assert p.ticks_due(MAX_LAG_S + 0.5, 1e-3, 1e-3) == 0
+
+
+@pytest.mark.parametrize("speed", [1.0, 0.5, 2.0])
+def test_each_cycle_of_the_loop_brings_sim_time_to_speed_times_wall_time(hand_loop, speed):
+    lp, clock = hand_loop
+    lp._apply(decode_command("speed", {"speed": speed}))
+    lp._cycle()  # re-anchors at the new speed
+    t0, ticks0, dt = lp.runner.sim.t, lp.runner.ticks, lp.runner.dt
+    for k in range(1, 9):
+        clock.now += 0.04  # 40 ms of wall time between passes
+        wait = lp._cycle()
+        assert lp.runner.sim.t - t0 == pytest.approx(speed * 0.04 * k, abs=0.5 * dt)
+        assert 0.0 < wait <= 2e-3
+    assert lp.runner.ticks - ticks0 == round(speed * 0.32 / dt)
+    assert lp.real_time_factor() == pytest.approx(speed, rel=0.02)
+
+
+def test_a_stall_longer_than_max_lag_is_dropped_not_raced(hand_loop):
+    lp, clock = hand_loop
+    t0 = lp.runner.sim.t
+    clock.now += 1.0  # the thread was descheduled for a second
+    lp._cycle()
+    assert lp.runner.sim.t - t0 == pytest.approx(lp.runner.dt)  # one tick, then on from now
+    clock.now += 0.01
+    lp._cycle()
+    # Paced from the moment of the stall again (the one tick run then was its first).
+    assert lp.runner.sim.t - t0 == pytest.approx(0.01, abs=0.5 * lp.runner.dt)
+
+
+def test_pause_stops_sim_time_and_resume_does_not_catch_up_the_pause(hand_loop):
+    lp, clock = hand_loop
+    lp.post("pause")
+    assert lp._cycle() > 0
+    t_paused = lp.runner.sim.t
+    for _ in range(5):
+        clock.now += 0.05
+        lp._cycle()
+    assert lp.runner.sim.t == t_paused and lp.status().paused
+    assert lp.real_time_factor() == 0.0
+    lp.post("resume")
+    lp._cycle()  # applies resume, re-anchors at now
+    assert lp.runner.sim.t == t_paused
+    clock.now += 0.02
+    lp._cycle()
+    assert lp.runner.sim.t - t_paused == pytest.approx(0.02, abs=0.5 * lp.runner.dt)
+
+
+def test_step_advances_exactly_n_ticks_and_stays_paused(hand_loop):
+    lp, clock = hand_loop
+    lp.post("pause")
+    lp._cycle()
+    ticks = lp.status().ticks
+    lp.post("step", {"n": 25})
+    clock.now += 1.0
+    lp._cycle()
+    st = lp.status()
     assert st.ticks == ticks + 25
     assert st.paused
     assert st.t == pytest.approx(st.ticks * st.dt)
+
+
+def test_speed_inf_runs_ahead_of_the_wall_clock(hand_loop):
+    """As fast as possible: a pass runs blocks until its batch of wall time is over (the
+    fake clock never moves, so a pass would never end: a clock that ticks per call)."""
+    lp, clock = hand_loop
+    lp.post("speed", {"speed": math.inf})
+    calls = [0]
+
+    def ticking() -> float:
+        calls[0] += 1
+        return 200.0 + 1e-3 * calls[0]  # 1 ms of wall time per clock read
+    lp.clock = ticking
+    t0 = lp.runner.sim.t
+    assert lp._cycle() == 0.0
+    assert lp.runner.sim.t - t0 > 10 * (ticking() - 200.0)  # far faster than real time
+    assert lp.status().speed == -1.0  # (the status line's "as fast as possible")
 
 
 # -- commands --------------------------------------------------------------------------------
@@ -180,7 +254,7 @@ def test_invalid_gains_are_reported_and_change_nothing(loop, events, bad):
     assert loop.runner.controller.gains == before
     assert loop.settings.gains.get("pd", {}) == {}
     assert len(loop.recorded) == n_recorded, "a rejected change was recorded for the replay"
-    assert_paced(loop, 1.0, 0.3, rel=0.1)
+    assert_running(loop)
 
 
 def test_slider_spam_collapses_to_the_last_value_and_posting_never_blocks(loop):
@@ -246,7 +320,7 @@ def test_diverging_gains_pause_the_loop_and_reset_brings_it_back(loop, events):
     wait_until(lambda: loop.status().diverged is None, what="reset")
     st = loop.status()
     assert not st.paused and not st.task_running
-    assert_paced(loop, 1.0, 0.3, rel=0.1)
+    assert_running(loop)
     assert loop.status().diverged is None
 
 

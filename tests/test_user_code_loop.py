@@ -12,7 +12,8 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
-from kuka_lab_app.loop import Command, Settings, SimLoop
+from kuka_lab_app.commands import decode_command
+from kuka_lab_app.loop import Settings, SimLoop
 from kuka_lab_app.user_code import CallTimeout, UserFiles, Watchdog
 
 from kuka_core import Runner, Scenario, make_event, native
@@ -65,7 +66,7 @@ class HandLoop:
         files.on_error.append(lambda label, message: self.events.append(("error", message)))
 
     def apply(self, kind: str, data: dict | None = None) -> None:
-        self.loop._apply(Command(kind, data or {}))
+        self.loop._apply(decode_command(kind, data))
 
     def ticks(self, n: int) -> bool:
         return self.loop._advance(n)
