@@ -201,20 +201,19 @@ class SimLoop:
         return self.pacer.speed
 
     def post(self, kind: str, data: dict[str, Any] | None = None, key: str | None = None,
-             viewer: int | None = None) -> str | None:
+             viewer: int | None = None) -> None:
         """Ask the sim thread to apply the command `kind` with `data` at the next tick
         (`commands.py` lists them); `viewer`: the viser client id of the tab asking.
 
         The command is decoded here, in the caller's thread: a bad one is refused with one
-        sentence (notified, and returned) and never reaches the sim thread; None when posted.
-        `key`: a newer pending command with the same key replaces this one."""
+        sentence (a notification) and never reaches the sim thread. `key`: a newer pending
+        command with the same key replaces this one."""
         try:
             command = decode_command(kind, data, viewer)
         except CommandError as exc:
             self._notify("error", str(exc))
-            return str(exc)
+            return
         self.mailbox.post(Posted(command, self.clock()), key)
-        return None
 
     def snapshot(self) -> dict[str, np.ndarray] | None:
         """The newest logged row (copies), or None before the first tick."""

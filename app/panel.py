@@ -355,7 +355,8 @@ class ControlPanel:
             self.loop.settings.gains.setdefault(controller, {}).update(changes)
             return
         for key, value in changes.items():
-            self.loop.post("gains", {key: value}, key=f"gains:{controller}:{key}")
+            self.loop.post("gains", {key: value}, key=f"gains:{controller}:{key}",
+                           viewer=None if client is None else client.client_id)
         self._tell_others(client, f"changed {controller}'s {', '.join(changes)}")
 
     def _post_gain(self, controller: str, key: str, value: Any, client: viser.ClientHandle | None) -> None:
@@ -389,7 +390,7 @@ class ControlPanel:
             name = self.controller.value
             self._show_gains(name)
             self.controller_help.content = self._controller_help(name)
-            loop.post("controller", {"name": name}, key="controller")
+            loop.post("controller", {"name": name}, key="controller", viewer=None if e.client is None else e.client.client_id)
             course = self._course_gravity(name)
             changed = bool(self.gravity_comp.value) != course
             self.gravity_comp.value = course  # type: ignore[misc]
@@ -404,7 +405,7 @@ class ControlPanel:
             self._tell_others(e.client, "started the task")
 
         def pause(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
-            loop.post("toggle_pause")
+            loop.post("toggle_pause", viewer=None if e.client is None else e.client.client_id)
             self._tell_others(e.client, "paused/resumed")
 
         def restore_and_reset(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
@@ -413,14 +414,15 @@ class ControlPanel:
 
         self.run_button.on_click(run)
         self.pause_button.on_click(pause)
-        self.step_button.on_click(lambda _e: loop.post("step", {"n": 10}))
+        self.step_button.on_click(lambda e: loop.post("step", {"n": 10}, viewer=None if e.client is None else e.client.client_id))
         self.reset_button.on_click(lambda e: self._reset(e.client))
         self.reset_restore.on_click(restore_and_reset)
-        self.speed.on_update(lambda _e: loop.post("speed", {"speed": SPEEDS[self.speed.value]}, key="speed"))
+        self.speed.on_update(lambda e: loop.post("speed", {"speed": SPEEDS[self.speed.value]}, key="speed",
+                                                 viewer=None if e.client is None else e.client.client_id))
 
         @self.dt.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
-            loop.post("settings", {"dt": DT_CHOICES[self.dt.value]}, key="dt")
+            loop.post("settings", {"dt": DT_CHOICES[self.dt.value]}, key="dt", viewer=None if e.client is None else e.client.client_id)
             self._tell_others(e.client, f"set the control period to {self.dt.value}")
 
         @self.segment_form.on_submit
@@ -435,7 +437,7 @@ class ControlPanel:
                 self._tell(e.client, "error", f"segment time must be between {lo:g} and {hi:g} s, got {v:g}")
                 return
             self.segment_time.value = format_number(v)  # type: ignore[misc]
-            loop.post("settings", {"segment_time": v}, key="segment_time")
+            loop.post("settings", {"segment_time": v}, key="segment_time", viewer=None if e.client is None else e.client.client_id)
 
         @self.robot.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
@@ -445,7 +447,7 @@ class ControlPanel:
         @self.rotor_inertia.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
             on = bool(self.rotor_inertia.value)
-            loop.post("switches", {"rotor_inertia": on}, key="switch:rotor_inertia")
+            loop.post("switches", {"rotor_inertia": on}, key="switch:rotor_inertia", viewer=None if e.client is None else e.client.client_id)
             # The defaults shown (and "Restore defaults") are those of the plant as it is now.
             self.rebuild_gains(self._plant_robot(on))
             if e.client is not None:
@@ -453,14 +455,15 @@ class ControlPanel:
 
         @self.controller_model.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
-            loop.post("settings", {"controller_model": CONTROLLER_MODELS[self.controller_model.value]})
+            loop.post("settings", {"controller_model": CONTROLLER_MODELS[self.controller_model.value]},
+                      viewer=None if e.client is None else e.client.client_id)
             if e.client is not None:
                 self._tell_others(e.client, f"set the controller's model to {self.controller_model.value}")
 
         for box, key in ((self.gravity_comp, "gravity_comp"), (self.joint_damping, "joint_damping"), (self.saturate, "saturate")):
             def on_switch(e: viser.GuiEvent[viser.GuiCheckboxHandle], box: viser.GuiCheckboxHandle = box,
                           key: str = key) -> None:
-                loop.post("switches", {key: bool(box.value)}, key=f"switch:{key}")
+                loop.post("switches", {key: bool(box.value)}, key=f"switch:{key}", viewer=None if e.client is None else e.client.client_id)
                 if e.client is not None:
                     self._tell_others(e.client, f"turned {box.label.split(' (')[0].lower()} "
                                                 f"{'on' if box.value else 'off'}")
@@ -477,7 +480,7 @@ class ControlPanel:
         """Reset, then (once the new run exists: `update_status`) say whether the gains it
         kept are stable at the period it runs with."""
         self._reset_check = (self.loop.generation, client)
-        self.loop.post("reset")
+        self.loop.post("reset", viewer=None if client is None else client.client_id)
         self._tell_others(client, "reset the run")
 
     def _check_reset(self, st: Status) -> None:
