@@ -203,7 +203,7 @@ def test_step_advances_exactly_n_ticks_and_stays_paused(hand_loop):
 def test_speed_inf_runs_ahead_of_the_wall_clock(hand_loop):
     """As fast as possible: a pass runs blocks until its batch of wall time is over (the
     fake clock never moves, so a pass would never end: a clock that ticks per call)."""
-    lp, clock = hand_loop
+    lp, _ = hand_loop
     lp.post("speed", {"speed": math.inf})
     calls = [0]
 

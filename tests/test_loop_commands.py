@@ -55,7 +55,7 @@ def test_a_bad_command_is_refused_at_post_with_one_sentence_and_changes_nothing(
     level, message = events[0]
     assert level == "error"
     assert "\n" not in message and "Traceback" not in message
-    assert message.startswith(f"{kind} command: ") or message.startswith("unknown command")
+    assert message.startswith((f"{kind} command: ", "unknown command"))
     for fragment in names:
         assert fragment in message, f"{fragment!r} not in {message!r}"
     after = (msgspec.structs.asdict(loop.status()) | {"t": None, "ticks": None, "rtf": None, "margin": None},
@@ -104,9 +104,11 @@ def test_the_command_types_reuse_the_event_data_types():
     hints = {kind: typing.get_type_hints(cls)["data"] for kind, cls in COMMAND_TYPES.items()}
     assert hints["switches"] is SwitchesData and hints["force"] is ForceData
     assert issubclass(hints["goals"], GoalsData)
-    with pytest.raises(CommandError, match="dt must be a positive number"):  # DtData's own check
+    with pytest.raises(ValueError) as own:
+        DtData(dt=0.0)
+    with pytest.raises(CommandError) as refused:  # settings' dt is checked by DtData's own check
         decode_command("settings", {"dt": 0.0})
-    assert DtData  # (settings' dt is checked by building one)
+    assert str(own.value) in str(refused.value)
 
 
 def test_the_viewer_id_travels_with_each_command_to_on_applied_and_a_refused_one_never_arrives():
