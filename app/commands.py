@@ -153,21 +153,24 @@ class Command(msgspec.Struct, tag_field="kind", forbid_unknown_fields=True, kw_o
     viewer: int | None = None
 
 
-class PauseCommand(Command, tag="pause", kw_only=True):
-    kind: ClassVar[str] = "pause"
+class NoDataCommand(Command, kw_only=True):
+    """A command without data (abstract)."""
+
     data: NoData = msgspec.field(default_factory=NoData)
 
 
-class ResumeCommand(Command, tag="resume", kw_only=True):
+class PauseCommand(NoDataCommand, tag="pause", kw_only=True):
+    kind: ClassVar[str] = "pause"
+
+
+class ResumeCommand(NoDataCommand, tag="resume", kw_only=True):
     """Resume (refused while a diverged run stays stopped)."""
 
     kind: ClassVar[str] = "resume"
-    data: NoData = msgspec.field(default_factory=NoData)
 
 
-class TogglePauseCommand(Command, tag="toggle_pause", kw_only=True):
+class TogglePauseCommand(NoDataCommand, tag="toggle_pause", kw_only=True):
     kind: ClassVar[str] = "toggle_pause"
-    data: NoData = msgspec.field(default_factory=NoData)
 
 
 class StepCommand(Command, tag="step", kw_only=True):
@@ -180,18 +183,16 @@ class SpeedCommand(Command, tag="speed", kw_only=True):
     data: SpeedData
 
 
-class RunTaskCommand(Command, tag="run_task", kw_only=True):
+class RunTaskCommand(NoDataCommand, tag="run_task", kw_only=True):
     """A new recorded task run from the settings."""
 
     kind: ClassVar[str] = "run_task"
-    data: NoData = msgspec.field(default_factory=NoData)
 
 
-class ResetCommand(Command, tag="reset", kw_only=True):
+class ResetCommand(NoDataCommand, tag="reset", kw_only=True):
     """A new idle run holding home (a run the guard stopped resumes)."""
 
     kind: ClassVar[str] = "reset"
-    data: NoData = msgspec.field(default_factory=NoData)
 
 
 class RobotCommand(Command, tag="robot", kw_only=True):
@@ -236,11 +237,10 @@ class ForceCommand(Command, tag="force", kw_only=True):
     data: ForceData = msgspec.field(default_factory=ForceData)
 
 
-class DefaultsCommand(Command, tag="defaults", kw_only=True):
+class DefaultsCommand(NoDataCommand, tag="defaults", kw_only=True):
     """"Restore defaults": the current controller's default gains for the plant as it is now."""
 
     kind: ClassVar[str] = "defaults"
-    data: NoData = msgspec.field(default_factory=NoData)
 
 
 AnyCommand = (PauseCommand | ResumeCommand | TogglePauseCommand | StepCommand | SpeedCommand | RunTaskCommand
@@ -308,8 +308,8 @@ def _value_at(raw: Any, path: str) -> Any:
     return node
 
 
-__all__ = ["COMMAND_TYPES", "MAX_STEP_TICKS", "SPEEDS", "AnyCommand", "Command", "CommandError",
-           "ControllerChoice", "ControllerCommand", "DefaultsCommand", "ForceCommand", "GainsCommand", "GoalsCommand",
-           "GoalsRequest", "NoData", "PauseCommand", "ResetCommand", "ResumeCommand", "RobotCommand", "RobotData",
-           "RunTaskCommand", "SettingsCommand", "SettingsData", "SpeedCommand", "SpeedData", "StepCommand",
-           "StepData", "SwitchesCommand", "TogglePauseCommand", "UserCodeCommand", "UserCodeData", "decode_command"]
+__all__ = ["COMMAND_TYPES", "MAX_STEP_TICKS", "SPEEDS", "AnyCommand", "Command", "CommandError", "ControllerChoice",
+           "ControllerCommand", "DefaultsCommand", "ForceCommand", "GainsCommand", "GoalsCommand", "GoalsRequest",
+           "NoData", "NoDataCommand", "PauseCommand", "ResetCommand", "ResumeCommand", "RobotCommand", "RobotData",
+           "RunTaskCommand", "SettingsCommand", "SettingsData", "SpeedCommand", "SpeedData", "StepCommand", "StepData",
+           "SwitchesCommand", "TogglePauseCommand", "UserCodeCommand", "UserCodeData", "decode_command"]
