@@ -514,7 +514,7 @@ class SimLoop:
     def _defaults_event(self, r: Runner) -> GainsEvent:
         """A gains event that restores the controller's defaults for the plant as it is now."""
         gains = self._make_controller(r.controller.name, {}).gains
-        return GainsEvent(step=r.ticks, data=msgspec.structs.asdict(gains))
+        return GainsEvent(step=r.ticks, data=msgspec.to_builtins(gains))
 
     def _auto_dt(self, controller_name: str, gains: dict[str, Any] | None = None) -> None:
         """Record a "dt" event if the stable control period for these gains differs."""
