@@ -69,7 +69,7 @@ def test_switching_it_off_mid_run_warns_at_once_and_restore_defaults_fixes_it(pg
     wait_until(lambda: not iiwa_dash.loop.status().rotor_inertia, pg, what="the switch")
     pg.get_by_text("Motor rotor inertia off (links only)").first.wait_for()  # the notification, at once
     pg.get_by_text("rotor inertia off").first.wait_for()  # the status line
-    assert ("switches", False) in [(e.kind, e.data.get("rotor_inertia")) for e in iiwa_dash.loop.recorded]
+    assert ("switches", False) in [(e.kind, getattr(e.data, "rotor_inertia", None)) for e in iiwa_dash.loop.recorded]
     pg.get_by_role("tab", name="Gains").click()
     pg.get_by_role("button", name="Restore defaults", exact=True).click()
     wait_until(lambda: np.array_equal(iiwa_dash.loop.runner.controller.P, ROBOT_DEFAULT_GAINS["iiwa14"]["pd"]["P"]),

@@ -106,7 +106,7 @@ def test_saving_the_file_switches_the_running_controller_within_two_seconds(pg, 
     assert took < 2.0, f"the new version ran after {took:.2f} s"
     notification(pg, r"reloaded student_pd\.py").wait_for()
     event = loop.recorded[-1]
-    assert event.kind == "controller" and event.data["code"]["source"] == PD_HALF
+    assert event.kind == "controller" and event.data.code is not None and event.data.code.source == PD_HALF
 
 
 def test_the_code_view_shows_the_running_source(pg, user_dash, files):
