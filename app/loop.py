@@ -31,7 +31,6 @@ from typing import Any, ClassVar, NamedTuple
 import msgspec
 import numpy as np
 
-from kuka_core.controllers import GainError
 from kuka_core.errors import KukaLabError
 from kuka_core.events import (
     AnyEvent,
@@ -87,8 +86,9 @@ ROBOT_CACHE_SIZE = 2  # robots kept loaded for quick switching (the current one 
 RTF_SAMPLE_EVERY_S = 0.005  # wall seconds between the real-time factor's clock samples
 
 # The errors a command can meet when applied (a user's input the running controller or robot
-# refuses): a notification, and nothing changes. Anything else is an internal error.
-COMMAND_ERRORS = (KukaLabError, ValueError, GainError, KeyError, TypeError)
+# refuses: GainError, RobotLoadError, RotorInertiaError, UserCodeError, …): a notification, and
+# nothing changes. Anything else is an internal error (logged in `errors`, the run paused).
+COMMAND_ERRORS = (KukaLabError, ValueError)
 
 
 class Posted(NamedTuple):
