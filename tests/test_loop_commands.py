@@ -43,12 +43,19 @@ BAD_COMMANDS = [
 ]
 
 
+def state(loop: SimLoop) -> tuple:
+    """What a command could change: the status line without what moves tick by tick, the
+    settings, the recorded events, the speed."""
+    moving = {"t", "ticks", "rtf", "margin", "saturated", "at_limit"}
+    status = {k: v for k, v in msgspec.structs.asdict(loop.status()).items() if k not in moving}
+    return status, repr(loop.settings), len(loop.recorded), loop.speed
+
+
 @pytest.mark.parametrize(("kind", "data", "names"), BAD_COMMANDS, ids=[f"{k}-{i}" for i, (k, _, _) in
                                                                        enumerate(BAD_COMMANDS)])
 def test_a_bad_command_is_refused_at_post_with_one_sentence_and_changes_nothing(loop, events, kind, data, names):
     start_task(loop)
-    before = (msgspec.structs.asdict(loop.status()) | {"t": None, "ticks": None, "rtf": None, "margin": None},
-              repr(loop.settings), len(loop.recorded), loop.speed)
+    before = state(loop)
     loop.post(kind, data, key="k", viewer=3)
     # Refused in this thread: the notification is there before post returns, nothing queued.
     assert len(events) == 1 and len(loop.mailbox) == 0
@@ -58,8 +65,7 @@ def test_a_bad_command_is_refused_at_post_with_one_sentence_and_changes_nothing(
     assert message.startswith((f"{kind} command: ", "unknown command"))
     for fragment in names:
         assert fragment in message, f"{fragment!r} not in {message!r}"
-    after = (msgspec.structs.asdict(loop.status()) | {"t": None, "ticks": None, "rtf": None, "margin": None},
-             repr(loop.settings), len(loop.recorded), loop.speed)
+    after = state(loop)
     assert after == before
     assert_running(loop)
     assert events == [(level, message)]  # and nothing more from the sim thread
