@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final, Literal
@@ -31,8 +32,10 @@ from kuka_core.robot import ROBOTS, Robot, available_robots
 from kuka_core.user_controller import UserController
 
 from .client_hooks import install_client_hooks
+from .commands import AnyCommand
 from .goals_panel import GoalsPanel
 from .loop import SimLoop, Status
+from .shared_session import describe
 from .user_code import make_any_controller, source_markdown, user_gain_specs
 
 SPEEDS = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "as fast as possible": math.inf}
@@ -50,6 +53,7 @@ SEGMENT_TIME_RANGE = (0.2, 60.0)  # [s]
 SCALE_STEP = 0.05  # log10 step of a scale slider: ×1.12 per step, 40 steps from ×0.1 to ×10
 SECONDARY: Final = "gray"  # every button but Run task: one primary action per panel
 MARGIN_UNSTABLE = 2.0
+SHARED_NOTE_EVERY_S = 2.0  # the same "Another viewer …" message from one viewer at most this often [s]
 NoticeColor = Literal["red", "yellow", "blue", "gray"]
 NOTICE_COLORS: dict[str, NoticeColor] = {"error": "red", "warning": "yellow", "info": "blue"}
 # viser 1.1 defines a GUI input's `value` setter apart from its getter, so mypy reads `value`
@@ -91,13 +95,14 @@ class ControlPanel:
     """Builds the right-hand panel on `server.gui` and posts commands to `loop`."""
 
     def __init__(self, server: viser.ViserServer, loop: SimLoop, on_export: Callable[[viser.ClientHandle | None], None],
-                 on_robot_change: Callable[[str], None]) -> None:
+                 on_robot_change: Callable[[str, int | None], None]) -> None:
         self.server, self.loop = server, loop
         self._on_export = on_export
         self._on_robot_change = on_robot_change
         self._robot = loop.robot()
         self._reset_check: tuple[int, viser.ClientHandle | None] | None = None
         self._code_shown: tuple[str, str] | None = None  # (controller, sha256) the Code view shows
+        self._shared_notes: dict[tuple[int, str], float] = {}  # (viewer, message) → when it was last told
         install_client_hooks(server)
         gui = server.gui
         s = loop.settings
@@ -357,7 +362,6 @@ class ControlPanel:
         for key, value in changes.items():
             self.loop.post("gains", {key: value}, key=f"gains:{controller}:{key}",
                            viewer=None if client is None else client.client_id)
-        self._tell_others(client, f"changed {controller}'s {', '.join(changes)}")
 
     def _post_gain(self, controller: str, key: str, value: Any, client: viser.ClientHandle | None) -> None:
         self._post_gains(controller, {key: value}, client)
@@ -398,15 +402,12 @@ class ControlPanel:
             if changed and e.client is not None:
                 self._tell(e.client, "info", f"Simulator gravity compensation is now {'on' if course else 'off'} "
                                              f"for {name} (the course's setting; see Switches).")
-            self._tell_others(e.client, f"switched the controller to {name}")
 
         def run(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
-            self._run_task()
-            self._tell_others(e.client, "started the task")
+            self._run_task(e.client)
 
         def pause(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
             loop.post("toggle_pause", viewer=None if e.client is None else e.client.client_id)
-            self._tell_others(e.client, "paused/resumed")
 
         def restore_and_reset(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
             self.restore_defaults(self.controller.value, e.client)
@@ -423,7 +424,6 @@ class ControlPanel:
         @self.dt.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
             loop.post("settings", {"dt": DT_CHOICES[self.dt.value]}, key="dt", viewer=None if e.client is None else e.client.client_id)
-            self._tell_others(e.client, f"set the control period to {self.dt.value}")
 
         @self.segment_form.on_submit
         def _(e: viser.GuiEvent[Any]) -> None:
@@ -441,8 +441,7 @@ class ControlPanel:
 
         @self.robot.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
-            self._on_robot_change(self.robot.value)
-            self._tell_others(e.client, f"switched the robot to {self.robot.value}")
+            self._on_robot_change(self.robot.value, None if e.client is None else e.client.client_id)
 
         @self.rotor_inertia.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
@@ -450,38 +449,30 @@ class ControlPanel:
             loop.post("switches", {"rotor_inertia": on}, key="switch:rotor_inertia", viewer=None if e.client is None else e.client.client_id)
             # The defaults shown (and "Restore defaults") are those of the plant as it is now.
             self.rebuild_gains(self._plant_robot(on))
-            if e.client is not None:
-                self._tell_others(e.client, f"turned the motor rotor inertia {'on' if on else 'off'}")
 
         @self.controller_model.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
             loop.post("settings", {"controller_model": CONTROLLER_MODELS[self.controller_model.value]},
                       viewer=None if e.client is None else e.client.client_id)
-            if e.client is not None:
-                self._tell_others(e.client, f"set the controller's model to {self.controller_model.value}")
 
         for box, key in ((self.gravity_comp, "gravity_comp"), (self.joint_damping, "joint_damping"), (self.saturate, "saturate")):
             def on_switch(e: viser.GuiEvent[viser.GuiCheckboxHandle], box: viser.GuiCheckboxHandle = box,
                           key: str = key) -> None:
                 loop.post("switches", {key: bool(box.value)}, key=f"switch:{key}", viewer=None if e.client is None else e.client.client_id)
-                if e.client is not None:
-                    self._tell_others(e.client, f"turned {box.label.split(' (')[0].lower()} "
-                                                f"{'on' if box.value else 'off'}")
             box.on_update(on_switch)
         self.export_button.on_click(lambda e: self._on_export(e.client))
 
-    def _run_task(self) -> None:
+    def _run_task(self, client: viser.ClientHandle | None = None) -> None:
         # The task runs with exactly what the panel shows.
         self.loop.post("settings", {"controller": self.controller.value,
                                     "gravity_comp": bool(self.gravity_comp.value)})
-        self.loop.post("run_task")
+        self.loop.post("run_task", viewer=None if client is None else client.client_id)
 
     def _reset(self, client: viser.ClientHandle | None) -> None:
         """Reset, then (once the new run exists: `update_status`) say whether the gains it
         kept are stable at the period it runs with."""
         self._reset_check = (self.loop.generation, client)
         self.loop.post("reset", viewer=None if client is None else client.client_id)
-        self._tell_others(client, "reset the run")
 
     def _check_reset(self, st: Status) -> None:
         if self._reset_check is None or st.generation <= self._reset_check[0]:
@@ -519,12 +510,29 @@ class ControlPanel:
         with contextlib.suppress(Exception):  # a client that just left
             client.add_notification(title, message, auto_close_seconds=8.0 if level != "error" else 15.0, color=color)
 
-    def _tell_others(self, actor: viser.ClientHandle | None, what: str) -> None:
-        """Tell every other tab what `actor` changed: the simulation is shared."""
+    def on_command_applied(self, cmd: AnyCommand) -> None:
+        """`SimLoop.on_applied` (sim thread): tell the other tabs what a viewer's command did
+        (`shared_session.describe`), once per message and viewer within SHARED_NOTE_EVERY_S
+        (a dragged slider applies a command per tick)."""
+        if cmd.viewer is None:
+            return
+        what = describe(cmd, self.loop.runner.controller.name)
+        if what is None:
+            return
+        now = time.monotonic()
+        key = (cmd.viewer, what)
+        if now - self._shared_notes.get(key, -math.inf) < SHARED_NOTE_EVERY_S:
+            return
+        self._shared_notes[key] = now
+        self._tell_others(cmd.viewer, what)
+
+    def _tell_others(self, actor: viser.ClientHandle | int | None, what: str) -> None:
+        """Tell every other tab what `actor` (a tab or its client id) changed: the simulation is shared."""
         if actor is None:
             return
+        actor_id = actor if isinstance(actor, int) else actor.client_id
         for client in self.server.get_clients().values():
-            if client.client_id != actor.client_id:
+            if client.client_id != actor_id:
                 self._tell_viewer(client, f"Another viewer {what}.")
 
     def _tell_viewer(self, client: viser.ClientHandle, message: str) -> None:

@@ -143,6 +143,7 @@ class Dashboard:
         self.plot_panel, self.plots = self._build_plot_panel(self.loop.robot())
 
         self.panel = ControlPanel(self.server, self.loop, self._export, self._change_robot)
+        self.loop.on_applied = self.panel.on_command_applied  # "Another viewer …" once a command took effect
         self.panel.push_release.on_click(lambda _e: self._release_push())
         self.panel.push_enable.on_update(lambda _e: self._push_toggled())
         self.panel.follow.on_update(lambda e: self._follow_toggled(e.client is not None))
@@ -292,8 +293,8 @@ class Dashboard:
             self._park_push_handle(np.asarray(snap["x"], dtype=float))
         self.push.set_tether(None)
 
-    def _change_robot(self, name: str) -> None:
-        self.loop.post("robot", {"name": name})
+    def _change_robot(self, name: str, viewer: int | None = None) -> None:
+        self.loop.post("robot", {"name": name}, viewer=viewer)
 
     def _export(self, client: viser.ClientHandle | None) -> None:
         """Re-run the recorded session headlessly and send the bundle as a zip download."""
