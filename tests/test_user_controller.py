@@ -207,6 +207,27 @@ def test_a_subclass_registered_under_a_built_in_name_runs_its_own_law():
     assert soft.runner.engine == ref.runner.engine  # natively through the callback when built
 
 
+@pytest.mark.skipif(not native.available(), reason="needs the compiled engine")
+def test_a_registered_class_that_writes_into_its_arguments_runs_natively_as_on_the_python_engine():
+    """A Controller class gets writable q, q̇ on both engines (the callback copies the loop's
+    read-only arrays for it), so in-place code such as np.clip(q, …, out=q) runs alike."""
+    class ClippedPD(PD):
+        name = "clipped_pd"
+
+        def compute(self, t, q, dq):
+            np.clip(q, -3.0, 3.0, out=q)
+            return super().compute(t, q, dq)
+
+    try:
+        register_controller(ClippedPD)
+        runs = {e: Runner(Scenario(controller="clipped_pd", robot="iiwa14-course", dt=1e-3, duration=0.5,
+                                   engine=e)).run() for e in ("python", "native")}
+    finally:
+        CONTROLLERS.pop("clipped_pd", None)
+    assert not runs["native"].to_json()["stopped"]
+    np.testing.assert_allclose(runs["native"].log.arrays["q"], runs["python"].log.arrays["q"], atol=1e-9)
+
+
 def test_class_form_runs_a_controller_subclass_named_in_the_file():
     code = UserCode.from_file(f"{EXAMPLES / 'damped_pd_class.py'}:DampedPD")
     common = {"robot": "iiwa14-course", "dt": 1e-3, "duration": 2.0}

@@ -123,7 +123,8 @@ def configure_controller(engine: Any, controller: Controller) -> None:
         fn, check = callbacks()
     else:  # a Python Controller class: its compute(), converted by the loop
         def fn(t: float, q: np.ndarray, dq: np.ndarray, p: Any, v: Any, a: Any) -> Any:
-            return controller.compute(t, q, dq)
+            # Writable copies, as the Python engine's compute() gets them (the loop's are read-only).
+            return controller.compute(t, q.copy(), dq.copy())
 
         def check(t: float, out: Any) -> np.ndarray:
             return np.asarray(out, dtype=float).reshape(-1)
