@@ -24,7 +24,7 @@ API_VERSION = 2
 sources (a checkout updated without a rebuild) is reported as such and not used."""
 
 try:
-    from . import _engine  # type: ignore[attr-defined]
+    from . import _engine  # type: ignore[attr-defined,unused-ignore]  # (found when tests import it by name)
 except ImportError as exc:  # not compiled (see setup.py): the Python engine is used
     _engine = None
     IMPORT_ERROR: str | None = f"{type(exc).__name__}: {exc}"
