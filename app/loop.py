@@ -121,6 +121,7 @@ class Status(msgspec.Struct):
     engine: str = "python"  # "native" (compiled tick) or "python"
     model: str = ""  # the model in use: "rotor inertia on · controller model: plant"
     rotor_inertia: bool = False
+    stopped_by: str = "diverged"  # why `diverged` is set: "diverged" (a guard) or "user_code" (a user file failed)
 
 
 @dataclass
@@ -255,6 +256,7 @@ class SimLoop:
                       margin=float(margin), saturated=bool(r.sim.flags.saturated), at_limit=bool(r.sim.flags.at_limit),
                       paused=self.paused, task_running=self.task_running,
                       diverged=None if d is None else d.reason, diverged_at=None if d is None else float(d.t),
+                      stopped_by=r.stopped_by,
                       warnings=list(r.warnings[-5:]), generation=self.generation, ticks=int(r.ticks),
                       task_end=float(r.goal_times[-1]) if self.task_running and r.goal_times else None)
 

@@ -579,14 +579,20 @@ class ControlPanel:
             f"<div title='{_strip_tags(r)}' style='white-space:nowrap;overflow:hidden;text-overflow:ellipsis;"
             f"height:1.5em'>{r or '&nbsp;'}</div>" for r in rows[:cls.STATUS_ROWS])
         return ("<div data-testid='kuka-status' style='font-family:ui-monospace,monospace;font-size:12px;"
-                f"line-height:1.5;padding:4px 2px;height:{1.5 * cls.STATUS_ROWS}em;overflow:hidden;color:#2b2d31'>"
+                f"line-height:1.5;padding:4px 2px;box-sizing:content-box;height:{1.5 * cls.STATUS_ROWS}em;"
+                # (content-box: the rows' height plus the padding; viser's CSS makes boxes border-box,
+                # which cut the fifth row; the margin keeps it clear of the tab bar below)
+                "margin-bottom:10px;overflow:hidden;color:#2b2d31'>"
                 + cells + "</div>")
 
     @staticmethod
     def _status_rows(st: Status, viewers: int) -> list[str]:
         m = st.margin
         color = "#1a7f37" if m < 1.0 else ("#a66f00" if m < 1.6 else "#c00000")
-        if st.diverged:
+        user_code = st.diverged is not None and st.stopped_by == "user_code"
+        if user_code:
+            state = "paused: your controller failed"
+        elif st.diverged:
             state = "DIVERGED"
         elif st.paused:
             state = "paused"
@@ -606,11 +612,15 @@ class ControlPanel:
             f"<b>t</b> {st.t:7.3f} s &nbsp; <b>RTF</b> {st.rtf:4.2f} ({speed}) &nbsp; <b>{state}</b>",
             (f"<b>{st.controller}</b> @ {1.0 / st.dt:,.0f} Hz (dt {st.dt * 1e3:g} ms) on {st.robot}"
             f" · {st.engine} engine"),
-            (f"<b>stability margin</b> dt·λmax(M⁻¹(D+dt·K/2)) = <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
-            f" (unstable ≥ 2)"),
+            # The number first: the panel is narrow, and the end of a row is what gets cut.
+            (f"<b>stability margin</b> <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
+             f" (unstable ≥ 2) = dt·λmax(M⁻¹(D+dt·K/2))"),
             f"<b>viewers</b> {viewers} · {st.model}" + (" · " + " · ".join(flags) if flags else ""),
         ]
-        if st.diverged:
+        if user_code:  # nothing is lost: the failing tick did nothing
+            rows.append(f"<span style='color:#c00000'>Paused at t = {st.diverged_at:.3f} s: {st.diverged}. "
+                        "Save a fixed file to go on, or Reset.</span>")
+        elif st.diverged:
             rows.append(f"<span style='color:#c00000'>Stopped at t = {st.diverged_at:.3f} s: {st.diverged}. "
                         "Reset to start again.</span>")
         return rows

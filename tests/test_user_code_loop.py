@@ -333,3 +333,19 @@ def test_a_session_whose_only_user_code_is_in_an_event_is_refused_without_allow_
     assert main(["run", "--session", str(session)]) == 2
     assert "embeds the source of my_pd.py" in capsys.readouterr().err
     assert main(["run", "--session", str(session), "--allow-code", "--json"]) == 0
+
+
+def test_the_status_line_says_paused_not_diverged_when_a_user_file_failed():
+    """A failing file pauses the run with nothing lost: the status line must not say DIVERGED
+    (a guard's stop, which needs a Reset) but what the notification says: save a fixed file."""
+    from kuka_lab_app.loop import Status
+    from kuka_lab_app.panel import ControlPanel
+
+    common = {"robot": "iiwa14", "controller": "live_pd.py", "t": 2.001, "dt": 5e-4, "rtf": 0.0, "speed": 1.0, "margin": 0.38,
+                  "saturated": False, "at_limit": False, "paused": True, "task_running": True, "diverged_at": 2.001, "warnings": [],
+                  "generation": 1, "task_end": 10.0, "ticks": 4002}
+    reason = "live_pd.py:6 controller returned a non-finite torque (nan on joint 1) at t = 2.0005 s"
+    user = " ".join(ControlPanel._status_rows(Status(diverged=reason, stopped_by="user_code", **common), 1))
+    guard = " ".join(ControlPanel._status_rows(Status(diverged="velocity guard", stopped_by="diverged", **common), 1))
+    assert "paused: your controller failed" in user and "Save a fixed file to go on" in user and "DIVERGED" not in user
+    assert "DIVERGED" in guard and "Reset to start again" in guard
