@@ -28,6 +28,7 @@ Code is only ever executed from a `UserCode` the user made from a file they name
 
 from __future__ import annotations
 
+import ast
 import copy
 import hashlib
 import inspect
@@ -358,6 +359,7 @@ class UserController(Controller):
         self._sampled_key: tuple[str, float] | None = None  # frozen_sample's cache
         self._sampled: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._fn = self.file.function("probe" if probing else "real")
+        self._result_line: int | None = None  # (`_line`, found on the first bad result)
         self._invoke = _guarded(self._fn)
         super().__init__(robot, gains)
         self.model_view = ModelView(self.robot)
@@ -466,7 +468,11 @@ class UserController(Controller):
         return tau
 
     def _line(self) -> str:
-        line = getattr(getattr(self._fn, "__code__", None), "co_firstlineno", None)
+        """`file.py:LINE` for what the function returned: its one `return` statement's line,
+        else (several returns, or none found) the `def` line."""
+        if self._result_line is None:
+            self._result_line = _return_line(self._fn, self.code.source) or 0
+        line = self._result_line
         return f"{Path(self.code.filename).name}:{line}" if line else Path(self.code.filename).name
 
     def _fail(self, message: str) -> UserCodeError:
@@ -518,6 +524,31 @@ class UserController(Controller):
         other.joint_schedule, other.task_schedule = self.joint_schedule, self.task_schedule
         other.dt = self.dt
         return other
+
+
+def _return_line(fn: Callable[..., Any], source: str) -> int | None:
+    """The line of `fn`'s only `return` in `source` (nested functions' returns not counted);
+    else its `def` line. None if the function is not found in the source."""
+    first = getattr(getattr(fn, "__code__", None), "co_firstlineno", None)
+    if first is None:
+        return None
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return first
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and first in (
+                node.lineno, *(d.lineno for d in node.decorator_list)):
+            returns: list[ast.Return] = []
+            todo: list[ast.AST] = list(node.body)
+            while todo:
+                child = todo.pop()
+                if isinstance(child, ast.Return):
+                    returns.append(child)
+                if not isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda, ast.ClassDef)):
+                    todo.extend(ast.iter_child_nodes(child))
+            return returns[0].lineno if len(returns) == 1 else node.lineno
+    return first
 
 
 def _gains_type(label: str, gains: dict[str, Any]) -> type[msgspec.Struct]:

@@ -203,7 +203,7 @@ def test_a_wrong_shape_or_a_nan_pauses_with_the_file_and_line(tmp_path, source, 
     assert not hand.ticks(10)
     assert hand.loop.paused and hand.runner.stopped_by == "user_code"
     level, message = hand.events[-1]
-    assert level == "error" and "odd.py:1 " in message and expected in message
+    assert level == "error" and "odd.py:2 " in message and expected in message  # the return's line
 
 
 # -- the watchdog ---------------------------------------------------------------------------------------

@@ -120,12 +120,15 @@ def test_ref_gives_both_plans_the_model_and_dt_and_cannot_be_written(tmp_path, e
 
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("body, message, t_fail", [
-    ("def controller(t, q, dq):\n    return np.zeros(3)\n", "bad.py:2 controller returned shape (3,), expected 7 torques", 0.0),
+    ("def controller(t, q, dq):\n    return np.zeros(3)\n", "bad.py:3 controller returned shape (3,), expected 7 torques", 0.0),
     ("def controller(t, q, dq):\n    if t > 0.1:\n        raise RuntimeError('boom')\n    return [0.0] * 7\n",
      "bad.py:4 RuntimeError in controller(t = 0.1010 s): boom", 0.101),
-    ("def controller(t, q, dq):\n    return np.full(7, np.nan)\n", "bad.py:2 controller returned a non-finite torque", 0.0),
+    ("def controller(t, q, dq):\n    return np.full(7, np.nan)\n", "bad.py:3 controller returned a non-finite torque", 0.0),
     ("def controller(t, q, dq):\n    q[0] = 1.0\n    return np.zeros(7)\n", "bad.py:3 ValueError in controller", 0.0),
-    ("def controller(t, q, dq):\n    return 'torques'\n", "bad.py:2 controller returned str, expected 7 torques", 0.0),
+    ("def controller(t, q, dq):\n    return 'torques'\n", "bad.py:3 controller returned str, expected 7 torques", 0.0),
+    # several returns: the line of the def (which return gave it is not known after the call)
+    ("def controller(t, q, dq):\n    if t > 1.0:\n        return np.zeros(7)\n    return np.zeros(3)\n",
+     "bad.py:2 controller returned shape (3,), expected 7 torques", 0.0),
     ("GAINS = {'D': 2.0}\ndef controller(t, q, dq, ref, gains):\n    return gains['P'] * (ref.q - q)\n",
      ("bad.py:4 KeyError in controller(t = 0.0000 s): 'P' (gains has the file's GAINS only: D; declare it, "
      "e.g. GAINS = {'P': 1.0})"), 0.0),
@@ -153,7 +156,7 @@ def test_cli_exit_codes_for_user_files(tmp_path, capsys):
     shape = write(tmp_path, "shape.py", "def controller(t, q, dq):\n    return [0.0] * 3\n")
     assert main(["run", "--controller", str(shape), "--robot", "iiwa14-course", "--duration", "0.2", "--json"]) == 3
     obj = json.loads(capsys.readouterr().out)
-    assert obj["stopped_by"] == "user_code" and "shape.py:1" in obj["diverged_reason"]
+    assert obj["stopped_by"] == "user_code" and "shape.py:2" in obj["diverged_reason"]
 
 
 def test_gains_of_a_file_are_validated_by_name(tmp_path):
