@@ -32,7 +32,7 @@ import msgspec
 from .sim import SimOptions
 from .user_controller import UserCode
 
-MAX_GOAL_M = 1e3  # |goal coordinate| bound [m]: the arms reach ~1.3 m, more is a unit typo
+MAX_GOAL_M = 10.0  # |goal coordinate| bound [m]: the arms reach ~1.3 m; more is a unit typo (700 = mm)
 MIN_SEGMENT_S = 1e-6  # shortest min-jerk segment [s] (its 1/T⁵ overflows below)
 
 Vec3 = tuple[float, float, float]

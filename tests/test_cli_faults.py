@@ -125,7 +125,7 @@ CASES: dict[str, tuple[Callable[[Path], list[str]], int, str | None, object]] = 
         EMPTY),
     "run-goal-1e200": (
         lambda t: ["run", "--controller", "pd", "--goal", "0.5", "0", "0.5", "--goal", "1e200", "0", "0", "--json"],
-        2, r"--goal 2: 1e\+200 m is not a position to send an arm to \(each of x y z must be finite, within ±1000 m\)",
+        2, r"--goal 2: 1e\+200 m is not a position to send an arm to \(each of x y z must be finite, within ±10 m; goals are in metres\)",
         EMPTY),
     "run-segment-time-1e-70": (
         lambda t: ["run", "--controller", "pd", "--segment-time", "1e-70", "--json"],

@@ -111,7 +111,7 @@ def test_version_1_session_without_an_engine_replays_on_the_python_engine(result
     (lambda d: d["scenario"].update(events=[{"step": 3, "kind": "teleport"}]),
      "scenario.events[0].kind: unknown event kind 'teleport'; choose one of: gains, switches, goals"),
     (lambda d: d["scenario"].update(events=[{"step": 3, "kind": "goals", "data": {"goals": [[1e9, 0, 0]]}}]),
-     "scenario.events[0].data: goal 1 [1000000000.0, 0.0, 0.0] is more than 1000 m from the base"),
+     "scenario.events[0].data: goal 1 [1000000000.0, 0.0, 0.0] is more than 10 m from the base"),
     (lambda d: d["scenario"].update(events=[{"step": 3, "kind": "force", "data": {"force": [1, 2]}}]),
      "scenario.events[0].data.force: expected a list of length 3, got [1, 2]"),
     (lambda d: d["scenario"].update(gains={"K": -1}), "impedance gains"),

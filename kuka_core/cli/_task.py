@@ -19,6 +19,7 @@ from typing import Any
 
 from .. import progress, strict_json
 from ..budget import DEFAULT_MAX_LOG_BYTES, LogBudgetError, check_log_budget
+from ..events import MAX_GOAL_M
 from ..export import (
     RUN_FILES,
     ExportError,
@@ -34,7 +35,6 @@ from ..user_controller import UserCode, UserCodeError
 from ._common import UsageError, _robot
 
 AUTO_DT_MAX = 1e-3  # the longest control period the automatic choice takes [s]
-MAX_GOAL_M = 1e3  # --goal coordinates beyond this are typos, not experiments (the arms reach ~1.3 m) [m]
 MIN_SEGMENT_S = 1e-6  # shorter min-jerk segments overflow (1/T⁵ for T ≲ 1e-62) and mean a jump anyway [s]
 MAX_SUBSTEPS = 10_000  # --substeps above this would run for hours (and overflow the native engine's int)
 PROGRESS_EVERY_S = 0.5  # simulated time between progress updates [s]
@@ -126,7 +126,7 @@ def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
             far = [v for v in goal if not abs(v) <= MAX_GOAL_M]  # also catches NaN
             if far:
                 raise UsageError(f"--goal {k}: {far[0]:g} m is not a position to send an arm to (each of x y z "
-                                 f"must be finite, within ±{MAX_GOAL_M:g} m)")
+                                 f"must be finite, within ±{MAX_GOAL_M:g} m; goals are in metres)")
         changes["goals"] = [list(g) for g in args.goal]
     if args.segment_time:
         short = [v for v in args.segment_time if not v >= MIN_SEGMENT_S]
