@@ -152,6 +152,13 @@ def test_diverging_run_exits_3_and_keeps_a_finite_partial_log(tmp_path, capsys):
     assert "Diverged at t = " in (tmp_path / "D" / "report.html").read_text()
 
 
+def test_a_diverging_run_in_text_mode_says_so_in_one_line_on_stderr(capsys):
+    code, out, err = run(capsys, "run", "--controller", "pd", "--dt", "0.1", *SHORT)
+    assert code == 3 and "DIVERGED at t = " in out
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("kuka-lab: diverged at t = ") and "stability margin" in lines[0]
+
+
 def test_compare_runs_six_labelled_rows_and_writes_each(tmp_path, capsys):
     code, out, _err = run(capsys, "compare", "--segment-time", "0.5", "--hold-time", "0.1", "--json",
                          "--out", str(tmp_path / "C"))

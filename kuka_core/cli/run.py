@@ -183,5 +183,6 @@ def _print_run(obj: dict[str, Any], result: RunResult) -> None:
             print(f"kuka-lab: stopped: {obj['diverged_reason']}", file=sys.stderr)
         else:
             emit(f"DIVERGED at t = {obj['diverged_at_s']:.4f} s: {obj['diverged_reason']}")
+            print(f"kuka-lab: diverged at t = {obj['diverged_at_s']:.4f} s: {obj['diverged_reason']}", file=sys.stderr)
     if obj.get("files"):
         emit("wrote " + ", ".join(obj["files"]))
