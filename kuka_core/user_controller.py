@@ -145,10 +145,13 @@ class LoadedFile:
         self.probe = _exec_module(code, self.compiled, f"kuka_user_{stem}_probe")
         fn = self.real.get(code.function)
         if not callable(fn):
-            defined = sorted(k for k, v in self.real.items() if inspect.isfunction(v) and not k.startswith("_"))
-            raise UserCodeError(f"{code.label}: no function {code.function!r} in {Path(code.filename).name}"
-                                + (f" (it defines: {', '.join(defined)}; pick one with {Path(code.filename).name}:NAME)"
-                                   if defined else ""))
+            module = self.real.get("__name__")
+            defined = sorted(k for k, v in self.real.items() if not k.startswith("_") and (
+                inspect.isfunction(v) or (isinstance(v, type) and issubclass(v, Controller)
+                                          and v.__module__ == module)))
+            name = Path(code.filename).name
+            raise UserCodeError(f"{name}: no function {code.function!r}"
+                                + (f" (it defines: {', '.join(defined)}; pick one with {name}:NAME)" if defined else ""))
         # The richer path: FILE.py:ClassName naming a subclass of kuka_core.Controller.
         self.controller_class: type[Controller] | None = (
             fn if isinstance(fn, type) and issubclass(fn, Controller) else None)
@@ -441,9 +444,9 @@ class UserController(Controller):
         """What a KeyError on `gains` most likely means: a gain the file's GAINS does not declare."""
         if isinstance(exc, KeyError) and exc.args and isinstance(exc.args[0], str) and self.file.n_args == 5 \
                 and exc.args[0] not in self.gains_view:
-            declared = ", ".join(self.gains_view) or "none"
-            return (f" (gains has the file's GAINS only: {declared}; declare it, e.g. "
-                    f"GAINS = {{{exc.args[0]!r}: 1.0}})")
+            declared = (f"the file's GAINS has only {', '.join(self.gains_view)}" if self.gains_view
+                        else "the file declares no GAINS")
+            return f" ({declared}; declare it, e.g. GAINS = {{{exc.args[0]!r}: 1.0}})"
         return ""
 
     def _checked(self, t: float, out: Any) -> np.ndarray:

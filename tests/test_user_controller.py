@@ -130,7 +130,7 @@ def test_ref_gives_both_plans_the_model_and_dt_and_cannot_be_written(tmp_path, e
     ("def controller(t, q, dq):\n    if t > 1.0:\n        return np.zeros(7)\n    return np.zeros(3)\n",
      "bad.py:2 controller returned shape (3,), expected 7 torques", 0.0),
     ("GAINS = {'D': 2.0}\ndef controller(t, q, dq, ref, gains):\n    return gains['P'] * (ref.q - q)\n",
-     ("bad.py:4 KeyError in controller(t = 0.0000 s): 'P' (gains has the file's GAINS only: D; declare it, "
+     ("bad.py:4 KeyError in controller(t = 0.0000 s): 'P' (the file's GAINS has only D; declare it, "
      "e.g. GAINS = {'P': 1.0})"), 0.0),
 ])
 def test_a_failing_controller_stops_the_run_with_file_and_line(tmp_path, engine, body, message, t_fail):
@@ -152,7 +152,7 @@ def test_cli_exit_codes_for_user_files(tmp_path, capsys):
     assert main(["run", "--controller", str(two), "--robot", "iiwa14-course"]) == 2
     assert "two.py:1 controller takes 2 arguments; expected (t, q, dq) or (t, q, dq, ref, gains)" in capsys.readouterr().err
     assert main(["run", "--controller", f"{two}:law", "--robot", "iiwa14-course"]) == 2
-    assert "no function 'law' in two.py (it defines: controller" in capsys.readouterr().err
+    assert "two.py: no function 'law' (it defines: controller" in capsys.readouterr().err
     shape = write(tmp_path, "shape.py", "def controller(t, q, dq):\n    return [0.0] * 3\n")
     assert main(["run", "--controller", str(shape), "--robot", "iiwa14-course", "--duration", "0.2", "--json"]) == 3
     obj = json.loads(capsys.readouterr().out)
@@ -240,3 +240,10 @@ def test_class_form_runs_a_controller_subclass_named_in_the_file():
     np.testing.assert_allclose(damped.log.column("tau"), plain.log.column("tau"), rtol=0, atol=1e-9)
     with pytest.raises(ValueError, match="c"):
         Runner(Scenario(controller=code.label, user_code=[code], gains={"c": -1.0}, **common))
+
+
+def test_a_class_file_named_without_its_class_says_which_class_to_pick(capsys):
+    code = main(["run", "--controller", str(EXAMPLES / "damped_pd_class.py"), "--duration", "0.1"])
+    assert code == 2
+    assert capsys.readouterr().err.strip() == ("kuka-lab: error: damped_pd_class.py: no function 'controller' "
+                                               "(it defines: DampedPD; pick one with damped_pd_class.py:NAME)")
