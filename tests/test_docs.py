@@ -20,6 +20,6 @@ def test_each_command_s_help_in_docs_cli_md_is_the_live_help(command, capsys, mo
         main([command, "-h"])
     assert exc.value.code == 0
     live = capsys.readouterr().out
-    block = re.search(rf"## kuka-lab {command}\n\n```\n(.*?)```", CLI_MD.read_text(), re.S)
+    block = re.search(rf"## kuka-lab {command}\n\n```\n(.*?)```", CLI_MD.read_text(), re.DOTALL)
     assert block is not None, f"docs/cli.md has no block for kuka-lab {command}"
     assert block.group(1).strip() == live.strip(), f"docs/cli.md's kuka-lab {command} block is stale"

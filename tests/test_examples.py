@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import re
 import socket
 import subprocess
@@ -91,3 +92,13 @@ def test_05_compare_every_default_within_a_fifth_of_a_millimetre():
 def test_06_a_wrong_model_degrades_computed_torque_by_orders_of_magnitude():
     out = load("06_model_mismatch.py").main()
     assert out["plant"] < 1e-4 and out["links_only"] > 100 * out["plant"] and out["course"] > 100 * out["plant"]
+
+
+def test_the_readme_s_targets_file_runs_reachable_ones_within_1_mm_and_the_far_one_unreachable(capsys):
+    """README: `kuka-lab ik --targets examples/targets.csv` (the file ships with the repository)."""
+    from kuka_core.cli import main
+
+    assert main(["ik", "--targets", str(EXAMPLES / "targets.csv"), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["success"] for r in rows] == [True, True, True, True, False]
+    assert all(r["error"] < 1e-3 for r in rows[:4]) and rows[4]["error"] > 0.2  # 1.2 m out: ~0.26 m short
