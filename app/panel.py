@@ -339,8 +339,9 @@ class ControlPanel:
             box.value = format_number(v)
         self._post_gains(name, {key: values[0] if spec.kind == "scalar" else values}, e.client)
 
-    def restore_defaults(self, name: str, client: viser.ClientHandle | None = None) -> None:
-        """Put `name`'s gains back to the robot's defaults (fields, sliders, simulation)."""
+    def restore_defaults(self, name: str, client: viser.ClientHandle | None = None, say: bool = True) -> None:
+        """Put `name`'s gains back to the robot's defaults (fields, sliders, simulation);
+        `say`: tell `client` what was loaded (not when a Reset follows at once)."""
         gw = self.gain_widgets[name]
         for key, spec in gw.specs.items():
             if spec.kind == "switch":
@@ -353,6 +354,13 @@ class ControlPanel:
             slider.label = self._scale_label(group, 1.0)
         self._post_gains(name, dict(gw.defaults), None)
         self._tell_others(client, f"restored {name}'s default gains")
+        # Say what was loaded: after a rotor-inertia switch the defaults are another arm's.
+        st = self.loop.status()
+        arm = f"{st.robot}, rotor inertia {'on' if st.rotor_inertia else 'off (links only)'}"
+        then = (" The run was stopped: press Reset to run with them." if st.diverged is not None
+                else " The stability margin in the status line updates within 0.1 s of sim time.")
+        if say:
+            self._tell(client, "info", f"Loaded {name}'s default gains for {arm}.{then}")
 
     def _post_gains(self, controller: str, changes: dict[str, Any], client: viser.ClientHandle | None) -> None:
         if controller != self.controller.value:
@@ -410,7 +418,7 @@ class ControlPanel:
             loop.post("toggle_pause", viewer=None if e.client is None else e.client.client_id)
 
         def restore_and_reset(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
-            self.restore_defaults(self.controller.value, e.client)
+            self.restore_defaults(self.controller.value, e.client, say=False)
             self._reset(e.client)
 
         self.run_button.on_click(run)

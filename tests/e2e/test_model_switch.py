@@ -74,3 +74,4 @@ def test_switching_it_off_mid_run_warns_at_once_and_restore_defaults_fixes_it(pg
     pg.get_by_role("button", name="Restore defaults", exact=True).click()
     wait_until(lambda: np.array_equal(iiwa_dash.loop.runner.controller.P, ROBOT_DEFAULT_GAINS["iiwa14"]["pd"]["P"]),
                pg, what="the links-only defaults")
+    pg.get_by_text("Loaded pd's default gains for iiwa14, rotor inertia off (links only).").first.wait_for()
