@@ -7,8 +7,11 @@ Playwright actions and screenshots take seconds; the timeouts are generous on pu
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -116,3 +119,54 @@ def screenshot_path(tmp_path_factory) -> Path:
 
 def pytest_report_header(config):
     return f"e2e: chromium {'found' if CHROMIUM.exists() else 'MISSING'} at {CHROMIUM}; cpus {os.cpu_count()}"
+
+
+# -- page helpers the test files share ---------------------------------------------------------
+
+def wait_until(predicate, page=None, timeout: float = 60.0, what: str = "condition") -> float:
+    """Poll server-side state until `predicate()` (letting Playwright deliver page events
+    meanwhile when a `page` is given); returns the wall seconds it took."""
+    start = time.perf_counter()
+    while not predicate():
+        if time.perf_counter() - start > timeout:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        if page is not None:
+            page.wait_for_timeout(50)
+        else:
+            time.sleep(0.02)
+    return time.perf_counter() - start
+
+
+def open_tab(page, name: str) -> None:
+    page.get_by_role("tab", name=name).click()
+
+
+def choose(page, label: str, option: str) -> None:
+    """Pick `option` in a viser dropdown (a Mantine Select: an input with role combobox,
+    labelled by the row's <label for=…>, and a listbox of role option)."""
+    page.get_by_role("combobox", name=label).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def text_field(scope, label: str):
+    """The text input in the row labelled `label` (viser's text inputs carry no id for the
+    label's `for`, so the row is found from its <label>)."""
+    row = scope.locator("label").filter(has_text=re.compile(rf"^{re.escape(label)}$")).locator("visible=true").first
+    return row.locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]").locator("input")
+
+
+def scale_thumb(page, group: str):
+    """The thumb of the visible "<group> × default" slider (scales the default vector)."""
+    label = page.locator("label").filter(has_text=re.compile(rf"^{re.escape(group)} × default")).locator("visible=true").first
+    return page.locator(f'[id="{label.get_attribute("for")}"]').get_by_role("slider")
+
+
+def notification(page, pattern: str):
+    return page.locator(".mantine-Notification-root").filter(has_text=re.compile(pattern)).first
+
+
+def close_notifications(page) -> None:
+    buttons = page.locator(".mantine-Notification-closeButton")
+    for _ in range(buttons.count()):
+        with contextlib.suppress(Exception):  # it closed itself meanwhile
+            buttons.first.click(timeout=5_000)

@@ -10,7 +10,6 @@ makes it the README's picture.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import math
@@ -19,6 +18,14 @@ import time
 import zipfile
 
 import numpy as np
+from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
+    choose,
+    close_notifications,
+    open_tab,
+    scale_thumb,
+    text_field,
+    wait_until,
+)
 from PIL import Image  # Pillow comes with viser (through imageio)
 
 from kuka_core import native
@@ -27,51 +34,16 @@ from kuka_core.controllers import make_controller
 GOAL_1 = np.array([0.7, 0.2, 0.7])
 
 
-def wait_until(predicate, timeout: float = 60.0, what: str = "condition", page=None) -> None:
-    """Poll server-side state (letting Playwright deliver page events meanwhile)."""
-    end = time.perf_counter() + timeout
-    while not predicate():
-        if time.perf_counter() > end:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        if page is not None:
-            page.wait_for_timeout(50)
-        else:
-            time.sleep(0.02)
-
-
 def sim_advances(dash, seconds: float = 0.5) -> bool:
     t0 = dash.loop.status().t
     time.sleep(seconds)
     return dash.loop.status().t > t0
 
 
-def open_tab(page, name: str) -> None:
-    page.get_by_role("tab", name=name).click()
-
-
-def choose(page, label: str, option: str) -> None:
-    """Pick `option` in a viser dropdown (a Mantine Select: an input with role combobox,
-    labelled by the row's <label for=…>, and a listbox of role option)."""
-    page.get_by_role("combobox", name=label).click()
-    page.get_by_role("option", name=option, exact=True).click()
-
-
-def text_field(scope, label: str):
-    """The text input in the row labelled `label` (found from its <label>)."""
-    row = scope.locator("label").filter(has_text=re.compile(rf"^{re.escape(label)}$")).locator("visible=true").first
-    return row.locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]").locator("input")
-
-
 def gain_field(page, form_label: str, field_label: str):
     """A per-joint gain field inside the visible gain form headed `form_label`."""
     form = page.locator("form").filter(has_text=form_label).locator("visible=true").first
     return text_field(form, field_label)
-
-
-def scale_thumb(page, group: str):
-    """The thumb of the visible "<group> × default" slider (scales the default vector)."""
-    label = page.locator("label").filter(has_text=re.compile(rf"^{re.escape(group)} × default")).locator("visible=true").first
-    return page.locator(f'[id="{label.get_attribute("for")}"]').get_by_role("slider")
 
 
 def type_number(field, text: str) -> None:
@@ -81,13 +53,6 @@ def type_number(field, text: str) -> None:
 
 def gains_equal(value, expected: float) -> bool:
     return bool(np.allclose(np.asarray(value, dtype=float), expected))
-
-
-def close_notifications(page) -> None:
-    buttons = page.locator(".mantine-Notification-closeButton")
-    for _ in range(buttons.count()):
-        with contextlib.suppress(Exception):  # it closed itself meanwhile
-            buttons.first.click(timeout=5_000)
 
 
 # -- looking at it -----------------------------------------------------------------------------

@@ -10,7 +10,6 @@ action goes through the page.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import re
 import time
@@ -18,31 +17,18 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
+    close_notifications,
+    free_port,
+    open_tab,
+    wait_until,
+)
 from PIL import Image
 
 ROBOT = "iiwa14-course"
 GOALS = [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]
 VIEWPORT = {"width": 1600, "height": 950}  # as conftest.py
 TIMEOUT_MS = 90_000
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def wait_until(predicate, timeout: float = 60.0, what: str = "condition", page=None) -> None:
-    end = time.perf_counter() + timeout
-    while not predicate():
-        if time.perf_counter() > end:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        if page is not None:
-            page.wait_for_timeout(50)
-        else:
-            time.sleep(0.02)
 
 
 def drag(goal, position) -> None:
@@ -52,23 +38,12 @@ def drag(goal, position) -> None:
     goal._on_gizmo(SimpleNamespace(phase="end"))
 
 
-def open_tab(page, name: str) -> None:
-    page.get_by_role("tab", name=name).click()
-
-
 def ee_at(dash, t: float) -> np.ndarray:
     """The logged end-effector position at sim time `t` (within one tick)."""
     w = dash.loop.window(seconds=60.0, max_points=10**7)
     k = int(np.argmin(np.abs(w["t"] - t)))
     assert abs(w["t"][k] - t) <= dash.loop.status().dt + 1e-12
     return w["x"][k]
-
-
-def close_notifications(page) -> None:
-    buttons = page.locator(".mantine-Notification-closeButton")
-    for _ in range(buttons.count()):
-        with contextlib.suppress(Exception):  # it closed itself meanwhile
-            buttons.first.click(timeout=5_000)
 
 
 def status_text(page) -> str:

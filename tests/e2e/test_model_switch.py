@@ -7,11 +7,9 @@ Pinned to `iiwa14` on purpose: the switch is what these tests are about.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
-from conftest import TIMEOUT_MS, VIEWPORT, free_port  # tests/e2e/conftest.py (rootdir-relative import)
+from conftest import TIMEOUT_MS, VIEWPORT, free_port, wait_until  # tests/e2e/conftest.py (rootdir-relative import)
 
 from kuka_core.controllers.defaults import IIWA14_ROTOR_GAINS, ROBOT_DEFAULT_GAINS
 
@@ -40,14 +38,6 @@ def pg(browser, iiwa_dash):
     assert errors == []
     assert iiwa_dash.loop.alive and list(iiwa_dash.loop.errors) == []
     page.close()
-
-
-def wait_until(predicate, page, timeout: float = 60.0, what: str = "condition") -> None:
-    end = time.perf_counter() + timeout
-    while not predicate():
-        if time.perf_counter() > end:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        page.wait_for_timeout(50)
 
 
 def test_rotor_inertia_is_on_and_shown_in_the_status_line(pg, iiwa_dash):

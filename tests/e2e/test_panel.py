@@ -7,14 +7,23 @@ dashboard and one tab, run in file order, and each leaves pd with its default ga
 
 from __future__ import annotations
 
-import contextlib
 import math
 import re
-import time
 
 import numpy as np
 import pytest
-from conftest import TIMEOUT_MS, VIEWPORT, free_port  # tests/e2e/conftest.py (rootdir-relative import)
+from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
+    TIMEOUT_MS,
+    VIEWPORT,
+    choose,
+    close_notifications,
+    free_port,
+    notification,
+    open_tab,
+    scale_thumb,
+    text_field,
+    wait_until,
+)
 
 
 def is_orange(css_rgb: str) -> bool:
@@ -60,55 +69,14 @@ def pg(tab, course_dash):
     assert course_dash.loop.alive
 
 
-def wait_until(predicate, page, timeout: float = 60.0, what: str = "condition") -> None:
-    end = time.perf_counter() + timeout
-    while not predicate():
-        if time.perf_counter() > end:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        page.wait_for_timeout(50)
-
-
-def open_tab(page, name: str) -> None:
-    page.get_by_role("tab", name=name).click()
-
-
-def choose(page, label: str, option: str) -> None:
-    page.get_by_role("combobox", name=label).click()
-    page.get_by_role("option", name=option, exact=True).click()
-
-
-def text_field(scope, label: str):
-    """The text input in the row labelled `label` (viser's text inputs carry no id for the
-    label's `for`, so the row is found from its <label>)."""
-    row = scope.locator("label").filter(has_text=re.compile(rf"^{re.escape(label)}$")).locator("visible=true").first
-    return row.locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]").locator("input")
-
-
 def form_field(page, form_label: str, field_label: str):
     """The text input `field_label` inside the visible form headed `form_label`."""
     form = page.locator("form").filter(has_text=form_label).locator("visible=true").first
     return text_field(form, field_label)
 
 
-def scale_thumb(page, group: str):
-    """The thumb of the visible "<group> × default" slider."""
-    label = page.locator("label").filter(has_text=re.compile(rf"^{re.escape(group)} × default")).locator("visible=true").first
-    return page.locator(f'[id="{label.get_attribute("for")}"]').get_by_role("slider")
-
-
 def gains_of(dash, key: str) -> np.ndarray:
     return np.broadcast_to(np.asarray(getattr(dash.loop.runner.controller.gains, key), dtype=float), (7,))
-
-
-def notification(page, pattern: str):
-    return page.locator(".mantine-Notification-root").filter(has_text=re.compile(pattern)).first
-
-
-def close_notifications(page) -> None:
-    buttons = page.locator(".mantine-Notification-closeButton")
-    for _ in range(buttons.count()):
-        with contextlib.suppress(Exception):
-            buttons.first.click(timeout=5_000)
 
 
 def restore_pd_defaults(page, dash) -> None:

@@ -7,13 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import free_port  # tests/e2e/conftest.py (rootdir-relative import)
+
 REPO = Path(__file__).resolve().parents[2]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def serve(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:

@@ -7,10 +7,15 @@ from __future__ import annotations
 
 import re
 import textwrap
-import time
 
 import pytest
-from conftest import TIMEOUT_MS, VIEWPORT, free_port  # tests/e2e/conftest.py (rootdir-relative import)
+from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
+    TIMEOUT_MS,
+    VIEWPORT,
+    free_port,
+    notification,
+    wait_until,
+)
 
 PD = textwrap.dedent("""\
     GAINS = {"P": 100.0, "D": 2.0}
@@ -60,20 +65,6 @@ def pg(tab, user_dash):
     assert errors[n:] == []
     assert user_dash.stats.errors == [] and list(user_dash.loop.errors) == []
     assert user_dash.loop.alive
-
-
-def wait_until(predicate, page, timeout: float = 30.0, what: str = "condition") -> float:
-    """Wait for `predicate`; returns the wall seconds it took."""
-    start = time.perf_counter()
-    while not predicate():
-        if time.perf_counter() - start > timeout:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-        page.wait_for_timeout(50)
-    return time.perf_counter() - start
-
-
-def notification(page, pattern: str):
-    return page.locator(".mantine-Notification-root").filter(has_text=re.compile(pattern)).first
 
 
 def save(path, source: str) -> None:
