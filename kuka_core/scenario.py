@@ -165,8 +165,10 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     def embedded_code(self) -> list[UserCode]:
         """Every user source this scenario would execute: `user_code` and the new versions
         carried by "controller" events (hot reloads). ScenarioError if one is malformed."""
+        # (Events given as dicts are typed first; typed ones are read as they are: no second decode.)
+        events = self.events if all(isinstance(e, Event) for e in self.events) else self.typed().events
         out = list(self.user_code)
-        out.extend(e.data.code for e in self.typed().events if isinstance(e, ControllerEvent) and e.data.code)
+        out.extend(e.data.code for e in events if isinstance(e, ControllerEvent) and e.data.code)
         return out
 
     def segment_times(self) -> list[float]:
