@@ -48,6 +48,9 @@ class Diverged(KukaLabError, RuntimeError):
         self.t = t
 
 
+MAX_SUBSTEPS = 10_000  # physics steps per control tick; more would run for hours
+
+
 @dataclass
 class SimOptions:
     """Switches and numerics of the simulator (SI units)."""
@@ -70,6 +73,10 @@ class SimOptions:
             raise ValueError(f"dt = {self.dt} s is far too long for a control period (use ≤ 0.1 s)")
         if int(self.substeps) != self.substeps or self.substeps < 1:
             raise ValueError(f"substeps must be an integer ≥ 1, got {self.substeps}")
+        if self.substeps > MAX_SUBSTEPS:
+            # Not a memory risk but a time one: every sub-step is an ABA call (and the native
+            # engine takes a C int).
+            raise ValueError(f"substeps must be 1…{MAX_SUBSTEPS} physics steps per control tick, got {self.substeps}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {', '.join(INTEGRATORS)}")
         if self.joint_limits not in JOINT_LIMIT_MODES:

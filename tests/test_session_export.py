@@ -116,6 +116,8 @@ def test_version_1_session_without_an_engine_replays_on_the_python_engine(result
      "scenario.events[0].data.force: expected a list of length 3, got [1, 2]"),
     (lambda d: d["scenario"].update(gains={"K": -1}), "impedance gains"),
     (lambda d: d["scenario"].update(substeps=0), "substeps"),
+    # found by the session fuzz: 7e8 sub-steps per tick ran for hours instead of being refused
+    (lambda d: d["scenario"].update(substeps=703164547), "substeps must be 1…10000 physics steps per control tick"),
     (lambda d: d["resolved"].update(dt=-1e-3), "resolved.dt"),
     (lambda d: d["scenario"].update(events=[{"step": 3, "kind": "switches", "data": {"gravity": 1}}]), "switches"),
     (lambda d: d["scenario"].update(events=[{"step": 3, "kind": "dt", "data": {"dt": 0}}]), "dt"),

@@ -30,13 +30,12 @@ from ..export import (
 from ..runner import Runner, RunResult, _event_dts
 from ..scenario import Scenario
 from ..session import check_scenario, scenario_label
-from ..sim import INTEGRATORS
+from ..sim import INTEGRATORS, MAX_SUBSTEPS
 from ..user_controller import UserCode, UserCodeError
 from ._common import UsageError, _robot
 
 AUTO_DT_MAX = 1e-3  # the longest control period the automatic choice takes [s]
 MIN_SEGMENT_S = 1e-6  # shorter min-jerk segments overflow (1/T⁵ for T ≲ 1e-62) and mean a jump anyway [s]
-MAX_SUBSTEPS = 10_000  # --substeps above this would run for hours (and overflow the native engine's int)
 PROGRESS_EVERY_S = 0.5  # simulated time between progress updates [s]
 
 
@@ -138,9 +137,7 @@ def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
         changes["hold_time"] = args.hold_time
     if args.duration is not None:
         changes["duration"] = args.duration
-    if args.substeps is not None and args.substeps > MAX_SUBSTEPS:
-        # Not a memory risk but a time one: every sub-step is an ABA call (and the native
-        # engine takes a C int).
+    if args.substeps is not None and args.substeps > MAX_SUBSTEPS:  # (SimOptions.validate's bound, as --substeps)
         raise UsageError(f"--substeps must be 1…{MAX_SUBSTEPS} physics steps per control tick, got {args.substeps}")
     for name in ("dt", "integrator", "substeps", "engine", "rotor_inertia", "controller_model"):
         if getattr(args, name) is not None:
