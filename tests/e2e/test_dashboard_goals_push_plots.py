@@ -205,6 +205,7 @@ def test_pushing_along_a_direction_the_arm_cannot_move_in_says_so(cpage, cdash):
 
 def test_push_handle_never_sits_on_a_goal_and_is_shaped_unlike_one(cpage, cdash):
     page = cpage
+    wait_until(lambda: cdash.loop.snapshot() is not None, what="a first row after the previous test's reset", page=page)
     ee = cdash.loop.snapshot()["x"].copy()
     drag(cdash.goals[1], ee)  # a goal exactly on the end effector, as after a task
     wait_until(lambda: np.allclose(cdash.loop.settings.goals[1], ee), what="goal 2 on the ee", page=page)
