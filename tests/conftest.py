@@ -51,3 +51,11 @@ def loop(events):
     lp.stop()
     assert alive, "the sim thread died"
     assert not lp.errors, "internal errors in the sim thread:\n" + "\n".join(lp.errors)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """The random order's seed, also under -q (pytest-randomly puts it only in the header)."""
+    seed = getattr(config.option, "randomly_seed", None)
+    if seed is not None and getattr(config.option, "randomly_reorganize", True):
+        terminalreporter.write_line(f"tests ran in random order: rerun this order with -p randomly --randomly-seed={seed} "
+                                    "(file order: -p no:randomly)")

@@ -1,5 +1,10 @@
-"""Browser tests: one dashboard (in this process, so tests read the server side) and one
-headless Debian Chromium for the whole session.
+"""Browser tests: one headless Debian Chromium for the whole session, and a fresh dashboard
+(in this process, so tests read the server side) and a fresh tab for every test.
+
+Fresh per test because the suite runs in random order (pytest-randomly): a test must not
+depend on what another left behind (a switched controller, a moved goal, a saved file, a
+notification still on screen). Opening the tab costs a few seconds with software WebGL;
+that is the price of tests that pass in any order and under any load.
 
 Chromium renders WebGL in software here (SwiftShader), a few frames per second, so
 Playwright actions and screenshots take seconds; the timeouts are generous on purpose.
@@ -40,7 +45,7 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def dash():
     from kuka_lab_app.server import Dashboard
 
@@ -64,7 +69,7 @@ class PageErrors(list):
     """Uncaught exceptions in the page (`pageerror`), in arrival order."""
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def open_page(browser, dash):
     """Open the dashboard in a new tab and wait until the panel is there; returns (page, errors)."""
     opened = []
@@ -85,15 +90,15 @@ def open_page(browser, dash):
             page.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def session_page(open_page):
-    """The tab most tests share (loading a page costs seconds with software WebGL)."""
+    """The test's first tab on its dashboard."""
     return open_page()
 
 
 @pytest.fixture
 def page(session_page, dash):
-    """The shared tab; after the test: no new page errors, no server-side UI/loop errors."""
+    """The test's tab; after the test: no new page errors, no server-side UI/loop errors."""
     pg, errors = session_page
     n_errors = len(errors)
     yield pg
@@ -138,7 +143,19 @@ def wait_until(predicate, page=None, timeout: float = 60.0, what: str = "conditi
 
 
 def open_tab(page, name: str) -> None:
-    page.get_by_role("tab", name=name).click()
+    """Select the panel's tab `name` and wait until it is the selected one.
+
+    The tabs are viser's dock tabs, which switch on pointer/mouse down. Playwright's
+    `click()` on them waits for the renderer to acknowledge the input, which under load (a
+    software-WebGL frame can take seconds) timed out on a fresh page; the same events are
+    dispatched on the element instead, and the test waits on the result, not on the click."""
+    tab = page.get_by_role("tab", name=name)
+    for event in ("pointerdown", "mousedown", "pointerup", "mouseup", "click"):
+        tab.dispatch_event(event)
+    page.wait_for_function(
+        "(n) => [...document.querySelectorAll('[role=tab]')]"
+        ".some(e => (e.title === n || e.textContent.trim() === n) && e.getAttribute('aria-selected') === 'true')",
+        arg=name)
 
 
 def choose(page, label: str, option: str) -> None:

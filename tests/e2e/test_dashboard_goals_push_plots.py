@@ -2,7 +2,7 @@
 through a real headless Chromium and checked on the server side.
 
 Pinned to iiwa14-course (the course's gains and inertias), so the model issue's new iiwa14
-defaults do not change what these reproduce. One dashboard and one tab for the module.
+defaults do not change what these reproduce. A fresh dashboard and tab for every test (conftest.py says why).
 A gizmo drag in software-rendered WebGL is too slow and fragile to script with the mouse,
 so drags call what viser calls when a drag ends (as in test_dashboard.py); every other
 action goes through the page.
@@ -50,7 +50,7 @@ def status_text(page) -> str:
     return page.locator("[data-testid=kuka-status]").inner_text()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def cdash():
     from kuka_lab_app.server import Dashboard
 
@@ -60,7 +60,7 @@ def cdash():
     dashboard.stop()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def cpage_shared(browser, cdash):
     page = browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(TIMEOUT_MS)
@@ -74,16 +74,10 @@ def cpage_shared(browser, cdash):
 
 @pytest.fixture
 def cpage(cpage_shared, cdash):
-    """The module's tab, back on a clean state: Follow and Push off, goals reset, holding."""
+    """The test's tab on its fresh dashboard, holding at home at real-time speed."""
     page, errors = cpage_shared
     n = len(errors)
-    for box in (cdash.panel.follow, cdash.panel.push_enable):
-        box.value = False
-    cdash.panel.controller.value = "pd"
-    cdash.loop.post("speed", {"speed": 1.0}, key="speed")
-    cdash._reset_goals() if hasattr(cdash, "_reset_goals") else [drag(g, p) for g, p in zip(cdash.goals, GOALS, strict=True)]
-    cdash.loop.post("reset")
-    wait_until(lambda: not cdash.loop.task_running and cdash.loop.status().t < 1.0, what="reset")
+    wait_until(lambda: cdash.loop.snapshot() is not None and not cdash.loop.task_running, what="a first row")
     yield page
     page.wait_for_timeout(50)
     assert errors[n:] == [], f"page errors: {errors[n:]}"
@@ -123,14 +117,18 @@ def test_after_follow_and_untick_run_task_runs_every_goal_from_where_the_goals_a
 def test_leaving_follow_during_a_task_puts_the_task_back_on_its_schedule(cpage, cdash):
     page = cpage
     open_tab(page, "Run")
-    # A quarter of real time while the page is clicked through: software WebGL makes each
-    # click take a second or more, and the task must still have goal 1 ahead when Follow ends.
+    # A quarter of real time until the task is paused below: the task must still have goal 1
+    # ahead when Follow ends.
     cdash.loop.post("speed", {"speed": 0.25}, key="speed")
     follow = page.get_by_role("checkbox", name="Follow dragged goal")
     follow.check()
     wait_until(lambda: cdash.panel.follow.value, what="Follow on", page=page)
     page.get_by_role("button", name="Run task").click()
     wait_until(lambda: cdash.loop.task_running and 0.5 < cdash.loop.status().t < 5.0, what="the task", page=page)
+    # Paused while the page is clicked through, so how slow the clicks are (seconds each under
+    # load) cannot eat the first segment: commands still apply while paused.
+    cdash.loop.post("pause")
+    wait_until(lambda: cdash.loop.status().paused, what="paused", page=page)
     moved = np.array([0.5, -0.2, 0.8])
     drag(cdash.goals[0], moved)
     wait_until(lambda: np.allclose(cdash.loop.settings.goals[0], moved), what="the follow command", page=page)
@@ -140,6 +138,7 @@ def test_leaving_follow_during_a_task_puts_the_task_back_on_its_schedule(cpage, 
     wait_until(lambda: not cdash.panel.follow.value, what="Follow off", page=page)
     assert cdash.loop.status().t < 3.0, "too slow to leave the task time to be restored"
     cdash.loop.post("speed", {"speed": 1.0}, key="speed")
+    cdash.loop.post("resume")
     wait_until(lambda: "last goal due at 10 s" in status_text(page), timeout=10, what="the restored status",
                page=page)
     wait_until(lambda: cdash.loop.status().t > 10.2, what="sim t > 10.2 s", page=page)
@@ -187,10 +186,18 @@ def test_release_removes_the_spring_and_puts_the_handle_back_next_to_the_ee(cpag
         forces.append(float(np.linalg.norm(cdash.loop.runner.force)))
     assert max(forces) == 0.0, f"the spring came back after Release: |f| up to {max(forces):.1f} N"
     # (The course's PD, ζ ≈ 0.05 about the shoulder, swings back for seconds: where the arm
-    # is now says nothing; that the handle rides along with it, at no force, does.)
-    x = cdash.loop.snapshot()["x"]
+    # is now says nothing; that the handle rides along with it, at no force, does.) The
+    # handle follows the arm at the UI's refresh rate, so a swinging arm is ahead of it by
+    # however late the UI thread runs under load: pause, and the handle must come to rest
+    # exactly at its parking offset from the still end effector.
+    cdash.loop.post("pause")
+    wait_until(lambda: cdash.loop.status().paused, what="paused", page=page)
+    x = cdash.loop.snapshot()["x"].copy()
+    wait_until(lambda: np.linalg.norm(np.array(cdash.push_handle.position) - x - cdash.push.offset) < 2e-3,
+               timeout=20, what="the handle parked next to the still end effector", page=page)
     offset = np.array(cdash.push_handle.position) - x
     assert 0.15 <= np.linalg.norm(offset) <= 0.25, f"handle {offset} from the ee, not parked next to it"
+    assert float(np.linalg.norm(cdash.loop.runner.force)) == 0.0
 
 
 def test_pushing_along_a_direction_the_arm_cannot_move_in_says_so(cpage, cdash):
@@ -205,7 +212,6 @@ def test_pushing_along_a_direction_the_arm_cannot_move_in_says_so(cpage, cdash):
 
 def test_push_handle_never_sits_on_a_goal_and_is_shaped_unlike_one(cpage, cdash):
     page = cpage
-    wait_until(lambda: cdash.loop.snapshot() is not None, what="a first row after the previous test's reset", page=page)
     ee = cdash.loop.snapshot()["x"].copy()
     drag(cdash.goals[1], ee)  # a goal exactly on the end effector, as after a task
     wait_until(lambda: np.allclose(cdash.loop.settings.goals[1], ee), what="goal 2 on the ee", page=page)
@@ -249,20 +255,31 @@ def test_error_chart_shows_computed_torque_errors_of_micrometres_off_the_zero_li
     w = cdash.loop.window(seconds=1.0)
     err_mm = 1e3 * np.linalg.norm(w["x_des"] - w["x"], axis=1)
     assert err_mm.max() < 0.1, f"computed torque error {err_mm.max():.3f} mm: not the case this test is about"
-    page.wait_for_timeout(500)  # a plot refresh or two
-
     chart = _chart(page, "End-effector error")
-    over = chart.locator(".u-over").bounding_box()  # the plotting area
-    shot = np.asarray(Image.open(io.BytesIO(page.screenshot(clip=over))).convert("RGB")).astype(int)
-    h, w_px, _ = shot.shape
-    r, g, b = shot[..., 0], shot[..., 1], shot[..., 2]
-    line = (r > 220) & (g > 80) & (g < 150) & (b < 70)  # the series stroke, #ff6c0a
-    recent = line[:, int(0.8 * w_px):]  # the newest 2 s of the window
-    rows = np.nonzero(recent)[0]
-    assert rows.size > 10, "no error line drawn"
-    height_above_bottom = 1.0 - float(np.median(rows)) / h
-    assert height_above_bottom > 0.2, (f"errors of {err_mm.mean():.4f} mm drawn {100 * height_above_bottom:.0f} % "
-                                       f"above the bottom: flat on the zero line")
+    # The charts redraw at ~10 Hz when the machine is idle and much less often under load,
+    # and the first redraws after the switch still hold the previous law's larger errors in
+    # their window: poll the picture (wait on what is drawn, not on time) until it shows the
+    # newest 2 s off the zero line, or fail with the last height seen.
+    heights: list[float] = []
+
+    def drawn_off_the_zero_line() -> bool:
+        over = chart.locator(".u-over").bounding_box()  # the plotting area
+        shot = np.asarray(Image.open(io.BytesIO(page.screenshot(clip=over))).convert("RGB")).astype(int)
+        h, w_px, _ = shot.shape
+        r, g, b = shot[..., 0], shot[..., 1], shot[..., 2]
+        line = (r > 220) & (g > 80) & (g < 150) & (b < 70)  # the series stroke, #ff6c0a
+        rows = np.nonzero(line[:, int(0.8 * w_px):])[0]  # the newest 2 s of the window
+        if rows.size <= 10:  # no error line drawn (yet)
+            heights.append(float("nan"))
+            return False
+        heights.append(1.0 - float(np.median(rows)) / h)
+        return heights[-1] > 0.2
+
+    try:
+        wait_until(drawn_off_the_zero_line, timeout=60, what="the error line off the zero line", page=page)
+    except AssertionError:
+        raise AssertionError(f"errors of {err_mm.mean():.4f} mm drawn at {heights[-5:]} of the height "
+                             f"above the bottom (last 5 looks): flat on the zero line") from None
     choose_pd = page.get_by_role("combobox", name="Controller")
     choose_pd.click()
     page.get_by_role("option", name="pd", exact=True).click()

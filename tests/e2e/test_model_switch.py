@@ -9,14 +9,20 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import TIMEOUT_MS, VIEWPORT, free_port, wait_until  # tests/e2e/conftest.py (rootdir-relative import)
+from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
+    TIMEOUT_MS,
+    VIEWPORT,
+    free_port,
+    open_tab,
+    wait_until,
+)
 
 from kuka_core.controllers.defaults import IIWA14_ROTOR_GAINS, ROBOT_DEFAULT_GAINS
 
 ROTOR_LABEL = "Motor rotor inertia (reflected, Drake's estimate)"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def iiwa_dash():
     from kuka_lab_app.server import Dashboard
 
@@ -26,7 +32,7 @@ def iiwa_dash():
     dashboard.stop()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def pg(browser, iiwa_dash):
     page = browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(TIMEOUT_MS)
@@ -41,7 +47,7 @@ def pg(browser, iiwa_dash):
 
 
 def test_rotor_inertia_is_on_and_shown_in_the_status_line(pg, iiwa_dash):
-    pg.get_by_role("tab", name="Switches").click()
+    open_tab(pg, "Switches")
     box = pg.get_by_label(ROTOR_LABEL)
     assert box.is_checked()
     assert iiwa_dash.loop.status().rotor_inertia
@@ -51,16 +57,16 @@ def test_rotor_inertia_is_on_and_shown_in_the_status_line(pg, iiwa_dash):
 
 def test_switching_it_off_mid_run_warns_at_once_and_restore_defaults_fixes_it(pg, iiwa_dash):
     iiwa_dash.loop.post("settings", {"dt": 1e-3})  # fixed period: "auto" would shorten it instead
-    pg.get_by_role("tab", name="Run").click()
+    open_tab(pg, "Run")
     pg.get_by_role("button", name="Run task").click()
     wait_until(lambda: iiwa_dash.loop.task_running, pg, what="the task")
-    pg.get_by_role("tab", name="Switches").click()
+    open_tab(pg, "Switches")
     pg.get_by_label(ROTOR_LABEL).uncheck()
     wait_until(lambda: not iiwa_dash.loop.status().rotor_inertia, pg, what="the switch")
     pg.get_by_text("Motor rotor inertia off (links only)").first.wait_for()  # the notification, at once
     pg.get_by_text("rotor inertia off").first.wait_for()  # the status line
     assert ("switches", False) in [(e.kind, getattr(e.data, "rotor_inertia", None)) for e in iiwa_dash.loop.recorded]
-    pg.get_by_role("tab", name="Gains").click()
+    open_tab(pg, "Gains")
     pg.get_by_role("button", name="Restore defaults", exact=True).click()
     wait_until(lambda: np.array_equal(iiwa_dash.loop.runner.controller.P, ROBOT_DEFAULT_GAINS["iiwa14"]["pd"]["P"]),
                pg, what="the links-only defaults")

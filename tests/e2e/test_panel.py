@@ -1,8 +1,8 @@
 """The control panel as a student uses it (issue 12 items 2, 3, 4, 9, 10), in real Chromium.
 
 Pinned to `iiwa14-course` (the course's gains: pd P = 100, D = 2 on every joint) so that the
-iiwa14 model's changing defaults do not change what these tests reproduce. The tests share one
-dashboard and one tab, run in file order, and each leaves pd with its default gains.
+iiwa14 model's changing defaults do not change what these tests reproduce. Each test gets a
+fresh dashboard and tab (conftest.py says why).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def is_orange(css_rgb: str) -> bool:
     return r > 200 and 80 < g < 170 and b < 100
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def course_dash():
     from kuka_lab_app.server import Dashboard
 
@@ -52,7 +52,7 @@ def new_page(browser, dash):
     return page, errors
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def tab(browser, course_dash):
     page, errors = new_page(browser, course_dash)
     yield page, errors

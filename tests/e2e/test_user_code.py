@@ -1,7 +1,7 @@
 """Your own controller in the dashboard, as a student uses it: a file named on the command
 line in the controller dropdown, saved again (hot reload), broken (a notification with the
 file:line, the run paused, the loop alive), fixed (the run goes on), and its source in the
-*Code* view. One dashboard (iiwa14-course) with one controller file; tests run in order."""
+*Code* view. A fresh dashboard (iiwa14-course) with its own controller file for every test."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
     VIEWPORT,
     free_port,
     notification,
+    open_tab,
     wait_until,
 )
 
@@ -27,7 +28,7 @@ PD_HALF = PD.replace('gains["P"] *', '0.5 * gains["P"] *')
 RAISES = PD.replace("    return", "    raise ZeroDivisionError('student bug')\n    return")
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("controllers")
     path = folder / "student_pd.py"
@@ -35,7 +36,7 @@ def files(tmp_path_factory):
     return path
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def user_dash(files):
     from kuka_lab_app.server import Dashboard
 
@@ -45,7 +46,7 @@ def user_dash(files):
     dashboard.stop()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def tab(browser, user_dash):
     page = browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(TIMEOUT_MS)
@@ -81,27 +82,30 @@ def test_the_file_is_in_the_controller_dropdown_and_runs(pg, user_dash):
     options = [o.inner_text() for o in pg.get_by_role("option").all()]
     assert options[-1] == "student_pd.py" and "pd" in options
     pg.keyboard.press("Escape")
-    pg.get_by_role("tab", name="Gains").click()
+    open_tab(pg, "Gains")
     form = pg.locator("form").filter(has_text="P").locator("visible=true").first
     form.wait_for()
-    pg.get_by_role("tab", name="Run").click()
+    open_tab(pg, "Run")
     pg.get_by_role("button", name="Run task").click()
     wait_until(lambda: user_dash.loop.task_running and user_dash.loop.status().t > 0.3, pg, what="the task to run")
     assert user_dash.loop.runner.controller.name == "student_pd.py"
 
 
-def test_saving_the_file_switches_the_running_controller_within_two_seconds(pg, user_dash, files):
+def test_saving_the_file_switches_the_running_controller_and_records_the_new_source(pg, user_dash, files):
+    # (How soon is a figure for bench/, not an assertion: under load the watcher's wake-up
+    # alone has taken seconds.)
     loop = user_dash.loop
     save(files, PD_HALF)
-    took = wait_until(lambda: loop.runner.controller.code.source == PD_HALF, pg, what="the reload")
-    assert took < 2.0, f"the new version ran after {took:.2f} s"
+    wait_until(lambda: loop.runner.controller.code.source == PD_HALF, pg, what="the reload")
     notification(pg, r"reloaded student_pd\.py").wait_for()
     event = loop.recorded[-1]
     assert event.kind == "controller" and event.data.code is not None and event.data.code.source == PD_HALF
 
 
 def test_the_code_view_shows_the_running_source(pg, user_dash, files):
-    pg.get_by_role("tab", name="Code").click()
+    save(files, PD_HALF)
+    wait_until(lambda: user_dash.loop.runner.controller.code.source == PD_HALF, pg, what="the reload")
+    open_tab(pg, "Code")
     view = pg.locator("pre").filter(has_text="def controller").locator("visible=true").first
     view.wait_for()
     assert "0.5 * gains[\"P\"]" in view.inner_text()
@@ -139,7 +143,7 @@ def test_an_endless_loop_is_interrupted_and_the_dashboard_stays_responsive(pg, u
     notification(pg, r"student_pd\.py:[45] CallTimeout in controller.*did not return within 1 s").wait_for()
     assert loop.paused and loop.alive
     # Responsive: a click is applied (the speed dropdown's command reaches the sim thread).
-    pg.get_by_role("tab", name="Run").click()
+    open_tab(pg, "Run")
     pg.get_by_role("combobox", name="Speed").click()
     pg.get_by_role("option", name="2×", exact=True).click()
     wait_until(lambda: loop.speed == 2.0, pg, what="the speed change")
