@@ -28,11 +28,12 @@ import numpy as np
 
 from . import native
 from .controllers.base import Controller
+from .interrupt import STOP
 from .log import Log
 from .robot import Robot
 from .sim import Diverged, Simulator
 from .stability import DAMPING_FD_EPS, STIFFNESS_FD_EPS, damping_matrix, forward_feedback_matrices, stiffness_matrix
-from .user_controller import UserCodeError
+from .user_controller import UserCodeError, discarded_prints
 
 CHATTER_S = 0.2  # margin ≥ 2 and torques saturated this long ⇒ stopped as unstable [s]
 
@@ -41,7 +42,7 @@ class TickResult(msgspec.Struct, frozen=True):
     """How a block of ticks ended: `ticks` advanced (and `rows` logged: one more than ticks
     when the guard tripped inside a tick), and for a stop its sim time and one-sentence reason."""
 
-    status: Literal["ok", "diverged", "user_code"]
+    status: Literal["ok", "diverged", "user_code", "interrupted"]
     ticks: int
     rows: int
     t_stop: float = math.nan
@@ -88,8 +89,9 @@ class Engine(ABC):
         class) by forward differences on its probe instance: 2n + 1 calls, not 4n."""
         probe = controller.probe_instance()
         gravity = self.sim.robot if self.sim.options.gravity_comp else None
-        if not native.is_builtin(controller):
-            return forward_feedback_matrices(probe, t, q, dq, gravity)
+        if not native.is_builtin(controller):  # (the Runner asks only when probing this law is allowed)
+            with discarded_prints():
+                return forward_feedback_matrices(probe, t, q, dq, gravity)
         return stiffness_matrix(probe, t, q, dq, gravity), damping_matrix(probe, t, q, dq)
 
 
@@ -103,17 +105,20 @@ class PythonEngine(Engine):
 
     def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
             chatter_ticks: int) -> TickResult:
-        sim, log = self.sim, self.log
+        sim, log, stop = self.sim, self.log, STOP
         done = rows = 0
         for _ in range(n):
+            if stop.requested:  # Ctrl-C (interrupt.stop_on_ctrl_c): end before this tick, the log intact
+                return TickResult("interrupted", done, rows, sim.t, "interrupted")
             t, q, dq = sim.t, sim.q, sim.dq
             try:
                 try:
                     tau = np.asarray(controller.compute(t, q, dq), dtype=float)
                 except UserCodeError as exc:  # the user's code failed: stop here, keep the log
                     return TickResult("user_code", done, rows, t, str(exc))
-                # Checked before saturation, which would clip an inf to the limit unnoticed.
-                if not float(tau @ tau) < math.inf:
+                # Checked before saturation, which would clip an inf to the limit unnoticed; element
+                # by element: τ·τ overflows (with a warning) for finite |τ| > 1.3e154.
+                if not np.isfinite(tau).all():
                     raise Diverged("the controller returned a non-finite torque", t)
                 tau = sim.command_torque(tau)
                 des = controller.desired(t, q)
@@ -205,6 +210,8 @@ class NativeEngine(Engine):
                       f"{sim.options.max_velocity:g} rad/s" if guard == "velocity" else
                       f"joint {r.guard_joint} acceleration {r.guard_value:.3g} rad/s² exceeds the guard")
         elif status == "nonfinite_torque":
+            if getattr(controller, "interrupted", False):  # a Ctrl-C seen by the callback: not the law's fault
+                return TickResult("interrupted", r.ticks, r.rows, r.t_stop, "interrupted")
             error = getattr(controller, "error", None)
             if error is not None:  # a user's callback failed: its sentence, file:line
                 return TickResult("user_code", r.ticks, r.rows, r.t_stop, str(error))

@@ -26,10 +26,11 @@ from .metrics import compute_metrics
 from .robot import ROBOTS, Robot, RotorInertiaError, load_robot
 from .scenario import Scenario, ScenarioError
 from .sim import Diverged, SimOptions, Simulator
-from .stability import MARGIN_UNSTABLE, choose_control_period, feedback_margin
-from .user_controller import UserCode, UserCodeError, UserController, make_user_controller
+from .stability import MARGIN_UNSTABLE, choose_control_period, feedback_margin, is_builtin_law
+from .user_controller import UserCode, UserCodeError, UserController, discarded_prints, make_user_controller
 
 MARGIN_EVERY_S = 0.1  # how often the stability margin is evaluated [s of sim time]
+USER_CODE_DT = 1e-3  # the control period of a user's law without dt and without probing [s] (the course's)
 
 
 class Runner:
@@ -61,8 +62,16 @@ class Runner:
         goals = np.asarray(scenario.goals, dtype=float)
         gravity_comp = self.controller.sim_gravity_comp if scenario.gravity_comp is None else scenario.gravity_comp
         self.initial_gravity_comp = bool(gravity_comp)
-        self.dt = scenario.dt if scenario.dt is not None else choose_control_period(
-            self.robot, self.controller, goals, scenario.segment_times(), self.q_start, gravity_comp=gravity_comp)
+        # A user's law is probed (extra calls of its code) only when the scenario asks for it.
+        self.probe_user_code = scenario.probe_margin
+        if scenario.dt is not None:
+            self.dt = scenario.dt
+        elif not self.may_probe(self.controller):
+            self.dt = USER_CODE_DT  # the course's period: no extra calls to choose one
+        else:
+            with discarded_prints():
+                self.dt = choose_control_period(self.robot, self.controller, goals, scenario.segment_times(),
+                                                self.q_start, gravity_comp=gravity_comp, probe_user_code=True)
         self.options = SimOptions(dt=self.dt, substeps=scenario.substeps, integrator=scenario.integrator,
                                   gravity_comp=gravity_comp, joint_damping=scenario.joint_damping,
                                   saturate=scenario.saturate, joint_limits=scenario.joint_limits)
@@ -87,7 +96,9 @@ class Runner:
         self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
         self.diverged: Diverged | None = None
         self.stopped_by: Literal["diverged", "user_code"] = "diverged"  # why `diverged` is set
+        self.interrupted = False  # stopped by a Ctrl-C (interrupt.STOP) before the end: not diverged
         self.max_margin = 0.0
+        self.margin_skipped = False  # a user's law ran unprobed at some point: its margin is unknown
         self._chatter_ticks = max(1, int(round(CHATTER_S / self.dt)))
         self.engine = self._pick_engine(scenario.engine)  # "native" | "python" (recorded in sessions)
         self.backend: Engine = (NativeEngine(self.sim, self.log, self.controller_robot
@@ -305,10 +316,26 @@ class Runner:
         self.goal_times = []
 
     # -- stepping --------------------------------------------------------------------------
+    def may_probe(self, controller: Controller) -> bool:
+        """Whether the margin's finite differences may call `controller`: always for a built-in
+        law (a pure function of t, q, q̇), for anything else (a user's file or class) only
+        with `probe_user_code` (Scenario.probe_margin)."""
+        return self.probe_user_code or is_builtin_law(controller)
+
+    @property
+    def margin_probed(self) -> bool:
+        """Whether the margin shown is computed (False: a user's law, not probed; margin NaN)."""
+        return self.may_probe(self.controller)
+
     def _update_margin(self) -> None:
         """margin = dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) at the current state (plant's M;
-        K_eff includes the simulator's held g(q) when it adds it)."""
+        K_eff includes the simulator's held g(q) when it adds it). NaN for a user's law that
+        may not be probed (`may_probe`): the run never calls its code for the margin."""
         sim = self.sim
+        if not self.may_probe(self.controller):
+            self.margin = self.max_margin = float("nan")
+            self.margin_skipped = True
+            return
         try:
             M = sim.robot.mass_matrix(sim.q)
             K, D = self.backend.feedback_matrices(self.controller, sim.t, sim.q, sim.dq)
@@ -321,11 +348,11 @@ class Runner:
             self.warnings.append(
                 f"sampled-control unstable at t = {sim.t:.3f} s: dt·λmax(M⁻¹(D_eff + dt/2·K_eff)) = "
                 f"{self.margin:.2f} ≥ 2 (dt = {self.dt * 1e3:g} ms); use a shorter control period or smaller gains")
-        self.max_margin = max(self.max_margin, self.margin)
+        self.max_margin = self.margin if math.isnan(self.max_margin) else max(self.max_margin, self.margin)
 
     @property
     def done(self) -> bool:
-        return self.diverged is not None or self.sim.t >= self.n_steps * self.scenario_dt - 1e-12
+        return self.diverged is not None or self.interrupted or self.sim.t >= self.n_steps * self.scenario_dt - 1e-12
 
     def tick(self) -> bool:
         """One control period: the events due, τ = controller(t, q, q̇), integrate, log.
@@ -365,6 +392,9 @@ class Runner:
         self.ticks += result.ticks
         if result.status == "ok":
             return True
+        if result.status == "interrupted":
+            self.interrupted = True
+            return False
         self.stopped_by = "user_code" if result.status == "user_code" else "diverged"
         self.diverged = Diverged(result.reason, result.t_stop)
         return False
@@ -411,11 +441,16 @@ class RunResult:
                           "controller_model": self.scenario.controller_model}, "metrics": self.metrics, "diverged": d is not None,
                 "diverged_at_s": None if d is None else d.t, "diverged_reason": None if d is None else d.reason,
                 "stopped": d is not None, "stopped_by": None if d is None else self.runner.stopped_by,
+                "margin_probed": not self.runner.margin_skipped,
                 "warnings": list(self.runner.warnings) + self._flag_warnings(), "sim_wall_s": self.wall_s}
 
     def _flag_warnings(self) -> list[str]:
         """Sentences for flags a user should not miss in a table of numbers."""
         out = []
+        if self.runner.margin_skipped:
+            out.append(f"the stability margin of {self.scenario.controller} was not computed: probing it calls your "
+                       f"code 15 more times every {MARGIN_EVERY_S:g} s of simulated time (run --probe-margin, "
+                       f"Scenario(probe_margin=True))")
         if self.metrics["joint_limit_time_s"] > 0:
             out.append(f"joints were at their position limits for {self.metrics['joint_limit_time_s']:.3f} s")
         if self.metrics["saturation_time_s"] > 0:

@@ -157,6 +157,11 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # e.g. "my_pd.py"). The source travels in the session: running it is code execution,
     # so `kuka-lab run --session` asks for --allow-code (see user_controller.py).
     user_code: list[UserCode] = []
+    # Whether the stability margin (and, without dt, the automatic control period) of a user's
+    # law is computed: that calls its code more than once per tick (a second module instance,
+    # prints discarded). Off by default: user code is called exactly once per tick. Built-in
+    # laws are always probed. (Optional, so sessions without it read as before.)
+    probe_margin: bool = False
 
     def user_controller(self, label: str) -> UserCode | None:
         """The embedded user controller named `label`, if any."""

@@ -130,29 +130,44 @@ def margin_from_damping(D: np.ndarray, mass_matrix: np.ndarray, dt: float) -> fl
 CONTROL_PERIODS = tuple(1e-3 / 2 ** k for k in range(5))  # 1, 1/2, 1/4, 1/8, 1/16 ms
 
 
+def is_builtin_law(controller: Controller) -> bool:
+    """A built-in law exactly (not a subclass, not a user's class under a built-in's name):
+    a pure function of (t, q, q̇) that finite differences may call as often as they like."""
+    return type(controller) is CONTROLLERS.get(controller.name)
+
+
 def choose_control_period(robot: Robot, controller: Controller, goals: np.ndarray, segment_times: list[float],
-                          q0: np.ndarray, target_margin: float = 1.2, gravity_comp: bool | None = None) -> float:
+                          q0: np.ndarray, target_margin: float = 1.2, gravity_comp: bool | None = None,
+                          probe_user_code: bool = False) -> float:
     """The longest dt in {1, 1/2, 1/4, 1/8, 1/16} ms whose margin
     dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) is ≤ `target_margin` (the shortest if none is).
 
     The margin is evaluated at rest at the start and at each goal's IK solution (the poses
     the arm passes through) and between; target 1.2 leaves a factor 1.7 to the bound.
     `robot` is the plant (its M decides); the controller computes with its own model.
+    A user's law (not `is_builtin_law`) is probed only with `probe_user_code` (extra calls
+    of its code); otherwise the answer is the course's 1 ms, without calling it.
     """
+    if not (probe_user_code or is_builtin_law(controller)):
+        return CONTROL_PERIODS[0]
     # An independent instance to plan (a user's file: its probe instance, never the real one).
     ctrl = (make_controller(controller.name, controller.robot, controller.gains) if controller.name in CONTROLLERS
             and type(controller) is CONTROLLERS[controller.name] else controller.probe_instance())
     info = ctrl.plan(0.0, q0, goals, segment_times)  # (planning never calls the law itself)
     poses = [q0, *info.q_goals]
     poses += [0.5 * (a + b) for a, b in pairwise(poses)]
-    return control_period_at(ctrl, robot, poses, target_margin, gravity_comp=gravity_comp)
+    return control_period_at(ctrl, robot, poses, target_margin, gravity_comp=gravity_comp,
+                             probe_user_code=probe_user_code)
 
 
 def control_period_at(controller: Controller, robot: Robot, poses: list[np.ndarray], target_margin: float = 1.2,
-                      t: float = 0.0, gravity_comp: bool | None = None) -> float:
+                      t: float = 0.0, gravity_comp: bool | None = None, probe_user_code: bool = False) -> float:
     """`choose_control_period` for given poses (at rest), for a controller already planned
     or holding — cheap enough for a slider callback (no IK). K_eff and D_eff are taken once
-    per pose; the margin, not linear in dt, is then evaluated per candidate period."""
+    per pose; the margin, not linear in dt, is then evaluated per candidate period. A
+    user's law: 1 ms without calling it, unless `probe_user_code`."""
+    if not (probe_user_code or is_builtin_law(controller)):
+        return CONTROL_PERIODS[0]
     dq0 = np.zeros(robot.nq)
     held_g = controller.sim_gravity_comp if gravity_comp is None else gravity_comp
     controller = controller.probe_instance()
@@ -176,6 +191,18 @@ def control_period_at(controller: Controller, robot: Robot, poses: list[np.ndarr
     return CONTROL_PERIODS[-1]
 
 
-__all__ = ["CONTROL_PERIODS", "DAMPING_FD_EPS", "MARGIN_UNSTABLE", "MARGIN_WARN", "STIFFNESS_FD_EPS",
-           "choose_control_period", "control_period_at", "damping_matrix", "feedback_margin",
-           "margin_from_damping", "stability_margin", "stiffness_matrix"]
+__all__ = [
+    "CONTROL_PERIODS",
+    "DAMPING_FD_EPS",
+    "MARGIN_UNSTABLE",
+    "MARGIN_WARN",
+    "STIFFNESS_FD_EPS",
+    "choose_control_period",
+    "control_period_at",
+    "damping_matrix",
+    "feedback_margin",
+    "is_builtin_law",
+    "margin_from_damping",
+    "stability_margin",
+    "stiffness_matrix",
+]

@@ -15,11 +15,21 @@ the built-ins use — `ref.q, ref.dq, ref.ddq` of the joint plan (min-jerk betwe
 null-space IK solutions), `ref.x, ref.dx, ref.ddx` of the task plan (min-jerk in Cartesian
 space) — plus `ref.t`, `ref.dt` and `ref.model` (FK, J, M, g of the controller's model).
 
-The function is called **exactly once per control tick with the real state**. Whatever
-probes the law (the stability margin's finite differences, the automatic control period)
-calls a second instance of the module whose globals are copied from the real one before
-each probe, so a user's counters and logs see one call per tick, in order; a stateful law's
-margin is therefore an estimate from its state at the probe.
+The function is called **exactly once per control tick with the real state**, and nothing
+else calls it: by default user code is never probed (no stability margin, the control
+period the one given or 1 ms). Only when asked (`Scenario.probe_margin`, `run
+--probe-margin`) do the margin's finite differences (and the automatic period) call a
+second instance of the module — imported again on first use, its globals copied from the
+real one before each probe, its prints discarded. Those are extra calls of the user's code:
+what they do to files or other modules is not undone, and a stateful law's margin is an
+estimate from its state at the probe.
+
+The user's code cannot end the run's process by accident of Python: a SystemExit (sys.exit)
+or a KeyboardInterrupt it raises itself is a failure of that code, with its file and line,
+like any exception (`interrupt.user_raised`: a real Ctrl-C stays an interrupt). `os._exit`,
+`os.fork` and a crash inside C code take the process itself: nothing in it can catch them.
+While the file is imported, its folder is first on `sys.path`, so it can import a module
+beside it.
 
 Code is only ever executed from a `UserCode` the user made from a file they named
 (`UserCode.from_file`, the CLI's `--controller FILE.py`) or a session they allowed
@@ -29,10 +39,13 @@ Code is only ever executed from a `UserCode` the user made from a file they name
 from __future__ import annotations
 
 import ast
+import contextlib
 import copy
 import hashlib
 import inspect
 import math
+import os
+import sys
 import traceback
 import types
 from collections.abc import Callable
@@ -44,6 +57,7 @@ import numpy as np
 
 from .controllers.base import Controller, Gain, GainError, per_joint
 from .errors import KukaLabError
+from .interrupt import STOP, user_raised
 from .robot import Robot
 from .trajectory import Schedule
 
@@ -120,13 +134,46 @@ def _where(filename: str, tb: types.TracebackType | None) -> str:
     return f"{Path(filename).name}:{line}" if line is not None else Path(filename).name
 
 
+def _what_failed(exc: BaseException) -> tuple[str, str]:
+    """(name, text) of a BaseException from user code for a sentence: `sys.exit(k)` said as
+    what it is, a self-raised KeyboardInterrupt as not a Ctrl-C, a CallTimeout's own text."""
+    if isinstance(exc, SystemExit):
+        return "SystemExit", (f"sys.exit({'' if exc.code is None else repr(exc.code)}) was called; user code cannot "
+                              f"end the run (raise an exception or return torques)")
+    if isinstance(exc, KeyboardInterrupt):
+        return "KeyboardInterrupt", "raised by the code itself (not a Ctrl-C)"
+    return type(exc).__name__, str(exc)
+
+
+@contextlib.contextmanager
+def _folder_on_path(filename: str) -> Any:
+    """The file's folder first on sys.path while it imports (a helper module beside it)."""
+    folder = os.path.dirname(os.path.abspath(filename))
+    added = os.path.isdir(folder) and folder not in sys.path
+    if added:
+        sys.path.insert(0, folder)
+    try:
+        yield
+    finally:
+        if added:
+            with contextlib.suppress(ValueError):
+                sys.path.remove(folder)
+
+
 def _exec_module(code: UserCode, compiled: types.CodeType, name: str) -> dict[str, Any]:
     namespace: dict[str, Any] = {"__name__": name, "__file__": code.filename, "__builtins__": __builtins__}
     try:
-        _guarded(exec)(compiled, namespace)
+        with _folder_on_path(code.filename):
+            _guarded(exec)(compiled, namespace)
     except Exception as exc:  # noqa: BLE001 — the user's module may raise anything: one sentence, no traceback
         raise UserCodeError(f"{_where(code.filename, exc.__traceback__)} {type(exc).__name__} while importing "
                             f"{code.label}: {exc}") from None
+    except BaseException as exc:  # sys.exit() at import; a KeyboardInterrupt the file raises itself
+        if not user_raised(exc):
+            raise  # a real Ctrl-C
+        name, text = _what_failed(exc)
+        raise UserCodeError(f"{_where(code.filename, exc.__traceback__)} {name} while importing {code.label}: "
+                            f"{text}") from None
     return namespace
 
 
@@ -140,9 +187,9 @@ class LoadedFile:
             self.compiled = compile(code.source, code.filename, "exec", dont_inherit=True)
         except SyntaxError as exc:
             raise UserCodeError(f"{Path(code.filename).name}:{exc.lineno} syntax error: {exc.msg}") from None
-        stem = Path(code.filename).stem
-        self.real = _exec_module(code, self.compiled, f"kuka_user_{stem}")
-        self.probe = _exec_module(code, self.compiled, f"kuka_user_{stem}_probe")
+        self._stem = Path(code.filename).stem
+        self.real = _exec_module(code, self.compiled, f"kuka_user_{self._stem}")
+        self._probe_ns: dict[str, Any] | None = None  # imported on first use only (a probe is asked for)
         fn = self.real.get(code.function)
         if not callable(fn):
             module = self.real.get("__name__")
@@ -172,6 +219,15 @@ class LoadedFile:
         self.gravity_comp = gravity
         self._probe_names = [k for k in self.real if not k.startswith("__")]
 
+    @property
+    def probe(self) -> dict[str, Any]:
+        """The probe instance of the module: the file imported a second time (its prints
+        discarded), on the first probe only — an unprobed run imports the file once."""
+        if self._probe_ns is None:
+            with discarded_prints():
+                self._probe_ns = _exec_module(self.code, self.compiled, f"kuka_user_{self._stem}_probe")
+        return self._probe_ns
+
     def function(self, which: str = "real") -> Callable[..., Any]:
         return (self.real if which == "real" else self.probe)[self.code.function]
 
@@ -185,6 +241,13 @@ class LoadedFile:
                 self.probe[k] = copy.deepcopy(v)
             except Exception:  # noqa: BLE001 — an object that cannot be copied: share it (documented estimate)
                 self.probe[k] = v
+
+
+@contextlib.contextmanager
+def discarded_prints() -> Any:
+    """sys.stdout and sys.stderr to /dev/null for the block (the probes' extra calls)."""
+    with open(os.devnull, "w") as devnull, contextlib.redirect_stdout(devnull), contextlib.redirect_stderr(devnull):
+        yield
 
 
 def _arity(fn: Callable[..., Any], code: UserCode) -> int:
@@ -355,6 +418,7 @@ class UserController(Controller):
         self.gains_type = _gains_type(code.label, self.file.gains)  # type: ignore[misc]
         self.dt = 0.0
         self.error: UserCodeError | None = None
+        self.interrupted = False  # the compiled loop stopped at a Ctrl-C (native_callbacks)
         self._shape = (robot.nq,)
         self._probe: UserController | None = None
         self._tracked_t: float | None = None
@@ -439,6 +503,12 @@ class UserController(Controller):
         except Exception as exc:  # noqa: BLE001 — the user's controller may raise anything: one sentence
             raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {type(exc).__name__} in "
                              f"{self.code.function}(t = {t:.4f} s): {exc}{self._hint(exc)}") from None
+        except BaseException as exc:  # sys.exit(); a KeyboardInterrupt the code raises itself
+            if not user_raised(exc):
+                raise  # a real Ctrl-C: the run is interrupted, not failed
+            name, text = _what_failed(exc)
+            raise self._fail(f"{_where(self.code.filename, exc.__traceback__)} {name} in "
+                             f"{self.code.function}(t = {t:.4f} s): {text}") from None
 
     def _hint(self, exc: Exception) -> str:
         """What a KeyError on `gains` most likely means: a gain the file's GAINS does not declare."""
@@ -453,8 +523,17 @@ class UserController(Controller):
         """`out` as n finite torques [N·m]: a list, an (n,) or an (n, 1) array; else a UserCodeError."""
         n = self.n
         if (type(out) is np.ndarray and out.dtype == np.float64 and out.shape == self._shape
-                and math.isfinite(float(out @ out))):  # the common case, checked in one dot product
+                and np.isfinite(out).all()):  # the common case (element-wise: out·out overflows above 1.3e154)
             return out
+        kind = getattr(out, "dtype", None)
+        kind = kind.kind if isinstance(kind, np.dtype) else None
+        if kind is None and isinstance(out, (list, tuple)):
+            kind = "c" if any(isinstance(v, complex) for v in out) else None
+        if kind in ("c", "O", "U", "S", "V", "M", "m"):  # float() would drop an imaginary part, or guess
+            what = {"c": "complex", "O": "object"}.get(kind, "non-numeric")
+            raise self._fail(f"{self._line()} {self.code.function} returned {what} values "
+                             f"({type(out).__name__}{f' of dtype {out.dtype}' if hasattr(out, 'dtype') else ''}), "
+                             f"expected {n} real torques (floats)")
         try:
             tau = np.asarray(out, dtype=float)
         except (TypeError, ValueError):
@@ -491,13 +570,19 @@ class UserController(Controller):
         raw_call = self._raw_call
         checked = self._checked
 
+        stop = STOP
+        self.interrupted = False
+
         def call(t: float, q: np.ndarray, dq: np.ndarray, p: Any, v: Any, a: Any) -> Any:
+            if stop.requested:  # Ctrl-C: this tick is not run (NaN stops the loop; `interrupted` says why)
+                self.interrupted = True
+                return failed
             try:  # q, dq, p, v, a: fresh read-only arrays the compiled loop made for this call
                 return raw_call(t, q, dq, (p, v, a))
             except UserCodeError:
                 return failed
-            except BaseException as exc:  # noqa: BLE001 — a KeyboardInterrupt must not unwind C++
-                self.error = UserCodeError(f"{self.code.label} interrupted: {type(exc).__name__}")
+            except BaseException:  # noqa: BLE001 — a real Ctrl-C (raw_call re-raises only those): not into C++
+                self.interrupted = True
                 return failed
 
         def check(t: float, out: Any) -> np.ndarray:
@@ -507,8 +592,8 @@ class UserController(Controller):
                 return checked(t, out)
             except UserCodeError:
                 return nan
-            except BaseException as exc:  # noqa: BLE001 — as above
-                self.error = UserCodeError(f"{self.code.label} interrupted: {type(exc).__name__}")
+            except BaseException:  # noqa: BLE001 — as above
+                self.interrupted = True
                 return nan
 
         return call, check
@@ -573,5 +658,15 @@ def check_per_joint(gains: dict[str, Any], n: int, label: str) -> None:
                 raise GainError(f"{label}: {exc}") from None
 
 
-__all__ = ["LoadedFile", "ModelView", "Reference", "UserCode", "UserCodeError", "UserController", "make_user_controller",
-           "set_call_guard", "sha256"]
+__all__ = [
+    "LoadedFile",
+    "ModelView",
+    "Reference",
+    "UserCode",
+    "UserCodeError",
+    "UserController",
+    "discarded_prints",
+    "make_user_controller",
+    "set_call_guard",
+    "sha256",
+]

@@ -93,7 +93,12 @@ def _dispatch(args: argparse.Namespace) -> int:
     # Recorded (under the usual filters) and said once: a raw numpy warning is two lines of
     # source and a path, and would break "one line" on stderr.
     with warnings.catch_warnings(record=True) as caught:
-        code = int(args.func(args))
+        try:
+            code = int(args.func(args))
+        except SystemExit as exc:  # sys.exit() from code the user gave that no narrower handler saw
+            print(f"kuka-lab: error: sys.exit({exc.code!r}) was called during the command (by your controller's "
+                  "code?); it did not finish", file=sys.stderr)
+            code = EXIT_DIVERGED
     if caught:
         print(_warning_summary(caught), file=sys.stderr)
     return code

@@ -11,10 +11,14 @@ partial log when --out was given.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
+import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 from .. import progress, strict_json
@@ -27,12 +31,15 @@ from ..export import (
     export_bundle,
     write_files,
 )
+from ..interrupt import finish_writing, stop_on_ctrl_c
+from ..partial_log import PARTIAL_NAME, PartialLog
 from ..runner import Runner, RunResult, _event_dts
 from ..scenario import Scenario
 from ..session import check_scenario, scenario_label
 from ..sim import INTEGRATORS, MAX_SUBSTEPS
-from ..user_controller import UserCode, UserCodeError
-from ._common import UsageError, _robot
+from ..user_controller import UserCode, UserCodeError, set_call_guard
+from ..watchdog import DEFAULT_CALL_TIMEOUT_S, CallWatchdog
+from ._common import UsageError, _robot, note
 
 AUTO_DT_MAX = 1e-3  # the longest control period the automatic choice takes [s]
 MIN_SEGMENT_S = 1e-6  # shorter min-jerk segments overflow (1/T⁵ for T ≲ 1e-62) and mean a jump anyway [s]
@@ -72,6 +79,13 @@ def _add_task_args(p: argparse.ArgumentParser, out_help: str) -> None:
                         "compare shares it among its runs); a longer run is refused before it starts")
     p.add_argument("--progress", action="store_true", help="show progress on stderr even when it is not a terminal "
                    "(on a terminal it appears after 2 s)")
+    p.add_argument("--call-timeout", type=float, metavar="S",
+                   help=f"your controller file: the longest one call may take before the run is stopped (exit 3, "
+                        f"with the file and line it was at) [s] (default {DEFAULT_CALL_TIMEOUT_S:g})")
+    p.add_argument("--probe-margin", action="store_true",
+                   help="your controller file: compute its stability margin (and, without --dt, the control period) "
+                        "by extra calls of your code on a second copy of the module, prints discarded (default: "
+                        "not probed; called exactly once per tick)")
 
 
 class RunInterrupted(Exception):
@@ -90,19 +104,29 @@ def run_json(result: RunResult) -> dict[str, Any]:
 
 
 def _keep_partial(result: RunResult, out: str | None) -> str:
-    """After Ctrl-C: write the partial run to `out` if given; the sentence says what was kept."""
+    """After Ctrl-C: write the partial run to `out` if given (a 2nd Ctrl-C meanwhile is said
+    and ignored, a 3rd aborts the write); the sentence says what was kept."""
     sim_t, total = result.runner.sim.t, result.scenario.total_time()
     where = f"stopped at t = {sim_t:.3f} s of {total:g} s"
     if not out:
         return f"{where}; nothing was written (with --out DIR the partial log is kept)"
+    rows = f"the {len(result.log):,} rows done so far"
+    say(f"{where}; writing {rows} to {out}…")
     try:
-        write_files(export_bundle(result), out)
+        with finish_writing(f"{rows} to {out}"):
+            write_files(export_bundle(result), out)
+        remove_partial(out)
     except ExportError as exc:
         return f"{where}; the partial log could not be written: {exc}"
     except KeyboardInterrupt:
         return f"{where}; interrupted again while writing {out}: nothing was written there"
     return (f"{where}; the partial log ({len(result.log)} ticks) was written to {out} "
             f"({', '.join(RUN_FILES)}; its session.json re-runs the whole run)")
+
+
+def say(text: str) -> None:
+    """One progress line on stderr (`kuka-lab: …`), at once."""
+    print(f"kuka-lab: {text}", file=sys.stderr, flush=True)
 
 
 def user_code_arg(value: str) -> UserCode | None:
@@ -144,7 +168,19 @@ def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
             changes[name] = getattr(args, name)
     if args.joint_damping:
         changes["joint_damping"] = True
+    if args.probe_margin:
+        changes["probe_margin"] = True
     return changes
+
+
+def _call_timeout(args: argparse.Namespace) -> float:
+    """--call-timeout [s] (default 1 s), checked."""
+    s = args.call_timeout
+    if s is None:
+        return DEFAULT_CALL_TIMEOUT_S
+    if not (math.isfinite(s) and s > 0):
+        raise UsageError(f"--call-timeout must be a positive number of seconds, got {s:g}")
+    return float(s)
 
 
 def _parse_gains(text: str) -> dict[str, Any]:
@@ -212,28 +248,103 @@ def _runner(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb") -> Run
     return runner
 
 
+@contextlib.contextmanager
+def user_code_guard(watchdog: CallWatchdog | None) -> Iterator[None]:
+    """While a user's code may run (its import, its calls): everything it prints goes to
+    stderr — sys.stdout and file descriptor 1 both (a print, os.write(1, …), a C printf) —
+    so --json's stdout holds the JSON only; and each call is under `watchdog`'s time limit.
+    No cost per call beyond the watchdog's (the streams are swapped once, around the run)."""
+    if watchdog is None:
+        yield
+        return
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+        os.dup2(2, 1)
+    except OSError:  # no fd 1 or 2 (an embedding host): the Python-level redirect still holds
+        saved = -1
+    set_call_guard(watchdog.guard)
+    try:
+        with contextlib.redirect_stdout(sys.stderr), watchdog.armed():
+            yield
+    finally:
+        set_call_guard(None)
+        with contextlib.suppress(OSError, ValueError):
+            sys.stderr.flush()
+        if saved >= 0:
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
 def _simulate(scenario: Scenario, cap: int, show_progress: bool, desc: str = "run",
-              cap_name: str = "--max-log-gb") -> RunResult:
+              cap_name: str = "--max-log-gb", call_timeout: float = DEFAULT_CALL_TIMEOUT_S,
+              keeping: Callable[[Runner], str] | None = None, stream_to: str | None = None) -> RunResult:
     """Run `scenario` to its end with a progress bar (see `progress`); RunInterrupted on Ctrl-C.
 
     The ticks are the ones `Runner.run` does, in chunks of `PROGRESS_EVERY_S` simulated
-    seconds (the log is the same, bit for bit).
+    seconds (the log is the same, bit for bit). A scenario with a user's code runs it under
+    `user_code_guard` (prints to stderr, `call_timeout` [s] per call). Ctrl-C
+    (`interrupt.stop_on_ctrl_c`): the run stops at the next tick, saying at once what will be
+    kept (`keeping(runner)`); a second one stops it at once. With user code and `stream_to`
+    (run's --out), the log is also streamed to `partial_log.PARTIAL_NAME` there as it goes,
+    for an exit nothing can catch (os._exit); the caller removes it once the files are written.
     """
-    runner = _runner(scenario, cap, cap_name)
-    chunk = max(1, int(round(PROGRESS_EVERY_S / runner.dt)))
+    runner: Runner | None = None
     t0 = time.perf_counter()
-    try:
-        with progress.bar(round(scenario.total_time(), 6), desc, "s sim", forced=show_progress,
-                          bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} s simulated "
-                                     "[{elapsed}<{remaining}]") as bar:
-            while not runner.done:
-                runner.advance(chunk)
-                bar.update(round(runner.sim.t, 6) - bar.n)
-    except KeyboardInterrupt:
-        raise RunInterrupted(RunResult(runner, time.perf_counter() - t0)) from None
-    except ValueError as exc:  # GainError too: an event whose data check_scenario could not judge
-        raise UsageError(_event_failure(runner, exc)) from None
+
+    def describe() -> str:
+        return keeping(runner) if keeping is not None and runner is not None else ""
+
+    user = bool(scenario.embedded_code())
+    with stop_on_ctrl_c(describe) as stop, user_code_guard(CallWatchdog(call_timeout) if user else None):
+        runner = _runner(scenario, cap, cap_name)  # (imports the user's file: its failures are exit 2)
+        chunk = max(1, int(round(PROGRESS_EVERY_S / runner.dt)))
+        stream = _partial_log(runner, stream_to) if user and stream_to else None
+        t0 = time.perf_counter()
+        try:
+            with progress.bar(round(scenario.total_time(), 6), desc, "s sim", forced=show_progress,
+                              bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} s simulated "
+                                         "[{elapsed}<{remaining}]") as bar:
+                stop.soft = True  # from here a 1st Ctrl-C stops at the next tick, the log intact
+                while not runner.done and not stop.requested:
+                    runner.advance(chunk)
+                    if stream is not None:
+                        stream.flush()
+                    bar.update(round(runner.sim.t, 6) - bar.n)
+                stop.soft = False
+                interrupted = runner.interrupted or stop.requested
+        except KeyboardInterrupt:  # a 2nd Ctrl-C: at once, wherever the tick was (the log keeps whole rows)
+            raise RunInterrupted(RunResult(runner, time.perf_counter() - t0)) from None
+        except ValueError as exc:  # GainError too: an event whose data check_scenario could not judge
+            raise UsageError(_event_failure(runner, exc)) from None
+        finally:
+            if stream is not None:
+                stream.close()
+    if interrupted:
+        raise RunInterrupted(RunResult(runner, time.perf_counter() - t0))
     return RunResult(runner, time.perf_counter() - t0)
+
+
+def _partial_log(runner: Runner, out: str) -> PartialLog | None:
+    try:
+        return PartialLog(runner.log, out)
+    except OSError as exc:  # (check_out_dir passed: a full disk, a race) the run goes on, unstreamed
+        note(f"cannot stream the log to {out} as the run goes ({exc.strerror or exc}); it is written at the end")
+        return None
+
+
+def remove_partial(out: str | None) -> None:
+    """Remove the streamed log (`PartialLog`) once the run's own files are written."""
+    if out:
+        with contextlib.suppress(OSError):
+            (Path(out) / PARTIAL_NAME).unlink(missing_ok=True)
+
+
+def keeping_rows(out: str | None) -> Callable[[Runner], str]:
+    """What a Ctrl-C keeps of one run, for the message printed at the press."""
+    def describe(runner: Runner) -> str:  # (the count comes once stopped: a compiled block updates it at its end)
+        return f"then writing the rows done so far to {out}" if out else "nothing will be written (no --out)"
+    return describe
 
 
 def _event_failure(runner: Runner, exc: ValueError) -> str:

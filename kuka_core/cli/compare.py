@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from ..export import (
@@ -13,7 +14,9 @@ from ..export import (
     run_object,
     write_files,
 )
+from ..interrupt import STOP, finish_writing
 from ..report import compare_report, summary_cells, summary_columns
+from ..runner import Runner, RunResult
 from ..scenario import Scenario
 from ..session import scenario_label
 from ..user_controller import UserCode
@@ -21,6 +24,7 @@ from ._common import EXIT_CODES, EXIT_FAILED, Interrupted, UsageError, emit, emi
 from ._task import (
     RunInterrupted,
     _add_task_args,
+    _call_timeout,
     _check_budget,
     _check_out,
     _checked,
@@ -84,27 +88,41 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for s in scenarios:
         _check_budget(s, cap, cap_name)
     _check_out(args.out, compare_files(scenarios))
-    results = []
+    timeout = _call_timeout(args)
+    results: list[RunResult] = []
+    stopped = None  # what a Ctrl-C during run k stopped: the finished runs 1…k-1 are kept
+    n = len(scenarios)
     for k, s in enumerate(scenarios, start=1):
+        kept = (f"runs 1–{k - 1} of {n} are kept" if k > 2 else "run 1 is kept" if k == 2 else "no run had finished")
+        where = f" and written to {args.out}" if args.out and k > 1 else ""
         try:
-            results.append(_simulate(s, cap, args.progress, f"{scenario_label(s)} {k}/{len(scenarios)}", cap_name))
+            results.append(_simulate(s, cap, args.progress, f"{scenario_label(s)} {k}/{n}", cap_name, timeout,
+                                     keeping=_keeping(f"({kept}{where})")))
         except RunInterrupted:
-            raise Interrupted(f"stopped during run {k} of {len(scenarios)} ({scenario_label(s)}); nothing was written"
-                              + (f" to {args.out}" if args.out else "")) from None
+            stopped = f"stopped during run {k} of {n} ({scenario_label(s)}); {kept}{where}"
+            if not results:
+                raise Interrupted(f"{stopped}; nothing was written") from None
+            break
     objs = [run_json(r) for r in results]
     export_error, written = None, []
+    interrupted = stopped
     if args.out:
         files: dict[str, bytes] = {}
         for obj, result in zip(objs, results, strict=True):
             files.update({f"{obj['label']}/{name}": data for name, data in export_bundle(result).items()})
         files["compare.html"] = compare_report(results).encode()
         try:
-            written = write_files(files, args.out)
+            with finish_writing(f"{len(results)} run folders and compare.html to {args.out}"):
+                written = write_files(files, args.out)
         except ExportError as exc:
             export_error = str(exc)
         except KeyboardInterrupt:
-            raise Interrupted(f"while writing {args.out}, after every run had finished: nothing was written there "
-                              "and the table was not printed") from None
+            export_error = f"interrupted while writing {args.out}: nothing was written there"
+            interrupted = f"{stopped or 'after every run had finished'}, then while writing {args.out}: nothing " \
+                          f"was written there; the table was printed"
+        else:
+            if STOP.presses and not stopped:
+                interrupted = f"during the export to {args.out}, which was finished all the same; the table was printed"
     if args.json:
         if export_error:
             for obj in objs:
@@ -118,10 +136,19 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 emit(f"warning: {obj['label']}: {w}")
         if written:
             emit(f"wrote {len(written)} files to {args.out} (compare.html, one folder per run)")
+    if interrupted:
+        if stopped and export_error and interrupted == stopped:
+            interrupted = f"{stopped.split(' and written to ')[0]}, but not written: {export_error}"
+        raise Interrupted(interrupted)
     if export_error:
         print(f"kuka-lab: error: {export_error} (the results above were printed)", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _keeping(text: str) -> Callable[[Runner], str]:
+    """What a Ctrl-C during one of compare's runs keeps, for the message at the press."""
+    return lambda _runner: text
 
 
 def format_table(objs: list[dict[str, Any]]) -> str:

@@ -17,6 +17,7 @@ from ..export import (
     run_object,
     write_files,
 )
+from ..interrupt import STOP, finish_writing
 from ..report import metric_rows
 from ..runner import RunResult
 from ..scenario import Scenario, ScenarioError
@@ -26,6 +27,7 @@ from ._common import EXIT_CODES, EXIT_FAILED, Interrupted, UsageError, emit, emi
 from ._task import (
     RunInterrupted,
     _add_task_args,
+    _call_timeout,
     _check_budget,
     _check_out,
     _checked,
@@ -34,6 +36,8 @@ from ._task import (
     _parse_gains,
     _simulate,
     _task_changes,
+    keeping_rows,
+    remove_partial,
     run_json,
     user_code_arg,
 )
@@ -75,26 +79,36 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     scenario = _run_scenario(args)
     cap = _max_log_bytes(args)
+    timeout = _call_timeout(args)
     _check_budget(scenario, cap)
     _check_out(args.out, RUN_FILES)
     try:
-        result = _simulate(scenario, cap, args.progress)
+        result = _simulate(scenario, cap, args.progress, call_timeout=timeout, keeping=keeping_rows(args.out),
+                           stream_to=args.out)
     except RunInterrupted as stop:
         raise Interrupted(_keep_partial(stop.result, args.out)) from None
     obj = run_json(result)
-    export_error = None
+    export_error = interrupted = None
     if args.out:
-        try:
-            obj["files"] = [str(p) for p in write_files(export_bundle(result), args.out)]
+        try:  # a Ctrl-C now is said and the write finishes; a 2nd aborts it (rolled back): the metrics print anyway
+            with finish_writing(f"the finished run to {args.out}"):
+                obj["files"] = [str(p) for p in write_files(export_bundle(result), args.out)]
+            remove_partial(args.out)
         except ExportError as exc:
             obj["export_error"] = export_error = str(exc)
         except KeyboardInterrupt:
-            raise Interrupted(f"while writing {args.out}, after the run had finished: nothing was written there "
-                              "and the metrics were not printed") from None
+            obj["export_error"] = export_error = f"interrupted while writing {args.out}: nothing was written there"
+            interrupted = f"while writing {args.out}, after the run had finished: nothing was written there; the " \
+                          f"metrics were printed"
+        else:
+            if STOP.presses:
+                interrupted = f"during the export to {args.out}, which was finished all the same; the metrics were printed"
     if args.json:
         emit_json(obj)
     else:
         _print_run({**run_object(result), "files": obj.get("files")}, result)
+    if interrupted:
+        raise Interrupted(interrupted)
     if export_error:  # after the results: they are printed, only the files are missing
         print(f"kuka-lab: error: {export_error} (the results above were printed)", file=sys.stderr)
     if result.diverged:

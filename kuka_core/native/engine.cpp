@@ -168,7 +168,8 @@ class Engine {
         const Reference ref{P + i * d, V + i * d, A + i * d};
         Vec tau = control_torque(t, sim_.q, sim_.dq, ref);
         // Checked before saturation, which would clip an inf to the limit unnoticed.
-        if (!(tau.dot(tau) < std::numeric_limits<double>::infinity())) {
+        // Element by element: tau.dot(tau) overflows for finite |tau| > 1.3e154 (saturated, not "non-finite").
+        if (!tau.allFinite()) {
           status = NONFINITE_TORQUE;
           t_stop = t;
           break;
