@@ -94,6 +94,7 @@ class SettingsData(msgspec.Struct, forbid_unknown_fields=True, omit_defaults=Tru
     segment_time: float | msgspec.UnsetType = msgspec.UNSET
     gravity_comp: bool | None | msgspec.UnsetType = msgspec.UNSET
     controller_model: str | msgspec.UnsetType = msgspec.UNSET
+    probe_margin: bool | msgspec.UnsetType = msgspec.UNSET  # probe a user file's margin (extra calls of its code)
 
     def __post_init__(self) -> None:
         if isinstance(self.dt, float):

@@ -139,6 +139,7 @@ class Settings:
     saturate: bool = True
     rotor_inertia: bool | None = None  # None: the robot's default (on for iiwa14)
     controller_model: str = "plant"
+    probe_margin: bool = False  # compute a user file's stability margin by extra calls of its code
     # The user's controller files by label (serve --controller-file), their newest version
     # that loaded; every run's scenario carries them (sessions embed the source).
     user_code: dict[str, UserCode] = field(default_factory=dict)
@@ -249,7 +250,8 @@ class SimLoop:
     def status(self) -> Status:
         r = self.runner
         d = r.diverged
-        margin = r.margin if math.isfinite(r.margin) else 99.0
+        # −1: a user's law whose margin is not probed (the status line says so); 99: inf/NaN
+        margin = r.margin if math.isfinite(r.margin) else (99.0 if r.margin_probed else -1.0)
         return Status(robot=self.settings.robot, controller=r.controller.name, t=float(r.sim.t), dt=float(r.dt),
                       engine=r.engine, model=r.model_label, rotor_inertia=r.rotor_inertia,
                       rtf=self.real_time_factor(), speed=self.speed if math.isfinite(self.speed) else -1.0,
@@ -308,7 +310,7 @@ class SimLoop:
                         goals=[list(map(float, g)) for g in s.goals], segment_time=float(s.segment_time),
                         dt=s.dt, gravity_comp=s.gravity_comp, joint_damping=s.joint_damping, saturate=s.saturate,
                         rotor_inertia=s.rotor_inertia, controller_model=s.controller_model,  # type: ignore[arg-type]
-                        user_code=list(s.user_code.values()), hold_time=3600.0)
+                        user_code=list(s.user_code.values()), probe_margin=s.probe_margin, hold_time=3600.0)
 
     def _new_runner(self, task: bool) -> Runner:
         scenario = self._scenario()
@@ -526,7 +528,7 @@ class SimLoop:
         ctrl = self._make_controller(controller_name, gains)
         goals = np.asarray(self.settings.goals, dtype=float)
         dt = choose_control_period(r.robot, ctrl, goals, [self.settings.segment_time] * len(goals), r.sim.q,
-                                   gravity_comp=r.sim.options.gravity_comp)
+                                   gravity_comp=r.sim.options.gravity_comp, probe_user_code=self.settings.probe_margin)
         if dt != r.dt:
             self._record(DtEvent(step=r.ticks, data=DtData(dt=dt)))
             self._notify("info", f"control period set to {dt * 1e3:g} ms for {controller_name} (stability margin)")
@@ -551,7 +553,8 @@ class SimLoop:
         ctrl = self._make_controller(controller_name, gains)
         ctrl.hold(r.sim.t, r.sim.q)
         poses = [r.sim.q, *(r.plan.q_goals if r.plan is not None else [])]
-        dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t, gravity_comp=r.sim.options.gravity_comp)
+        dt = control_period_at(ctrl, r.robot, poses, t=r.sim.t, gravity_comp=r.sim.options.gravity_comp,
+                               probe_user_code=self.settings.probe_margin)
         if dt != r.dt:
             self._record(DtEvent(step=r.ticks, data=DtData(dt=dt)))
 

@@ -165,6 +165,10 @@ class ControlPanel:
             self.export_button = gui.add_button("Export session", color=SECONDARY, icon=viser.Icon.DOWNLOAD)
             self.export_status = gui.add_markdown("")
         with tabs.add_tab("Code", viser.Icon.CODE):
+            self.probe_margin = gui.add_checkbox(
+                "Probe my controller's margin", s.probe_margin, visible=bool(s.user_code),
+                hint="Computes your file's stability margin by extra calls of its code (15 every 0.1 s, on a copy of "
+                     "its module, prints discarded); from the next Run task / Reset")
             self.code_view = gui.add_markdown(self._code_markdown(None))
         self._wire()
 
@@ -458,6 +462,11 @@ class ControlPanel:
             # The defaults shown (and "Restore defaults") are those of the plant as it is now.
             self.rebuild_gains(self._plant_robot(on))
 
+        @self.probe_margin.on_update
+        def _(e: viser.GuiEvent[Any]) -> None:
+            loop.post("settings", {"probe_margin": bool(self.probe_margin.value)},
+                      viewer=None if e.client is None else e.client.client_id)
+
         @self.controller_model.on_update
         def _(e: viser.GuiEvent[Any]) -> None:
             loop.post("settings", {"controller_model": CONTROLLER_MODELS[self.controller_model.value]},
@@ -497,7 +506,8 @@ class ControlPanel:
             self.reset_restore.visible = True
             self._tell(client, "warning", text.replace("**", "").replace("*", "“", 1).replace("*", "”", 1))
         else:
-            text = (f"Reset kept {st.controller}'s gains: stable {where} (stability margin {st.margin:.2f} < 2).")
+            text = (f"Reset kept {st.controller}'s gains: stable {where} (stability margin {st.margin:.2f} < 2)."
+                    if st.margin >= 0 else f"Reset kept {st.controller}'s gains (its stability margin is not probed).")
             self.reset_note.content = f"<small>{text}</small>"
             self.reset_restore.visible = False
             self._tell(client, "info", text)
@@ -622,7 +632,9 @@ class ControlPanel:
             f" · {st.engine} engine"),
             # The number first: the panel is narrow, and the end of a row is what gets cut.
             (f"<b>stability margin</b> <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
-             f" (unstable ≥ 2) = dt·λmax(M⁻¹(D+dt·K/2))"),
+             f" (unstable ≥ 2) = dt·λmax(M⁻¹(D+dt·K/2))" if m >= 0 else
+             "<b>stability margin</b> not probed (your code is called once per tick only; tick "
+             "<i>Probe my controller's margin</i> in Code, then Reset)"),
             f"<b>viewers</b> {viewers} · {st.model}" + (" · " + " · ".join(flags) if flags else ""),
         ]
         if user_code:  # nothing is lost: the failing tick did nothing

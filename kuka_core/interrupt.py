@@ -35,6 +35,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import FrameType
 
+from .watchdog import CallTimeout
+
 
 class StopRequest:
     """The process's Ctrl-C state: `requested` (stop at the next tick), `presses` (counted
@@ -62,7 +64,7 @@ def user_raised(exc: BaseException) -> bool:
     rather than the user interrupting: a SystemExit always, the watchdog's CallTimeout (a call
     that took too long); a KeyboardInterrupt when the CLI's handler is installed and counted no
     Ctrl-C (it was raised by the code itself)."""
-    if isinstance(exc, SystemExit) or type(exc).__name__ == "CallTimeout":  # (watchdog's, or a subclass)
+    if isinstance(exc, (SystemExit, CallTimeout)):
         return True
     return isinstance(exc, KeyboardInterrupt) and STOP.handled and STOP.presses == 0
 

@@ -334,3 +334,39 @@ def test_generated_misbehaving_files_end_in_a_clear_exit_code_with_the_file_and_
         else:
             assert obj["stopped"] is False
     assert "hello from import" not in out and "tick " not in out
+
+
+# -- an exit nothing can catch: the log streamed to --out is on disk --------------------------
+
+def test_os_exit_in_the_controller_leaves_the_log_up_to_the_last_block_on_disk(tmp_path):
+    """os._exit takes the process at once (no handler runs): what was streamed is kept."""
+    import subprocess
+    import sys
+
+    path = write(tmp_path, "ends.py", """
+        import os
+        def controller(t, q, dq, ref, gains):
+            if round(t / ref.dt) == 1234:
+                os._exit(7)
+            return 100.0 * (ref.q - q) + 2.0 * (ref.dq - dq)
+        """)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "kuka_core.cli", "run", "--controller", str(path), "--robot",
+                           "iiwa14-course", "--dt", "0.001", "--duration", "3", "--out", str(out), "--json"],
+                          check=False, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 7 and proc.stdout == ""  # the process is gone: no JSON, no files
+    assert not (out / "log.npz").exists()
+    rows = np.load(out / "log.partial.npy")
+    assert len(rows) == 1000  # the blocks of 0.5 s written before tick 1234
+    code = UserCode.from_file(str(path))
+    full = Runner(Scenario(controller=code.label, user_code=[code], robot="iiwa14-course", dt=1e-3,
+                           duration=1.0)).run().log.as_dict()
+    for k, v in full.items():
+        np.testing.assert_array_equal(rows[k], v, err_msg=k)  # bit for bit, as log.npz would have them
+
+
+def test_a_run_that_ends_normally_replaces_the_streamed_log_by_its_files(tmp_path, capfd):
+    path = write(tmp_path, "fine.py", "def controller(t, q, dq):\n    return [0.0] * 7\n")
+    code, _, err = run_cli(capfd, "run", "--controller", str(path), *SHORT, "--out", str(tmp_path / "o"))
+    assert code == 0, err
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["log.csv", "log.npz", "report.html", "session.json"]

@@ -76,7 +76,8 @@ def test_course_notebook_code_is_called_exactly_once_per_tick(engine):
 
 
 def test_margin_of_a_user_pd_is_the_built_in_pd_margin():
-    mine = Runner(user_scenario(EXAMPLES / "pd.py", dt=1e-3, duration=0.5, **COURSE | {"hold_time": 0}))
+    mine = Runner(user_scenario(EXAMPLES / "pd.py", dt=1e-3, duration=0.5, probe_margin=True,
+                                **COURSE | {"hold_time": 0}))
     ref = Runner(Scenario(controller="pd", gains={"P": 100.0, "D": 2.0}, dt=1e-3, duration=0.5, robot="iiwa14-course"))
     assert mine.margin == pytest.approx(ref.margin, rel=1e-6)
 
