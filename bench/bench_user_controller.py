@@ -11,8 +11,10 @@ The same 60 s PD task on iiwa14-course at 1 kHz (60 000 ticks, logging on), thre
 Times are `sim_wall_s` (the simulation loop, not the process start-up); the script prints
 the median of each and the two ratios the own-controller issue targets:
 file-native / builtin-native ≤ 2.5, file-python / file-native ≥ 2; then the guards' cost per
-call, two ways: (file-native-cli − file-native) per tick, and the guard wrapper alone on a
-trivial function (timeit, best of 7 × 1e6 calls; the issue's target ≤ 1 µs).
+call (the issue's target ≤ 1 µs), two ways: (file-native-cli − file-native) per tick, and a
+call through `CallWatchdog.guard` against a plain call of a trivial function (timeit, best of
+7 × 1e6 calls: the guard returns a Python function itself, so this is 0 by construction
+unless that changes).
 """
 
 from __future__ import annotations
