@@ -253,7 +253,8 @@ def test_ctrl_c_during_run_keeps_the_partial_log_with_out(monkeypatch, tmp_path,
     assert main([*argv, "--out", str(tmp_path / "P"), "--json"]) == 130
     out, err = capsys.readouterr()
     assert out == ""
-    assert err.splitlines() == [
+    assert err.splitlines() == [  # what it is doing, at once; then what was kept
+        f"kuka-lab: stopped at t = 1.000 s of 2.5 s; writing the 1,000 rows done so far to {tmp_path / 'P'}…",
         (f"kuka-lab: interrupted: stopped at t = 1.000 s of 2.5 s; the partial log (1000 ticks) "
          f"was written to {tmp_path / 'P'} (session.json, log.csv, log.npz, report.html; its "
          "session.json re-runs the whole run)")]
@@ -270,13 +271,14 @@ def test_ctrl_c_during_run_without_out_says_nothing_was_written(monkeypatch, cap
     assert "stopped at t = 0.000 s of 0.5 s; nothing was written (with --out DIR the partial log is kept)" in err
 
 
-def test_ctrl_c_during_compare_names_the_run(monkeypatch, tmp_path, capsys):
+def test_ctrl_c_during_compare_names_the_run_and_keeps_the_finished_ones(monkeypatch, tmp_path, capsys):
     interrupt_after(monkeypatch, 3)  # pd and rrc done (one 0.5 s chunk each), impedance interrupted
-    assert main(["compare", *SHORT, "--out", str(tmp_path / "C")]) == 130
+    assert main(["compare", *SHORT, "--out", str(tmp_path / "C"), "--json"]) == 130
     out, err = capsys.readouterr()
-    assert out == "" and not (tmp_path / "C").exists()
-    assert err == (f"kuka-lab: interrupted: stopped during run 3 of 6 (impedance); nothing was written to "
-                   f"{tmp_path / 'C'}\n")
+    assert [row["label"] for row in json.loads(out)] == ["pd", "rrc"]
+    assert sorted(os.listdir(tmp_path / "C")) == ["compare.html", "pd", "rrc"]
+    assert err == (f"kuka-lab: interrupted: stopped during run 3 of 6 (impedance); runs 1–2 of 6 are kept and "
+                   f"written to {tmp_path / 'C'}\n")
 
 
 def test_ctrl_c_during_ik_targets_counts_what_was_done(monkeypatch, tmp_path, capsys):
@@ -313,9 +315,10 @@ def test_ctrl_c_while_writing_out_changes_nothing(monkeypatch, tmp_path, capsys)
 
     monkeypatch.setattr(export.os, "replace", replace)
     assert main(["run", "--controller", "pd", *SHORT, "--out", str(out)]) == 130
-    err = capsys.readouterr().err
+    printed, err = capsys.readouterr()
+    assert printed.startswith("pd on iiwa14 · dt 1 ms")  # the metrics are printed all the same
     assert err == (f"kuka-lab: interrupted: while writing {out}, after the run had finished: nothing was written "
-                   "there and the metrics were not printed\n")
+                   "there; the metrics were printed\n")
     assert os.listdir(out) == ["log.csv"] and (out / "log.csv").read_text() == "old log"
 
 
@@ -335,8 +338,10 @@ def test_real_sigint_exits_130_with_one_line(tmp_path):
     text = (seen + rest).decode().replace("\r", "\n")
     lines = [ln[ln.index("kuka-lab:"):] for ln in text.splitlines() if "kuka-lab:" in ln]
     assert proc.returncode == 130 and out == b""
-    assert len(lines) == 1 and lines[0].startswith("kuka-lab: interrupted: stopped at t = "), (seen + rest)[-2000:]
-    assert "partial log" in lines[0] and sorted(os.listdir(tmp_path / "P")) == sorted(RUN_FILES)
+    assert lines[0].startswith("kuka-lab: Ctrl-C: stopping at the next tick… then writing the rows done so far")
+    assert lines[-1].startswith("kuka-lab: interrupted: stopped at t = "), (seen + rest)[-2000:]
+    assert len(lines) == 3 and "writing the" in lines[1]  # the press, the write, what was kept
+    assert "partial log" in lines[-1] and sorted(os.listdir(tmp_path / "P")) == sorted(RUN_FILES)
 
 
 # -- --out that fails after the run ---------------------------------------------------------------
