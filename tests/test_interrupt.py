@@ -199,6 +199,7 @@ def test_compare_interrupted_in_run_3_of_6_keeps_runs_1_and_2_and_says_so(tmp_pa
 
 # -- Ctrl-C at a random time, in a real process ------------------------------------------------
 
+@pytest.mark.slow
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(delay=st.floats(0.0, 1.5), engine=st.sampled_from(ENGINES))
 def test_sigint_at_a_random_time_keeps_a_bit_for_bit_prefix_of_the_uninterrupted_log(tmp_path_factory, delay,

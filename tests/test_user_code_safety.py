@@ -300,7 +300,7 @@ TICK_ACTS = {
 }
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                                    HealthCheck.too_slow])
 @given(at_import=st.sampled_from(sorted(IMPORT_ACTS)), at_tick=st.sampled_from(sorted(TICK_ACTS)),
        tick=st.integers(0, 40), engine=st.sampled_from(ENGINES), json_out=st.booleans())
@@ -329,8 +329,9 @@ def test_generated_misbehaving_files_end_in_a_clear_exit_code_with_the_file_and_
         if expected == 3:
             assert obj["stopped_by"] == "user_code" and obj["diverged_reason"].startswith("gen.py:"), obj
             assert obj["diverged_at_s"] == pytest.approx(tick * 0.001)
-            line = obj["diverged_reason"].split()[0]
-            assert line in ("gen.py:6", "gen.py:7"), obj["diverged_reason"]  # the act, or (bad return) its return
+            # the line of the act; for a bad return the `def` line (the function has two returns)
+            line = "gen.py:6" if at_tick in ("raise", "exit", "kbint", "slow") else "gen.py:4"
+            assert obj["diverged_reason"].split()[0] == line, obj["diverged_reason"]
         else:
             assert obj["stopped"] is False
     assert "hello from import" not in out and "tick " not in out
