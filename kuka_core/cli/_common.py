@@ -35,10 +35,10 @@ EXIT_CODES = """exit codes:
   2  refused before simulating: bad input, one line on stderr naming the field, the value
      and what is allowed; nothing is written or overwritten (a session event that proves
      invalid only when it is due is refused the same way, when it is due)
-  3  run: the run started and was stopped — it diverged, or your controller's code failed
-     (an exception, sys.exit, a bad return, a call over --call-timeout: the file and line
-     are named); the JSON still has "diverged": true with the time and reason, and --out
-     keeps the log up to the last finite state (a file that fails to import: 2)
+  3  run: the simulation diverged, or your controller's code failed (an exception,
+     sys.exit, a bad return, a call over --call-timeout: the file and line are named),
+     i.e. the run started and was stopped; the JSON still has "diverged": true with the
+     time and reason, and --out keeps the log up to the last finite state
   130  interrupted (Ctrl-C); one line on stderr says what was kept"""
 
 class UsageError(Exception):
