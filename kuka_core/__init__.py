@@ -41,6 +41,7 @@ from .scenario import Scenario, ScenarioError, make_event
 from .session import SessionError, load_session, read_session, save_session
 from .sim import Diverged, SimOptions, Simulator
 from .stability import choose_control_period, stability_margin
+from .sweep import sweep
 from .trajectory import Schedule, min_jerk_profile, point_to_point
 from .user_controller import UserCode, UserCodeError, UserController
 
@@ -105,4 +106,5 @@ __all__ = [
     "solve_ik",
     "solve_ik_nullspace",
     "stability_margin",
+    "sweep",
 ]

@@ -1,0 +1,181 @@
+"""Benchmark `kuka-lab sweep`: throughput on 1 and 2 workers, per-run overhead, Ray vs local.
+
+The runs are the course's 12 s task (two 5 s segments + 2 s hold) of pd at 1 kHz on
+iiwa14-course, each with its own P (P = 90 … 110, so every run id differs), into a results
+folder (journal, sessions, Parquet, CSV and report included).
+
+(a) Throughput: the same study of N runs on 1 worker and on 2, interleaved, `--repeats`
+    times; runs/s = N / wall time of the whole `run_sweep` call (the pool's start included)
+    and, in brackets, between the first and the last result (steady state). Issue targets:
+    ≥ 30 runs/s on 2 workers; 2 workers ≥ 1.8× one.
+(b) Per-run overhead beyond the ticks, in this process: the whole run as a worker does it
+    (`worker.run_payload`: decode, Runner, run, metrics, session.json, row) against the time
+    spent inside the engine's blocks of ticks (`Engine.run`, timed by a wrapper); the rest
+    split into setup (Runner construction: models, plan, IK), the margin updates, and what
+    follows the run (metrics, session, row). Issue target: ≤ 5 ms.
+(c) Ray vs local for 200 runs on 2 CPUs, when ray is installed: a local Ray is started first
+    (its start is not counted), then the same study on each backend. Issue target: Ray
+    within 1.3× of local.
+
+The machine may be shared: the load average is printed with every section.
+
+    python bench/bench_sweep.py [--runs 120] [--repeats 2] [--sections throughput,overhead,ray] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from kuka_core.sweep.driver import run_sweep
+from kuka_core.sweep.grid import make_axis
+from kuka_core.sweep.spec import make_study
+from kuka_core.sweep.study import Study
+
+TASK = {"robot": "iiwa14-course", "controller": "pd", "dt": 1e-3}  # the default task: 5 + 5 + 2 s
+
+
+def load() -> list[float]:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def study(n: int, low: float = 90.0, high: float = 110.0) -> Study:
+    return make_study(TASK, [make_axis("P", f"{low}:{high}:{n}")])
+
+
+def timed_sweep(s: Study, workers: int, backend: str = "local") -> dict[str, float]:
+    """One sweep into a fresh folder: whole wall time and first-to-last-result time [s]."""
+    stamps: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
+        t0 = time.perf_counter()
+        result = run_sweep(s, Path(tmp) / "out", backend=backend, workers=workers,
+                           on_run=lambda _row: stamps.append(time.perf_counter()))
+        wall = time.perf_counter() - t0
+    assert result.ran == s.count() and not result.lost, "the sweep did not finish"
+    steady = stamps[-1] - stamps[0] if len(stamps) > 1 else wall
+    return {"wall_s": wall, "runs_per_s": result.ran / wall, "steady_runs_per_s": (len(stamps) - 1) / steady}
+
+
+def throughput(n: int, repeats: int) -> dict[str, Any]:
+    out: dict[str, list[dict[str, float]]] = {"1": [], "2": []}
+    for k in range(repeats):
+        s = study(n, 90.0 + k * 1e-6, 110.0)  # a new study each repeat: nothing to resume
+        for w in ("1", "2"):
+            out[w].append(timed_sweep(s, int(w)))
+            print(f"  repeat {k + 1}, {w} worker(s): {out[w][-1]['runs_per_s']:.1f} runs/s "
+                  f"(steady {out[w][-1]['steady_runs_per_s']:.1f}), load {load()}", flush=True)
+    med = {w: statistics.median(r["runs_per_s"] for r in rs) for w, rs in out.items()}
+    steady = {w: statistics.median(r["steady_runs_per_s"] for r in rs) for w, rs in out.items()}
+    return {"runs": n, "repeats": repeats, "runs_per_s": med, "steady_runs_per_s": steady,
+            "speedup_2_over_1": med["2"] / med["1"], "steady_speedup_2_over_1": steady["2"] / steady["1"],
+            "all": out, "load": load()}
+
+
+def overhead(n: int) -> dict[str, Any]:
+    from kuka_core import engines, runner
+    from kuka_core.sweep.ids import canonical_json
+    from kuka_core.sweep.study import jobs
+    from kuka_core.sweep.worker import run_payload
+
+    spent = {"ticks": 0.0, "margin": 0.0, "setup": 0.0}
+
+    def wrap(cls: Any, name: str, key: str) -> Any:
+        original = getattr(cls, name)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                spent[key] += time.perf_counter() - t
+
+        setattr(cls, name, timed)
+        return original
+
+    patched = [(engines.NativeEngine, "run", wrap(engines.NativeEngine, "run", "ticks")),
+               (engines.PythonEngine, "run", wrap(engines.PythonEngine, "run", "ticks")),
+               (runner.Runner, "_update_margin", wrap(runner.Runner, "_update_margin", "margin")),
+               (runner.Runner, "__init__", wrap(runner.Runner, "__init__", "setup"))]
+    try:
+        payloads = [(j.index, j.run_id, canonical_json(j.scenario), msgspec.json.encode(j.varied))
+                    for j in jobs(study(n + 1))]
+        run_payload(payloads[0])  # warm: robot loaded, modules imported (a worker's state after its first run)
+        spent.update(ticks=0.0, margin=0.0, setup=0.0)
+        t0 = time.perf_counter()
+        for p in payloads[1:]:
+            row = run_payload(p)["row"]
+            assert row["error"] is None and not row["diverged"]
+        whole = (time.perf_counter() - t0) / n
+    finally:
+        for cls, name, original in patched:
+            setattr(cls, name, original)
+    per = {k: v / n for k, v in spent.items()}
+    # (the margin is evaluated once inside Runner.__init__ too: counted in setup, not twice)
+    return {"runs": n, "whole_ms": whole * 1e3, "ticks_ms": per["ticks"] * 1e3,
+            "overhead_beyond_ticks_ms": (whole - per["ticks"]) * 1e3, "setup_ms": per["setup"] * 1e3,
+            "margin_updates_ms": per["margin"] * 1e3,
+            "after_run_ms": (whole - per["ticks"] - per["setup"] - max(0.0, per["margin"] - 0.0)) * 1e3,
+            "load": load()}
+
+
+def ray_vs_local(n: int) -> dict[str, Any]:
+    try:
+        import ray
+    except ImportError:
+        return {"skipped": "ray is not installed (pip install 'kuka-lab[cluster]')"}
+    t = time.perf_counter()
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    start = time.perf_counter() - t
+    try:
+        s = study(n, 90.0, 111.0)
+        timed_sweep(study(4, 80.0, 81.0), 2, "ray")  # the Ray workers start (and import kuka-lab) here
+        on_ray = timed_sweep(s, 2, "ray")
+    finally:
+        ray.shutdown()
+    local = timed_sweep(study(n, 90.0, 111.0 + 1e-6), 2, "local")
+    return {"runs": n, "ray_start_s": start, "ray_wall_s": on_ray["wall_s"], "local_wall_s": local["wall_s"],
+            "ray_over_local": on_ray["wall_s"] / local["wall_s"], "load": load()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=120, help="runs per throughput sweep (default 120)")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--sections", default="throughput,overhead,ray")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    sections = args.sections.split(",")
+    report: dict[str, Any] = {"cpu_count": os.cpu_count(), "load_before": load()}
+    print(f"load average {load()} on {os.cpu_count()} cores", flush=True)
+    if "overhead" in sections:
+        report["overhead"] = r = overhead(40)
+        print(f"(b) per run: whole {r['whole_ms']:.2f} ms, ticks {r['ticks_ms']:.2f} ms → overhead beyond the ticks "
+              f"{r['overhead_beyond_ticks_ms']:.2f} ms (setup {r['setup_ms']:.2f}, margin updates "
+              f"{r['margin_updates_ms']:.2f}, after the run {r['after_run_ms']:.2f}); load {r['load']}", flush=True)
+    if "throughput" in sections:
+        report["throughput"] = r = throughput(args.runs, args.repeats)
+        print(f"(a) {args.runs} runs: 1 worker {r['runs_per_s']['1']:.1f} runs/s, 2 workers "
+              f"{r['runs_per_s']['2']:.1f} runs/s → {r['speedup_2_over_1']:.2f}× (steady "
+              f"{r['steady_runs_per_s']['1']:.1f} / {r['steady_runs_per_s']['2']:.1f}, "
+              f"{r['steady_speedup_2_over_1']:.2f}×); load {r['load']}", flush=True)
+    if "ray" in sections:
+        report["ray"] = r = ray_vs_local(200)
+        if "skipped" in r:
+            print(f"(c) skipped: {r['skipped']}")
+        else:
+            print(f"(c) 200 runs on 2 CPUs: Ray {r['ray_wall_s']:.2f} s, local {r['local_wall_s']:.2f} s → "
+                  f"{r['ray_over_local']:.2f}× (Ray's start {r['ray_start_s']:.1f} s, not counted); load {r['load']}")
+    if args.json:
+        print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

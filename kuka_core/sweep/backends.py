@@ -1,0 +1,220 @@
+"""Where a sweep's runs execute: this process, a local process pool, or a Ray cluster.
+
+Every backend runs the same function (`worker.run_payload`) on the same payloads, so a run's
+row is the same bit for bit whichever ran it (the timing columns aside). `results` yields the
+results as runs end, with at most `2 × workers` runs submitted ahead (a study of 10⁷ runs is
+never queued whole); `close` stops what is still queued or running (Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import socket
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+from urllib.parse import urlsplit
+
+from .errors import SweepError
+from .worker import Payload, init_worker, run_payload
+
+AHEAD = 2  # runs submitted per worker beyond the one it runs: keeps every worker busy between results
+RAY_CONNECT_TIMEOUT_S = 5.0  # how long a Ray address may take to accept a TCP connection [s]
+
+
+class WorkerLost(SweepError):
+    """A worker process died (killed, out of memory): the runs in flight are lost, not recorded."""
+
+
+class Backend(ABC):
+    """Runs payloads; `workers` is how many at once."""
+
+    name: str = ""
+    workers: int = 1
+
+    @abstractmethod
+    def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:
+        """Each payload's result (see `worker.run_payload`), in the order the runs end."""
+
+    def close(self) -> None:  # (only the parallel backends have something to stop)
+        """Stop everything still queued or running; nothing more is yielded."""
+
+
+class InProcess(Backend):
+    """The runs one after another in this process (`workers=0`): no processes to start; for a
+    few runs, debugging, and the tests of a study's expansion."""
+
+    name = "inline"
+
+    def __init__(self, max_log_bytes: int | None = None) -> None:
+        self.max_log_bytes = max_log_bytes
+        self.workers = 1
+
+    def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:
+        for p in payloads:
+            yield run_payload(p, self.max_log_bytes)
+
+
+class LocalPool(Backend):
+    """A pool of `workers` processes (concurrent.futures' ProcessPoolExecutor), each started
+    once and reused for run after run, keeping its robots and engine module loaded
+    (`worker.init_worker`). Its workers are not daemonic, so a run may start processes of its
+    own. Start method "forkserver" by default: the workers fork from a server that imported
+    kuka-lab once (quick to start, and no fork of this process's threads)."""
+
+    name = "local"
+
+    def __init__(self, workers: int, robots: list[str], max_log_bytes: int | None = None,
+                 start_method: str = "forkserver") -> None:
+        self.workers = workers
+        self.max_log_bytes = max_log_bytes
+        context = multiprocessing.get_context(start_method)
+        if start_method == "forkserver":
+            context.set_forkserver_preload(["kuka_core.sweep.worker"])
+        self.executor = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=init_worker,
+                                            initargs=(robots,))
+
+    def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:
+        pending: dict[Future[dict[str, Any]], Payload] = {}
+        source = iter(payloads)
+        try:
+            while True:
+                while len(pending) < self.workers * (1 + AHEAD):
+                    p = next(source, None)
+                    if p is None:
+                        break
+                    pending[self.executor.submit(run_payload, p, self.max_log_bytes)] = p
+                if not pending:
+                    return
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    pending.pop(future)
+                    yield future.result()
+        except BrokenProcessPool:
+            raise WorkerLost(f"a worker process died; the {len(pending)} runs in flight were not recorded "
+                             f"(run the same command again to do them)") from None
+
+    def close(self) -> None:
+        """Cancel the queued runs and end the workers now (a run in flight is lost, not half
+        recorded: only finished runs reach the journal)."""
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        processes = getattr(self.executor, "_processes", None) or {}  # (no public handle before 3.14)
+        for process in list(processes.values()):
+            process.terminate()
+        for process in list(processes.values()):
+            process.join(timeout=5)
+
+
+class RayCluster(Backend):
+    """The runs as Ray tasks: on an existing cluster (`address`: "auto", "HOST:PORT" of the
+    head's GCS, or "ray://HOST:PORT" for Ray Client), or on a Ray started here for the sweep
+    (no address; `workers` CPUs). Every worker needs kuka-lab (same version, same compiled
+    engine) installed; results travel back to this process, which alone writes the folder."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None, address: str | None, max_log_bytes: int | None = None) -> None:
+        if address is not None and address != "auto":  # (first: a wrong address is said without ray installed)
+            check_ray_address(address)
+        try:
+            import ray
+        except ImportError:
+            raise SweepError("the Ray backend needs the ray package: pip install 'kuka-lab[cluster]'") from None
+        self.ray = ray
+        self.started = not ray.is_initialized()
+        if self.started:
+            try:
+                if address is None:
+                    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+                else:
+                    ray.init(address=address, log_to_driver=False)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise SweepError(f"cannot connect to the Ray cluster at {address}: {_first_line(exc)}") from None
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.workers = workers if workers else cpus
+        self.max_log_bytes = max_log_bytes
+        self.task = ray.remote(num_cpus=1)(run_payload)
+        self.pending: list[Any] = []
+
+    def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:
+        ray = self.ray
+        source = iter(payloads)
+        while True:
+            while len(self.pending) < self.workers * (1 + AHEAD):
+                p = next(source, None)
+                if p is None:
+                    break
+                self.pending.append(self.task.remote(p, self.max_log_bytes))
+            if not self.pending:
+                return
+            done, self.pending = ray.wait(self.pending, num_returns=1)
+            try:
+                yield ray.get(done[0])
+            except ray.exceptions.RayError as exc:  # a worker died (WorkerCrashedError, …)
+                raise WorkerLost(f"a Ray worker failed ({type(exc).__name__}); the runs in flight were not "
+                                 f"recorded (run the same command again to do them)") from None
+
+    def close(self) -> None:
+        for ref in self.pending:
+            with contextlib.suppress(Exception):  # (a task that has just finished cannot be cancelled: nothing to do)
+                self.ray.cancel(ref, force=True)
+        self.pending = []
+        if self.started:
+            self.ray.shutdown()
+
+
+def check_ray_address(address: str) -> None:
+    """SweepError unless something accepts a TCP connection at `address` within
+    RAY_CONNECT_TIMEOUT_S (ray.init itself retries for minutes against a silent address)."""
+    parts = urlsplit(address if "://" in address else f"ray-gcs://{address}")
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host, port = None, None
+    if not host or port is None:
+        raise SweepError(f"--address {address!r} is not a Ray address; give HOST:PORT (the head's, e.g. "
+                         f"127.0.0.1:6379), ray://HOST:10001, or auto")
+    try:
+        with socket.create_connection((host, port), timeout=RAY_CONNECT_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc)).lower()
+        raise SweepError(f"the Ray cluster at {address} does not answer ({reason}); start one with "
+                         f"`ray start --head` and pass the address it prints, or leave out --address to "
+                         f"start a local Ray") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+
+def cpu_count() -> int:
+    """The cores this process may run on (its affinity where the OS tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # (macOS, Windows)
+        return multiprocessing.cpu_count()
+
+
+def make_backend(backend: str, workers: int | None, robots: list[str], address: str | None = None,
+                 max_log_bytes: int | None = None) -> Backend:
+    """"local" (workers: default every core; 0 runs in this process) or "ray"."""
+    if backend == "ray":
+        return RayCluster(workers, address, max_log_bytes)
+    if backend != "local":
+        raise SweepError(f"unknown backend {backend!r}; choose local or ray")
+    if address is not None:
+        raise SweepError("--address is for --backend ray (the local backend runs on this machine)")
+    n = cpu_count() if workers is None else workers
+    if n < 0:
+        raise SweepError(f"--workers must be ≥ 1 (or 0: in this process), got {n}")
+    if n == 0:
+        return InProcess(max_log_bytes)
+    return LocalPool(n, robots, max_log_bytes)
+
+
+__all__ = ["Backend", "InProcess", "LocalPool", "RayCluster", "WorkerLost", "check_ray_address", "make_backend"]

@@ -1,0 +1,154 @@
+"""A sweep's results folder: the study it belongs to, the journal, one session per run.
+
+    DIR/study.json          the study (format "kuka-lab-sweep"), written before the first run
+    DIR/journal.jsonl       one JSON row per finished run, appended and fsync'd as each run ends
+    DIR/runs/<id>/session.json   each run's session: `kuka-lab run --session` re-runs it bit for bit
+    DIR/results.parquet, DIR/results.csv, DIR/report.html   compacted from the journal (`table.py`)
+
+The journal is what makes a sweep lossless and resumable: a run is recorded only once it has
+ended (its session.json is in place first), so a sweep killed at any instant has lost at most
+the runs in flight, and a half-written last line (the kill fell inside a write) is dropped
+when the folder is opened again. The same command run again skips every run id in the journal.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from ..files import ExportError, check_out_dir
+from .errors import SweepError
+from .study import Study
+
+FORMAT = "kuka-lab-sweep"
+VERSION = 1
+STUDY, JOURNAL, RUNS = "study.json", "journal.jsonl", "runs"
+RESULT_FILES = ("results.parquet", "results.csv", "report.html")
+
+
+class StudyFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """DIR/study.json: which study the folder holds (its id) and the study itself."""
+
+    format: str = FORMAT
+    version: int = VERSION
+    study_id: str
+    runs: int
+    study: Study
+
+
+class ResultsFolder:
+    """An open results folder for one study (made if missing); refuses a folder that holds
+    another study's results, or one it cannot write, with one sentence and nothing changed."""
+
+    def __init__(self, path: str | Path, study: Study, runs: int) -> None:
+        self.path = Path(path)
+        self.study_id = study.study_id()
+        try:
+            check_out_dir(self.path, [STUDY, JOURNAL, *RESULT_FILES, f"{RUNS}/x/session.json"])
+        except ExportError as exc:
+            raise SweepError(str(exc)) from None
+        self._check_owner()
+        self._study = StudyFile(study_id=self.study_id, runs=runs, study=study)
+        self._fd: int | None = None
+
+    def _check_owner(self) -> None:
+        study_file = self.path / STUDY
+        if study_file.exists():
+            try:
+                other = msgspec.json.decode(study_file.read_bytes())
+            except (OSError, msgspec.DecodeError) as exc:
+                raise SweepError(f"{study_file} is not a sweep's study file ({exc}); give another --out") from None
+            if not isinstance(other, dict) or other.get("format") != FORMAT:
+                raise SweepError(f"{study_file} is not a kuka-lab sweep's study file; give another --out")
+            if other.get("study_id") != self.study_id:
+                raise SweepError(f"{self.path} holds the results of another study (id {other.get('study_id')}, "
+                                 f"{other.get('runs')} runs); give another --out, or delete that folder to start over")
+            return
+        found = [n for n in (JOURNAL, *RESULT_FILES) if (self.path / n).exists()]
+        if found:
+            raise SweepError(f"{self.path / found[0]} is there without {STUDY}: results of another study or "
+                             f"an older kuka-lab; give another --out")
+
+    # -- writing -------------------------------------------------------------------------
+    def open(self) -> None:
+        """Make the folder, write study.json (first time), and open the journal for appending,
+        dropping a half-written last line left by a killed sweep."""
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            if not (self.path / STUDY).exists():
+                write_atomic(self.path / STUDY, msgspec.json.format(msgspec.json.encode(self._study), indent=2) + b"\n")
+            journal = self.path / JOURNAL
+            if journal.exists():
+                data = journal.read_bytes()
+                keep = data.rfind(b"\n") + 1
+                if keep < len(data):
+                    os.truncate(journal, keep)
+            self._fd = os.open(journal, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise SweepError(f"cannot write to {self.path}: {exc.strerror or exc}") from None
+
+    def record(self, row: dict[str, Any], session: bytes | None) -> None:
+        """One finished run: its session.json first, then its journal line, fsync'd (a run is
+        in the journal only when both are on disk)."""
+        assert self._fd is not None, "open() first"
+        if session is not None:
+            folder = self.path / RUNS / str(row["run_id"])
+            folder.mkdir(parents=True, exist_ok=True)
+            write_atomic(folder / "session.json", session)
+        line = msgspec.json.encode(row) + b"\n"
+        os.write(self._fd, line)
+        os.fsync(self._fd)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    # -- reading -------------------------------------------------------------------------
+    def rows(self) -> list[dict[str, Any]]:
+        """The journal's rows, one per run id (the last recorded wins), in the study's order."""
+        return read_journal(self.path / JOURNAL)
+
+    def done(self) -> set[str]:
+        """The run ids already recorded."""
+        return {str(r["run_id"]) for r in self.rows()}
+
+
+def read_journal(path: Path) -> list[dict[str, Any]]:
+    """Rows of a journal file, skipping a half-written last line; one per run id, by index."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    by_id: dict[str, dict[str, Any]] = {}
+    for line in data.split(b"\n"):
+        if not line.strip():
+            continue
+        try:
+            row = msgspec.json.decode(line)
+        except msgspec.DecodeError:
+            continue  # (only a killed write's tail can be malformed; `open` truncates it)
+        if isinstance(row, dict) and "run_id" in row:
+            by_id[str(row["run_id"])] = row
+    return sorted(by_id.values(), key=lambda r: int(r.get("index", 0)))
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file and a rename: a reader (or a sweep
+    killed meanwhile) sees the old file or the new one, never half of one."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+__all__ = ["FORMAT", "JOURNAL", "RESULT_FILES", "RUNS", "STUDY", "VERSION", "ResultsFolder", "StudyFile",
+           "read_journal", "write_atomic"]

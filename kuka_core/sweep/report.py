@@ -1,0 +1,244 @@
+"""DIR/report.html: a sweep on one offline page (plotly.js embedded from the installed
+package, as every kuka-lab report).
+
+Over the first two numeric axes varied (gains, or dt and the like): heatmaps of the error at
+the goals (the largest of them, mm) and of the settling time, and the stability map — the
+largest stability margin a run met, dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)), with the predicted
+boundary margin = 2 drawn as a contour, and each run's measured outcome on top (✕ diverged,
+○ stable). Other varied values (a controller, a switch) make one panel each (up to
+`MAX_SLICES`). One numeric axis gives curves instead; random samples give scatter plots.
+Then the best runs (smallest error at the goals among those that did not diverge), each with
+the command that re-runs it.
+"""
+
+from __future__ import annotations
+
+import html
+import itertools
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..report import _card, _fig_html, _layout, _mm, _num, _page
+from .grid import Axis
+from .study import Study
+
+if TYPE_CHECKING:
+    import plotly.graph_objects as go
+    import pyarrow as pa
+
+MAX_SLICES = 4  # panels per map (one per combination of the other varied values)
+BEST_ROWS = 10
+MARGIN_BOUND = 2.0  # the sampled-control boundary: unstable at dt·λmax(...) ≥ 2 (README, stability)
+_MM = 1e3
+
+
+def sweep_report(table: pa.Table, study: Study) -> str:
+    """The report page of a sweep's table (see the module docstring)."""
+    rows = table.to_pylist()
+    numeric = [a for a in study.axes if _numeric(a, rows)]
+    body = [_card("Study", _study_html(study, rows))]
+    if len(numeric) >= 2:
+        x, y = numeric[:2]
+        rest = [a for a in study.axes if a not in (x, y)]
+        slices = _slices(rows, rest)
+        body.append(_card(f"Error at the goals [mm] over {x.name} × {y.name}",
+                          _fig_html(_maps(rows, x, y, slices, "error", study.samples is not None), "fig-error")
+                          + _caption("The largest error ‖x − goal‖ at the goals' due times (log colour scale); "
+                                     "blank: the run diverged or stopped before a goal was due.")))
+        body.append(_card(f"Settling time [s] over {x.name} × {y.name}",
+                          _fig_html(_maps(rows, x, y, slices, "settling", study.samples is not None), "fig-settling")
+                          + _caption("Time after the last goal is due until the arm stays within 5 mm of it; "
+                                     "blank: never settled (or diverged).")))
+        body.append(_card(f"Stability map over {x.name} × {y.name}",
+                          _fig_html(_maps(rows, x, y, slices, "margin", study.samples is not None), "fig-stability")
+                          + _caption("Colour: the largest stability margin dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) met "
+                                     "during the run (log scale); red line: the predicted boundary, margin = 2; "
+                                     "markers: measured — ✕ diverged, ○ stable.")))
+    elif len(numeric) == 1:
+        x = numeric[0]
+        slices = _slices(rows, [a for a in study.axes if a is not x])
+        body.append(_card(f"Error, settling and stability over {x.name}", _fig_html(_curves(rows, x, slices),
+                                                                                    "fig-curves")))
+    body.append(_card("Best runs", _best_html(rows, study.axes)))
+    return _page("kuka-lab sweep", "sweep", f"{len(rows)} runs · {study.describe_count()}", "".join(body), "")
+
+
+def _numeric(axis: Axis, rows: list[dict[str, Any]]) -> bool:
+    values = {r.get(axis.name) for r in rows if r.get(axis.name) is not None}
+    return axis.kind in ("gain", "float", "int") and len(values) >= 2 and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+def _slices(rows: list[dict[str, Any]], rest: list[Axis]) -> list[tuple[str, list[dict[str, Any]]]]:
+    """The rows grouped by the values of the other varied axes (the first MAX_SLICES groups)."""
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault(tuple(_key(r.get(a.name)) for a in rest), []).append(r)
+    out = []
+    for key, group in itertools.islice(groups.items(), MAX_SLICES):
+        title = ", ".join(f"{a.name} = {v}" for a, v in zip(rest, key, strict=True) if v is not None) or "all runs"
+        out.append((title, group))
+    return out
+
+
+def _key(v: Any) -> Any:
+    return "on" if v is True else "off" if v is False else v
+
+
+def _value(row: dict[str, Any], what: str) -> float | None:
+    if row.get("error"):
+        return None
+    if what == "error":
+        v = row.get("max_goal_error_m")
+        return None if v is None else max(v * _MM, 1e-6)
+    if what == "settling":
+        return row.get("settling_time_s")
+    v = row.get("max_stability_margin")
+    return None if v is None or not math.isfinite(v) else max(v, 1e-6)
+
+
+def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, list[dict[str, Any]]]], what: str,
+          sampled: bool) -> go.Figure:
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    cols = min(2, len(slices))
+    nrows = math.ceil(len(slices) / cols)
+    fig = make_subplots(rows=nrows, cols=cols, subplot_titles=[t for t, _ in slices], horizontal_spacing=0.12,
+                        vertical_spacing=min(0.15, 0.4 / nrows))
+    log_colour = what in ("error", "margin")
+    title = {"error": "mm", "settling": "s", "margin": "margin"}[what]
+    for k, (_title, group) in enumerate(slices):
+        r, c = k // cols + 1, k % cols + 1
+        xs = [float(g[x.name]) if g.get(x.name) is not None else math.nan for g in group]
+        ys = [float(g[y.name]) if g.get(y.name) is not None else math.nan for g in group]
+        zs = [_value(g, what) for g in group]
+        colour = [None if z is None else (math.log10(z) if log_colour else z) for z in zs]
+        bar = {"title": {"text": f"log₁₀ {title}" if log_colour else title}, "len": 0.9 / nrows,
+               "y": 1 - (r - 0.5) / nrows, "x": 1.02 if c == cols else 0.45}
+        hover = (f"{x.name} %{{x:.4g}}<br>{y.name} %{{y:.4g}}<br>{title} %{{customdata:.4g}}<extra></extra>")
+        if sampled:
+            fig.add_trace(go.Scatter(x=xs, y=ys, mode="markers", customdata=zs, hovertemplate=hover,
+                                     marker={"color": colour, "colorscale": "Viridis", "size": 9,
+                                             "colorbar": bar if k == 0 else None, "showscale": k == 0},
+                                     showlegend=False), row=r, col=c)
+        else:
+            xv, yv = sorted({v for v in xs if not math.isnan(v)}), sorted({v for v in ys if not math.isnan(v)})
+            grid = np.full((len(yv), len(xv)), np.nan)
+            raw = np.full((len(yv), len(xv)), np.nan)
+            for xi, yi, ci, zi in zip(xs, ys, colour, zs, strict=True):
+                if ci is not None and not (math.isnan(xi) or math.isnan(yi)):
+                    grid[yv.index(yi), xv.index(xi)] = ci
+                    raw[yv.index(yi), xv.index(xi)] = zi
+            fig.add_trace(go.Heatmap(x=xv, y=yv, z=grid, customdata=raw, hovertemplate=hover, colorscale="Viridis",
+                                     colorbar=bar, showscale=k == 0, coloraxis=None), row=r, col=c)
+            if what == "margin" and np.isfinite(raw).sum() >= 4:
+                fig.add_trace(go.Contour(x=xv, y=yv, z=raw, contours={"start": MARGIN_BOUND, "end": MARGIN_BOUND,
+                                                                       "size": 1, "coloring": "lines"},
+                                         line={"color": "rgb(220,40,40)", "width": 3}, showscale=False,
+                                         hoverinfo="skip", name="margin = 2 (predicted)", showlegend=k == 0),
+                              row=r, col=c)
+        if what == "margin":
+            div = [g for g in group if g.get("diverged")]
+            ok = [g for g in group if g.get("diverged") is False]
+            for runs, symbol, name, color in ((div, "x", "diverged (measured)", "rgb(220,40,40)"),
+                                              (ok, "circle-open", "stable (measured)", "#ffffff")):
+                fig.add_trace(go.Scatter(x=[g[x.name] for g in runs], y=[g[y.name] for g in runs], mode="markers",
+                                         marker={"symbol": symbol, "size": 8, "color": color,
+                                                 "line": {"width": 1.5, "color": color}}, name=name,
+                                         showlegend=k == 0, hoverinfo="skip"), row=r, col=c)
+        fig.update_xaxes(title_text=x.name, type="log" if x.log else "linear", row=r, col=c)
+        fig.update_yaxes(title_text=y.name, type="log" if y.log else "linear", row=r, col=c)
+    _layout(fig, height=max(420, 380 * nrows))
+    fig.update_layout(hovermode="closest", legend={"orientation": "h", "y": -0.12, "yref": "paper"})
+    return fig
+
+
+def _curves(rows: list[dict[str, Any]], x: Axis, slices: list[tuple[str, list[dict[str, Any]]]]) -> go.Figure:
+    """One numeric axis: error, settling and margin against it, one curve per slice."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.06,
+                        subplot_titles=["error at the goals [mm]", "settling time [s]",
+                                        "largest stability margin (boundary: 2)"])
+    palette = ("rgb(255,108,10)", "rgb(31,119,180)", "rgb(44,160,44)", "rgb(148,103,189)")
+    for k, (title, group) in enumerate(slices):
+        group = sorted(group, key=lambda g: g.get(x.name) or 0.0)
+        xs = [g.get(x.name) for g in group]
+        for r, what in enumerate(("error", "settling", "margin"), start=1):
+            fig.add_trace(go.Scatter(x=xs, y=[_value(g, what) for g in group], mode="lines+markers", name=title,
+                                     legendgroup=title, showlegend=r == 1,
+                                     line={"color": palette[k % len(palette)]}), row=r, col=1)
+        div = [g for g in group if g.get("diverged")]
+        fig.add_trace(go.Scatter(x=[g.get(x.name) for g in div], y=[_value(g, "margin") for g in div],
+                                 mode="markers", marker={"symbol": "x", "size": 9, "color": "rgb(220,40,40)"},
+                                 name="diverged (measured)", showlegend=k == 0), row=3, col=1)
+    fig.add_hline(y=MARGIN_BOUND, line={"color": "rgb(220,40,40)", "dash": "dash"}, row=3, col=1)
+    _layout(fig, height=720)
+    fig.update_yaxes(type="log", row=1, col=1)
+    fig.update_yaxes(type="log", row=3, col=1)
+    fig.update_xaxes(title_text=x.name, type="log" if x.log else "linear", row=3, col=1)
+    return fig
+
+
+def _caption(text: str) -> str:
+    return f'<p class="caption">{html.escape(text)}</p>'
+
+
+def _study_html(study: Study, rows: list[dict[str, Any]]) -> str:
+    diverged = sum(1 for r in rows if r.get("diverged"))
+    failed = sum(1 for r in rows if r.get("error"))
+    items = [("runs recorded", f"{len(rows)} of {study.count()}"), ("diverged", str(diverged))]
+    if failed:
+        items.append(("refused by the Runner", str(failed)))
+    for a in study.axes:
+        shown = (f"{len(a.values)} values {_short(a.values)}" if a.values else "")
+        if study.samples is not None and a.low is not None:
+            shown = f"drawn from [{a.low:g}, {a.high:g}]" + (" (log-uniform)" if a.log else "")
+        items.append((f"varied: {a.name}", shown))
+    for k, v in study.fixed.items():
+        items.append((f"fixed: {k}", str(v)))
+    if study.samples is not None:
+        items.append(("sampling", f"{study.samples} random runs, seed {study.seed}"))
+    return "<table>" + "".join(f'<tr><th>{html.escape(k)}</th><td class="val">{html.escape(v)}</td></tr>'
+                               for k, v in items) + "</table>"
+
+
+def _short(values: list[Any]) -> str:
+    text = ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values[:8])
+    return f"[{text}{', …' if len(values) > 8 else ''}]"
+
+
+def _best_html(rows: list[dict[str, Any]], axes: list[Axis]) -> str:
+    ok = [r for r in rows if not r.get("diverged") and not r.get("error") and r.get("max_goal_error_m") is not None]
+    ok.sort(key=lambda r: (r["max_goal_error_m"], r.get("rms_error_m") or 0.0))
+    names = [a.name for a in axes]
+    head = "".join(f'<th class="num">{html.escape(n)}</th>' for n in [*names, "goal error mm", "rms mm",
+                                                                      "settling s", "max margin"])
+    body = []
+    for r in ok[:BEST_ROWS]:
+        cells = [_fmt(r.get(n)) for n in names] + [_mm(r["max_goal_error_m"]), _mm(r.get("rms_error_m")),
+                                                   _num(r.get("settling_time_s"), ".3f"),
+                                                   _num(r.get("max_stability_margin"), ".3g")]
+        cmd = f"kuka-lab run --session runs/{r['run_id']}/session.json"
+        body.append("<tr>" + "".join(f'<td class="num">{html.escape(c)}</td>' for c in cells)
+                    + f"<td><code>{html.escape(cmd)}</code></td></tr>")
+    if not body:
+        return "<p>No run reached its goals without diverging.</p>"
+    return (f'<div class="scroll"><table class="wide"><tr>{head}<th>re-run</th></tr>{"".join(body)}</table></div>'
+            + _caption("Sorted by the largest error at the goals, then the rms tracking error. Each run's "
+                       "session.json re-runs it bit for bit (paths relative to the results folder)."))
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "on" if v else "off"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "—" if v is None else str(v)
+
+
+__all__ = ["MARGIN_BOUND", "sweep_report"]

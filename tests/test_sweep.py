@@ -1,0 +1,252 @@
+"""Sweeps from Python: axes, a study's runs and ids, the results table and folder, resuming,
+re-running a row bit for bit, and the refusals (one sentence each, nothing written)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import msgspec
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+import kuka_core
+from kuka_core import Scenario, load_session, run_scenario
+from kuka_core.export import log_csv
+from kuka_core.sweep import SweepError, make_axis
+from kuka_core.sweep.folder import JOURNAL, read_journal
+from kuka_core.sweep.grid import parse_axis
+from kuka_core.sweep.ids import run_id
+from kuka_core.sweep.spec import make_study, study_from_mapping
+from kuka_core.sweep.study import check_study, jobs
+
+# Short runs of the course's task (0.8 s simulated at 1 kHz): the sweep machinery, not the physics.
+TASK = {"robot": "iiwa14-course", "controller": "pd", "dt": 1e-3, "segment_time": 0.3, "hold_time": 0.2}
+
+
+def test_a_range_axis_has_n_values_from_a_to_b_with_both_ends():
+    axis = parse_axis("D=0.5:8:9")
+    assert axis.name == "D" and axis.is_gain and axis.joint is None
+    assert axis.values == pytest.approx(np.linspace(0.5, 8, 9).tolist(), abs=0)
+    assert axis.values[0] == 0.5 and axis.values[-1] == 8.0 and axis.values[1] == 0.5 + 7.5 / 8
+
+
+def test_a_log_grid_is_geometric_and_a_list_keeps_its_order():
+    axis = parse_axis("P=10:1000:3", log=True)
+    assert axis.values == pytest.approx([10.0, 100.0, 1000.0], rel=1e-12) and axis.log
+    assert parse_axis("P=200,50,100").values == [200.0, 50.0, 100.0]
+    assert parse_axis("P=1,0").values == [1.0, 0.0]  # numbers, not the switch words
+
+
+def test_a_per_joint_axis_names_its_joint_and_a_field_axis_its_kind():
+    assert parse_axis("D[6]=1,2").joint == 6 and parse_axis("D[6]=1,2").gain == "D"
+    assert parse_axis("rotor_inertia=on,off").values == [True, False]
+    assert parse_axis("dt=0.001,0.002").kind == "float" and not parse_axis("dt=0.001").is_gain
+    assert parse_axis("gains.joint_damping=true,false").is_gain  # impedance's gain, not the field
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ("P=", "the grid is empty"), ("P=1:10:0", "is empty (n = 0)"), ("P", "needs NAME=VALUES"),
+    ("P=1:x:3", "'x' is not a number"), ("P=1:10:2.5", "must be a whole number"),
+    ("dt[2]=1,2", "only a gain can be varied per joint"), ("rotor_inertia=maybe", "expected on/off")])
+def test_a_bad_axis_is_one_sentence(text, words):
+    with pytest.raises(SweepError, match=None) as exc:
+        parse_axis(text)
+    assert words in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_grid_is_the_product_and_each_run_a_scenario_with_those_gains():
+    study = make_study(TASK, [make_axis("P", [50, 100]), make_axis("D", "1:3:3")])
+    assert study.count() == 6
+    runs = list(jobs(study))
+    assert [j.index for j in runs] == list(range(6))
+    assert [(j.scenario.gains["P"], j.scenario.gains["D"]) for j in runs] == [
+        (50.0, 1.0), (50.0, 2.0), (50.0, 3.0), (100.0, 1.0), (100.0, 2.0), (100.0, 3.0)]
+    assert runs[0].varied == {"P": 50.0, "D": 1.0}
+    assert all(j.scenario.robot == "iiwa14-course" and j.scenario.dt == 1e-3 for j in runs)
+    assert len({j.run_id for j in runs}) == 6
+
+
+def test_run_ids_are_the_scenario_s_content():
+    a = Scenario(robot="iiwa14-course", gains={"P": 100.0, "D": 2.0})
+    b = Scenario(robot="iiwa14-course", gains={"D": 2.0, "P": 100.0})  # same gains, other order
+    c = Scenario(robot="iiwa14-course", gains={"P": 100.0, "D": 2.5})
+    assert run_id(a) == run_id(b) != run_id(c)
+    assert len(run_id(a)) == 16 and int(run_id(a), 16) >= 0
+
+
+def test_a_per_joint_axis_changes_that_joint_of_the_default_gains_only():
+    study = make_study(TASK, [make_axis("D[6]", [0.5, 4.0])])
+    runs = list(jobs(study))
+    # iiwa14-course keeps the course's D = 2 on every joint: D[6] replaces the wrist's only.
+    assert runs[0].scenario.gains["D"] == [2.0] * 6 + [0.5]
+    assert runs[1].scenario.gains["D"] == [2.0] * 6 + [4.0]
+
+
+def test_a_gain_axis_varies_only_the_controllers_that_have_it():
+    study = make_study({**TASK, "controller": "pd"}, [make_axis("controller", ["pd", "computed_torque"]),
+                                                      make_axis("P", [50, 100, 200])])
+    study = msgspec.structs.replace(study, fixed={k: v for k, v in study.fixed.items() if k != "controller"})
+    runs = list(jobs(study))
+    assert study.count() == len(runs) == 3 + 1  # computed_torque has Kp/Kd, not P: one run
+    assert [j.scenario.controller for j in runs] == ["pd", "pd", "pd", "computed_torque"]
+    assert "P" not in runs[-1].scenario.gains and "P" not in runs[-1].varied
+
+
+def test_samples_are_seeded_and_drawn_inside_the_ranges():
+    axes = [make_axis("P", "10:1000", log=True), make_axis("D", "0.5:8"), make_axis("rotor_inertia", [True, False])]
+    a = list(jobs(make_study(TASK, axes, samples=20, seed=3)))
+    b = list(jobs(make_study(TASK, axes, samples=20, seed=3)))
+    c = list(jobs(make_study(TASK, axes, samples=20, seed=4)))
+    assert [j.run_id for j in a] == [j.run_id for j in b] != [j.run_id for j in c]
+    assert len(a) == 20
+    assert all(10 <= j.varied["P"] <= 1000 and 0.5 <= j.varied["D"] <= 8 for j in a)
+    assert {j.varied["rotor_inertia"] for j in a} == {True, False}
+    # log-uniform: about half of the draws below the geometric middle, 100
+    assert 4 <= sum(j.varied["P"] < 100 for j in a) <= 16
+
+
+def test_a_study_file_gives_the_same_study_as_the_keys(tmp_path):
+    path = tmp_path / "study.toml"
+    path.write_text('robot = "iiwa14-course"\ncontroller = "pd"\ndt = 0.001\nsegment_time = 0.3\nhold_time = 0.2\n'
+                    '[grid]\nP = [50, 100]\nD = "1:3:3"\n[switches]\nrotor_inertia = [true, false]\n')
+    from kuka_core.sweep.spec import read_study_file
+
+    from_file = study_from_mapping(read_study_file(path))
+    from_keys = study_from_mapping({**TASK, "grid": {"P": "50,100", "D": [1, 2, 3]},
+                                    "switches": {"rotor_inertia": [True, False]}})
+    assert from_file.study_id() == from_keys.study_id()
+    assert from_file.count() == 12
+
+
+@pytest.mark.parametrize(("spec", "words"), [
+    ({"grid": {"Q": [1, 2]}}, "unknown gain 'Q' (pd has P, D)"),
+    ({"grid": {"D[7]": [1, 2]}}, "D[7]: iiwa14-course has 7 joints, so a joint index is 0 … 6"),
+    ({"grid": {"P": [-1, 2]}}, "P=-1.0: pd gains:"),
+    ({"grid": {"P": "10:20"}}, "without a count"),
+    ({"grid": {"robot": ["iiwa14", "nope"]}}, "unknown robot 'nope'"),
+    ({"grid": {"dt": [0.001, -1.0]}}, "dt=-1.0:"),
+    ({"colour": "red"}, "colour: unknown key"),
+])
+def test_a_study_that_cannot_run_is_refused_before_any_run(spec, words):
+    base = {k: v for k, v in TASK.items() if k not in spec.get("grid", {})}
+    with pytest.raises(SweepError) as exc:
+        check_study(study_from_mapping({**base, **spec}))
+    assert words in str(exc.value), str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+def test_a_huge_study_says_how_many_runs_and_asks_for_yes(tmp_path):
+    out = tmp_path / "big"
+    with pytest.raises(SweepError) as exc:
+        kuka_core.sweep(**TASK, grid={"P": "1:100:1000", "D": "1:10:10000"}, out=out)
+    assert "10,000,000 runs" in str(exc.value) and "--yes" in str(exc.value)
+    assert not out.exists()  # nothing written
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    """A 2 × 3 grid of P and D run in this process (workers=0), into a folder."""
+    out = tmp_path_factory.mktemp("sweep") / "pd"
+    table = kuka_core.sweep(**TASK, grid={"P": [50, 200], "D": "0.5:4:3"}, out=out, workers=0)
+    return out, table
+
+
+def test_the_python_api_returns_one_row_per_run_with_the_varied_columns(swept):
+    _out, table = swept
+    assert table.num_rows == 6
+    cols = table.column_names
+    assert cols[:4] == ["index", "run_id", "P", "D"]
+    for name in ("rms_error_m", "error_at_goal_1_m", "error_at_goal_2_m", "max_goal_error_m", "settling_time_s",
+                 "max_stability_margin", "diverged", "diverged_at_s", "diverged_reason", "wall_s", "sim_wall_s"):
+        assert name in cols, name
+    rows = table.to_pylist()
+    assert [(r["P"], r["D"]) for r in rows] == [(50.0, 0.5), (50.0, 2.25), (50.0, 4.0), (200.0, 0.5),
+                                                (200.0, 2.25), (200.0, 4.0)]
+    assert all(r["diverged"] is False and r["error"] is None for r in rows)
+    assert all(r["max_goal_error_m"] == max(r["error_at_goal_1_m"], r["error_at_goal_2_m"]) for r in rows)
+    # the margin grows with D (dt·D/M dominates it here), at each P
+    for p in (0, 3):
+        assert rows[p]["max_stability_margin"] < rows[p + 1]["max_stability_margin"] < rows[p + 2]["max_stability_margin"]
+
+
+def test_a_row_holds_the_metrics_of_the_same_scenario_run_alone(swept):
+    _out, table = swept
+    row = table.to_pylist()[4]
+    alone = run_scenario(Scenario(**TASK, gains={"P": 200.0, "D": 2.25})).to_json()
+    assert row["rms_error_m"] == alone["metrics"]["rms_error_m"]  # bit for bit
+    assert row["max_stability_margin"] == alone["metrics"]["max_stability_margin"]
+    assert [row["error_at_goal_1_m"], row["error_at_goal_2_m"]] == alone["metrics"]["error_at_goal_m"]
+
+
+def test_the_folder_has_parquet_csv_report_and_a_session_per_run(swept):
+    out, table = swept
+    assert pq.read_table(out / "results.parquet").equals(table)
+    csv_lines = (out / "results.csv").read_text().splitlines()
+    assert len(csv_lines) == 7 and csv_lines[0].startswith('"index","run_id","P","D"')
+    page = (out / "report.html").read_text()
+    assert "Stability map over P × D" in page and "Best runs" in page and '<script src="http' not in page
+    assert '"type":"heatmap"' in page and '"type":"contour"' in page  # the maps and the margin = 2 line
+    for rid in table.column("run_id").to_pylist():
+        assert (out / "runs" / rid / "session.json").is_file()
+    assert len(read_journal(out / JOURNAL)) == 6
+
+
+def test_a_row_s_session_re_runs_its_log_bit_for_bit(swept):
+    out, table = swept
+    row = table.to_pylist()[2]
+    replay = run_scenario(load_session(out / "runs" / row["run_id"] / "session.json"))
+    direct = run_scenario(Scenario(**TASK, gains={"P": 50.0, "D": 4.0}))
+    assert log_csv(replay.log) == log_csv(direct.log)
+    assert replay.to_json()["metrics"]["rms_error_m"] == row["rms_error_m"]
+
+
+def test_the_same_sweep_again_runs_nothing_and_gives_the_same_table(swept):
+    out, table = swept
+    from kuka_core.sweep.driver import run_sweep
+
+    study = study_from_mapping({**TASK, "grid": {"P": [50, 200], "D": "0.5:4:3"}})
+    again = run_sweep(study, out, workers=0)
+    assert again.ran == 0 and again.skipped == 6
+    assert again.table.equals(table)
+
+
+def test_a_bigger_grid_in_the_same_folder_is_another_study_and_refused(swept):
+    out, _table = swept
+    before = (out / JOURNAL).read_bytes()
+    with pytest.raises(SweepError) as exc:
+        kuka_core.sweep(**TASK, grid={"P": [50, 200, 400], "D": "0.5:4:3"}, out=out, workers=0)
+    assert "holds the results of another study" in str(exc.value)
+    assert (out / JOURNAL).read_bytes() == before
+
+
+def test_a_killed_write_s_half_line_is_dropped_and_the_run_done_again(tmp_path):
+    out = tmp_path / "half"
+    spec = {**TASK, "grid": {"P": [50, 100, 200]}}
+    kuka_core.sweep(**spec, out=out, workers=0)
+    lines = (out / JOURNAL).read_bytes().splitlines(keepends=True)
+    (out / JOURNAL).write_bytes(lines[0] + lines[1] + lines[2][:40])  # the third line cut by a kill
+    from kuka_core.sweep.driver import run_sweep
+
+    result = run_sweep(study_from_mapping(spec), out, workers=0)
+    assert result.ran == 1 and result.skipped == 2 and result.table.num_rows == 3
+    assert all(json.loads(line) for line in (out / JOURNAL).read_text().splitlines())
+
+
+def test_a_diverging_run_is_a_row_with_its_time_and_reason(tmp_path):
+    # D far past the wrist's bound on the light course arm: dt·D/M ≈ 0.001·40/0.0018 ≫ 2
+    table = kuka_core.sweep(**TASK, grid={"D": [2.0, 40.0]}, workers=0)
+    stable, unstable = table.to_pylist()
+    assert stable["diverged"] is False and stable["max_stability_margin"] < 2
+    assert unstable["diverged"] is True and unstable["max_stability_margin"] >= 2
+    assert 0 < unstable["diverged_at_s"] < 0.8 and unstable["diverged_reason"]
+    assert unstable["max_goal_error_m"] is None or math.isfinite(unstable["max_goal_error_m"])
+
+
+def test_an_unwritable_folder_is_refused_with_nothing_run(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(SweepError) as exc:
+        kuka_core.sweep(**TASK, grid={"P": [50, 100]}, out=blocker / "sub", workers=0)
+    assert "is a file, not a directory" in str(exc.value)

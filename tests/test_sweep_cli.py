@@ -1,0 +1,220 @@
+"""`kuka-lab sweep`: the process pool, output and exit codes, a row's session through `run
+--session`, Ctrl-C and SIGKILL mid-sweep (nothing finished lost, the same command resumes),
+and every refusal in one line with nothing written."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from kuka_core.cli import main
+from kuka_core.sweep.folder import JOURNAL, read_journal
+
+SHORT = ["--robot", "iiwa14-course", "--dt", "0.001", "--segment-time", "0.3", "--hold-time", "0.2"]
+# Long enough (12 s simulated each) that a signal falls inside the sweep, not after it.
+LONG = ["--robot", "iiwa14-course", "--dt", "0.001", "--hold-time", "2"]
+
+
+def run(capsys, *args: str) -> tuple[int, str, str]:
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_refused(code: int, err: str, words: str) -> None:
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("kuka-lab: error: ") and "Traceback" not in err, err
+    assert words in lines[0], lines[0]
+
+
+def test_a_sweep_on_two_workers_writes_the_folder_and_a_json_summary(tmp_path, capsys):
+    out = tmp_path / "pd"
+    code, stdout, _err = run(capsys, "sweep", *SHORT, "--grid", "P=50,100,200", "--grid", "D=1:3:2",
+                             "--workers", "2", "--out", str(out), "--json")
+    assert code == 0
+    obj = json.loads(stdout)
+    assert obj["runs"] == obj["ran"] == obj["recorded"] == 6 and obj["skipped"] == 0 and obj["diverged"] == 0
+    assert obj["study"] == "3 P × 2 D = 6 runs"
+    assert sorted(Path(f).name for f in obj["files"]) == ["report.html", "results.csv", "results.parquet"]
+    assert obj["best"][0]["max_goal_error_m"] == min(r["max_goal_error_m"] for r in obj["best"])
+    table = pq.read_table(out / "results.parquet")
+    assert table.num_rows == 6
+    pids = set(table.column("worker_pid").to_pylist())
+    assert 1 <= len(pids) <= 2 and os.getpid() not in pids  # two processes, each reused run after run
+
+
+def test_the_same_command_again_skips_every_run(tmp_path, capsys):
+    args = ["sweep", *SHORT, "--grid", "P=50,100", "--workers", "0", "--out", str(tmp_path / "d"), "--json"]
+    assert run(capsys, *args)[0] == 0
+    code, stdout, _ = run(capsys, *args)
+    assert code == 0 and json.loads(stdout)["ran"] == 0 and json.loads(stdout)["skipped"] == 2
+
+
+def test_a_row_re_runs_through_run_session_with_the_same_metrics(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert run(capsys, "sweep", *SHORT, "--grid", "D[6]=0.5,3", "--workers", "0", "--out", str(out))[0] == 0
+    row = pq.read_table(out / "results.parquet").to_pylist()[1]
+    assert row["D[6]"] == 3.0
+    code, stdout, _ = run(capsys, "run", "--session", str(out / "runs" / row["run_id"] / "session.json"), "--json")
+    assert code == 0
+    metrics = json.loads(stdout)["metrics"]
+    assert metrics["rms_error_m"] == row["rms_error_m"] and metrics["effort"] == row["effort"]
+    assert metrics["max_stability_margin"] == row["max_stability_margin"]
+
+
+def test_pool_workers_may_start_processes_of_their_own(tmp_path, capsys):
+    """A user's controller that starts a child process when it loads (as probe isolation
+    would): in a daemonic pool worker multiprocessing refuses it and the run fails."""
+    law = tmp_path / "spawning_pd.py"
+    law.write_text("import multiprocessing, os\n"
+                   "child = multiprocessing.get_context('fork').Process(target=os.getpid)\n"
+                   "child.start(); child.join()\n"
+                   "assert child.exitcode == 0\n"
+                   "GAINS = {'P': 100.0, 'D': 2.0}\n"
+                   "def controller(t, q, dq, ref, gains):\n"
+                   "    return gains['P'] * (ref.q - q) + gains['D'] * (ref.dq - dq)\n")
+    out = tmp_path / "d"
+    code, _stdout, err = run(capsys, "sweep", *SHORT, "--controller", str(law), "--grid", "P=50,100",
+                            "--workers", "2", "--out", str(out), "--json")
+    assert code == 0, err
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    assert [r["error"] for r in rows] == [None, None]  # (a daemonic worker: "…not allowed to have children")
+    assert [r["diverged"] for r in rows] == [False, False] and all(r["rms_error_m"] > 0 for r in rows)
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--grid", "Q=1,2"], "unknown gain 'Q' (pd has P, D)"),
+    (["--grid", "P="], "the grid is empty"),
+    (["--grid", "P=1:100:1000", "--grid", "D=1:10:10000"], "1,000 P × 10,000 D = 10,000,000 runs"),
+    (["--grid", "P=1,2", "--backend", "ray", "--address", "127.0.0.1:9"], "does not answer"),
+    (["--grid", "P=1,2"], "sweep needs --out DIR"),
+])
+def test_bad_input_is_one_sentence_and_writes_nothing(tmp_path, capsys, args, words):
+    out = tmp_path / "d"
+    code, stdout, err = run(capsys, "sweep", *SHORT, *args, *(["--out", str(out)] if "needs --out" not in words else []))
+    assert_refused(code, err, words)
+    assert stdout == "" and not out.exists()
+
+
+def test_a_study_above_the_limit_runs_with_yes_only(tmp_path, capsys):
+    code, _, err = run(capsys, "sweep", *SHORT, "--grid", "P=1:100:100001", "--out", str(tmp_path / "d"))
+    assert_refused(code, err, "more than 100,000; pass --yes")
+
+
+def test_an_unwritable_folder_is_refused(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.access(locked, os.W_OK):  # root ignores the mode bits
+            (tmp_path / "blocker").write_text("")
+            target = tmp_path / "blocker" / "d"
+            words = "is a file, not a directory"
+        else:
+            target, words = locked / "d", "no write permission"
+        code, _, err = run(capsys, "sweep", *SHORT, "--grid", "P=1,2", "--out", str(target))
+        assert_refused(code, err, words)
+    finally:
+        locked.chmod(0o700)
+
+
+def test_a_folder_of_another_study_is_refused_and_left_as_it_was(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert run(capsys, "sweep", *SHORT, "--grid", "P=50,100", "--workers", "0", "--out", str(out))[0] == 0
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    code, _, err = run(capsys, "sweep", *SHORT, "--grid", "P=50,100,200", "--workers", "0", "--out", str(out))
+    assert_refused(code, err, "holds the results of another study")
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_a_results_file_without_its_study_is_refused(tmp_path, capsys):
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "results.csv").write_text("a,b\n1,2\n")
+    code, _, err = run(capsys, "sweep", *SHORT, "--grid", "P=1,2", "--out", str(out))
+    assert_refused(code, err, "results.csv is there without study.json")
+    assert (out / "results.csv").read_text() == "a,b\n1,2\n"
+
+
+def test_a_study_file_and_flags_over_it(tmp_path, capsys):
+    spec = tmp_path / "study.toml"
+    spec.write_text('robot = "iiwa14-course"\ndt = 0.001\nsegment_time = 0.3\nhold_time = 0.2\n'
+                    '[grid]\nP = [50, 100]\nD = [1, 2]\n')
+    code, stdout, _ = run(capsys, "sweep", "--spec", str(spec), "--grid", "D=3,4,5", "--workers", "0",
+                          "--out", str(tmp_path / "d"), "--json")
+    assert code == 0 and json.loads(stdout)["study"] == "2 P × 3 D = 6 runs"
+    rows = pq.read_table(tmp_path / "d" / "results.parquet").to_pylist()
+    assert sorted({r["D"] for r in rows}) == [3.0, 4.0, 5.0]
+
+
+# -- signals: a real `kuka-lab sweep` process ---------------------------------------------------
+def _start(out: Path, n: int) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "kuka_core.cli", "sweep", *LONG, "--grid", f"P=50:200:{n}", "--workers", "2",
+           "--out", str(out), "--json"]
+    # A session of its own: the signal goes to the sweep and its workers, as a terminal's would.
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+def _wait_for_runs(out: Path, k: int, proc: subprocess.Popen[bytes], timeout: float = 120.0) -> None:
+    end = time.monotonic() + timeout
+    while len(read_journal(out / JOURNAL)) < k:
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        assert time.monotonic() < end, f"fewer than {k} runs recorded after {timeout:g} s"
+        time.sleep(0.05)
+
+
+def _rerun(out: Path, n: int) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "kuka_core.cli", "sweep", *LONG, "--grid", f"P=50:200:{n}",
+                           "--workers", "2", "--out", str(out), "--json"], check=False, capture_output=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr.decode()
+    return json.loads(proc.stdout)
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_mid_way_keeps_every_finished_run_and_resumes(tmp_path):
+    out, n = tmp_path / "killed", 40
+    proc = _start(out, n)
+    try:
+        _wait_for_runs(out, 4, proc)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    kept = read_journal(out / JOURNAL)
+    assert 4 <= len(kept) < n
+    for row in kept:  # each recorded run has its session (written before its journal line)
+        assert (out / "runs" / row["run_id"] / "session.json").is_file()
+    obj = _rerun(out, n)
+    assert obj["skipped"] == len(kept) and obj["ran"] == n - len(kept) and obj["recorded"] == n
+    table = pq.read_table(out / "results.parquet")
+    assert table.column("index").to_pylist() == list(range(n))
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_cleanly_with_the_finished_runs_compacted(tmp_path):
+    out, n = tmp_path / "stopped", 40
+    proc = _start(out, n)
+    try:
+        _wait_for_runs(out, 3, proc)
+        os.killpg(proc.pid, signal.SIGINT)
+        _stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, stderr.decode()
+    lines = stderr.decode().strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("kuka-lab: interrupted: stopped after "), lines
+    kept = pq.read_table(out / "results.parquet")
+    assert 3 <= kept.num_rows < n and kept.num_rows == len(read_journal(out / JOURNAL))
+    obj = _rerun(out, n)
+    assert obj["skipped"] == kept.num_rows and obj["recorded"] == n
