@@ -8,7 +8,9 @@ folder (journal, sessions, Parquet, CSV and report included).
     times; runs/s = N / wall time of the whole `run_sweep` call (the pool's start included)
     and, in brackets, between the first and the last result (steady state). Issue targets:
     ≥ 30 runs/s on 2 workers; 2 workers ≥ 1.8× one.
-(b) Per-run overhead beyond the ticks, in this process: the whole run as a worker does it
+(b) Per-run overhead beyond the ticks, in this process, in CPU time (time.process_time: what
+    the process itself spent, so the other load on a shared machine counts less than in wall
+    time): the whole run as a worker does it
     (`worker.run_payload`: decode, Runner, run, metrics, session.json, row) against the time
     spent inside the engine's blocks of ticks (`Engine.run`, timed by a wrapper); the rest
     split into setup (Runner construction: models, plan, IK), the margin updates, and what
@@ -91,11 +93,11 @@ def overhead(n: int) -> dict[str, Any]:
         original = getattr(cls, name)
 
         def timed(*args: Any, **kwargs: Any) -> Any:
-            t = time.perf_counter()
+            t = time.process_time()
             try:
                 return original(*args, **kwargs)
             finally:
-                spent[key] += time.perf_counter() - t
+                spent[key] += time.process_time() - t
 
         setattr(cls, name, timed)
         return original
@@ -109,11 +111,11 @@ def overhead(n: int) -> dict[str, Any]:
                     for j in jobs(study(n + 1))]
         run_payload(payloads[0])  # warm: robot loaded, modules imported (a worker's state after its first run)
         spent.update(ticks=0.0, margin=0.0, setup=0.0)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for p in payloads[1:]:
             row = run_payload(p)["row"]
             assert row["error"] is None and not row["diverged"]
-        whole = (time.perf_counter() - t0) / n
+        whole = (time.process_time() - t0) / n
     finally:
         for cls, name, original in patched:
             setattr(cls, name, original)
@@ -122,7 +124,7 @@ def overhead(n: int) -> dict[str, Any]:
     return {"runs": n, "whole_ms": whole * 1e3, "ticks_ms": per["ticks"] * 1e3,
             "overhead_beyond_ticks_ms": (whole - per["ticks"]) * 1e3, "setup_ms": per["setup"] * 1e3,
             "margin_updates_ms": per["margin"] * 1e3,
-            "after_run_ms": (whole - per["ticks"] - per["setup"] - max(0.0, per["margin"] - 0.0)) * 1e3,
+            "after_run_ms": (whole - per["ticks"] - per["setup"] - per["margin"]) * 1e3,
             "load": load()}
 
 

@@ -153,6 +153,11 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
         fig.update_yaxes(title_text=y.name, type="log" if y.log else "linear", row=r, col=c)
     _layout(fig, height=max(420, 380 * nrows))
     fig.update_layout(hovermode="closest", legend={"orientation": "h", "y": -0.12, "yref": "paper"})
+    if all(_value(g, what) is None for _t, group in slices for g in group):
+        fig.add_annotation(text={"error": "no run was at its goals when they were due",
+                                 "settling": "no run settled within 5 mm of its last goal",
+                                 "margin": "no margin was recorded"}[what],
+                           x=0.5, y=0.5, xref="paper", yref="paper", showarrow=False, font={"size": 15})
     return fig
 
 
