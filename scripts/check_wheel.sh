@@ -50,6 +50,9 @@ cd "$work"  # away from the checkout, so nothing imports from the source tree
 "$work/venv/bin/kuka-lab" --version
 "$work/venv/bin/kuka-lab" fk 0 0 0 0 0 0 0 --json | "$work/venv/bin/python" -c \
     "import json, sys; p = json.load(sys.stdin)['position']; assert abs(p[2] - 1.301) < 1e-12, p; print('check_wheel: fk ok', p)"
+"$work/venv/bin/kuka-lab" sweep --workers 0 --robot iiwa14-course --dt 0.001 --segment-time 0.3 --hold-time 0.2 \
+    --grid P=50,100 --out "$work/sweep" --json | "$work/venv/bin/python" -c \
+    "import json, sys; o = json.load(sys.stdin); assert o['recorded'] == 2, o; print('check_wheel: sweep ok (kuka_core.sweep, pyarrow)')"
 "$work/venv/bin/python" -c "from kuka_lab_app.theme import logo_svg, static_dir; assert logo_svg(), static_dir(); print('check_wheel: logo at', static_dir())"
 
 port=$("$work/venv/bin/python" -c "import socket; s = socket.socket(); s.bind(('127.0.0.1', 0)); print(s.getsockname()[1])")

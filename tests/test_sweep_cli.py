@@ -218,3 +218,18 @@ def test_ctrl_c_stops_cleanly_with_the_finished_runs_compacted(tmp_path):
     assert 3 <= kept.num_rows < n and kept.num_rows == len(read_journal(out / JOURNAL))
     obj = _rerun(out, n)
     assert obj["skipped"] == kept.num_rows and obj["recorded"] == n
+
+
+def test_a_run_the_runner_refuses_is_a_row_with_its_error_and_exit_1(tmp_path, capsys, panda):
+    """panda has no rotor data: with the rotor switch varied, its rotor-on runs cannot be
+    built (known only per combination); they are rows with "error", the others run."""
+    out = tmp_path / "d"
+    code, stdout, err = run(capsys, "sweep", "--dt", "0.001", "--segment-time", "0.3", "--hold-time", "0.2",
+                            "--grid", "robot=iiwa14-course,panda", "--grid", "rotor_inertia=off,on",
+                            "--workers", "0", "--out", str(out), "--json")
+    assert code == 1
+    assert err.strip().startswith("kuka-lab: error: 1 runs were refused by the Runner") and "no rotor inertia" in err
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    assert [(r["robot"], r["rotor_inertia"], r["error"] is None) for r in rows] == [
+        ("iiwa14-course", False, True), ("iiwa14-course", True, True), ("panda", False, True), ("panda", True, False)]
+    assert json.loads(stdout)["failed"] == 1

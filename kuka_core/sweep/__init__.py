@@ -11,6 +11,10 @@ The pieces: `grid` (an axis and its values), `study` (the runs a study has, `job
 process, a process pool, Ray), `folder` (journal, sessions, resumption), `table` (Parquet,
 CSV), `report` (report.html), `driver` (all of it in order). The CLI is `kuka-lab sweep`.
 pyarrow and plotly are imported when a sweep runs, not with kuka_core.
+
+`kuka_core.sweep` is the function below (the public API); its modules import by name,
+`from kuka_core.sweep.study import jobs` (not `import kuka_core.sweep.study as s`, which
+would look the module up as an attribute of the function).
 """
 
 from __future__ import annotations
