@@ -233,3 +233,15 @@ def test_a_run_the_runner_refuses_is_a_row_with_its_error_and_exit_1(tmp_path, c
     assert [(r["robot"], r["rotor_inertia"], r["error"] is None) for r in rows] == [
         ("iiwa14-course", False, True), ("iiwa14-course", True, True), ("panda", False, True), ("panda", True, False)]
     assert json.loads(stdout)["failed"] == 1
+
+
+def test_random_samples_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "d"
+    code, stdout, _ = run(capsys, "sweep", *SHORT, "--log-grid", "P=10:1000", "--grid", "D=0.5:4", "--samples", "5",
+                          "--seed", "2", "--workers", "0", "--out", str(out), "--json")
+    assert code == 0 and json.loads(stdout)["study"] == "5 samples"
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    assert len(rows) == 5 and all(10 <= r["P"] <= 1000 and 0.5 <= r["D"] <= 4 for r in rows)
+    assert len({r["P"] for r in rows}) == 5
+    page = (out / "report.html").read_text()
+    assert '"type":"scatter"' in page and "Stability map over D × P" in page  # (--grid axes, then --log-grid)

@@ -80,6 +80,9 @@ def _slices(rows: list[dict[str, Any]], rest: list[Axis]) -> list[tuple[str, lis
     for key, group in itertools.islice(groups.items(), MAX_SLICES):
         title = ", ".join(f"{a.name} = {v}" for a, v in zip(rest, key, strict=True) if v is not None) or "all runs"
         out.append((title, group))
+    if len(groups) > MAX_SLICES:  # (the table has them all)
+        out[-1] = (f"{out[-1][0]} (panel {MAX_SLICES} of {len(groups)}; the rest are in results.parquet)",
+                   out[-1][1])
     return out
 
 
@@ -115,23 +118,24 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
         xs = [float(g[x.name]) if g.get(x.name) is not None else math.nan for g in group]
         ys = [float(g[y.name]) if g.get(y.name) is not None else math.nan for g in group]
         zs = [_value(g, what) for g in group]
-        colour = [None if z is None else (math.log10(z) if log_colour else z) for z in zs]
+        colour = [math.nan if z is None else (math.log10(z) if log_colour else z) for z in zs]
         bar = {"title": {"text": f"log₁₀ {title}" if log_colour else title}, "len": 0.9 / nrows,
                "y": 1 - (r - 0.5) / nrows, "x": 1.02 if c == cols else 0.45}
         hover = (f"{x.name} %{{x:.4g}}<br>{y.name} %{{y:.4g}}<br>{title} %{{customdata:.4g}}<extra></extra>")
         if sampled:
-            fig.add_trace(go.Scatter(x=xs, y=ys, mode="markers", customdata=zs, hovertemplate=hover,
-                                     marker={"color": colour, "colorscale": "Viridis", "size": 9,
+            fig.add_trace(go.Scatter(x=xs, y=ys, mode="markers", customdata=[math.nan if z is None else z for z in zs],
+                                     hovertemplate=hover, marker={"color": np.asarray(colour, dtype=float), "colorscale": "Viridis", "size": 9,
                                              "colorbar": bar if k == 0 else None, "showscale": k == 0},
                                      showlegend=False), row=r, col=c)
         else:
             xv, yv = sorted({v for v in xs if not math.isnan(v)}), sorted({v for v in ys if not math.isnan(v)})
+            col, row = {v: i for i, v in enumerate(xv)}, {v: i for i, v in enumerate(yv)}
             grid = np.full((len(yv), len(xv)), np.nan)
             raw = np.full((len(yv), len(xv)), np.nan)
             for xi, yi, ci, zi in zip(xs, ys, colour, zs, strict=True):
-                if ci is not None and not (math.isnan(xi) or math.isnan(yi)):
-                    grid[yv.index(yi), xv.index(xi)] = ci
-                    raw[yv.index(yi), xv.index(xi)] = zi
+                if not (math.isnan(ci) or math.isnan(xi) or math.isnan(yi)):
+                    grid[row[yi], col[xi]] = ci
+                    raw[row[yi], col[xi]] = zi
             fig.add_trace(go.Heatmap(x=xv, y=yv, z=grid, customdata=raw, hovertemplate=hover, colorscale="Viridis",
                                      colorbar=bar, showscale=k == 0, coloraxis=None), row=r, col=c)
             if what == "margin" and np.isfinite(raw).sum() >= 4:
