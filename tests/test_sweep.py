@@ -250,3 +250,21 @@ def test_an_unwritable_folder_is_refused_with_nothing_run(tmp_path):
     with pytest.raises(SweepError) as exc:
         kuka_core.sweep(**TASK, grid={"P": [50, 100]}, out=blocker / "sub", workers=0)
     assert "is a file, not a directory" in str(exc.value)
+
+
+def test_results_that_cannot_be_written_are_said_and_written_by_the_next_call(tmp_path, monkeypatch):
+    from kuka_core.sweep import driver
+
+    spec = {**TASK, "grid": {"P": [50, 100]}}
+    out = tmp_path / "full"
+
+    def full_disk(*_args, **_kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(driver, "write_results", full_disk)
+    first = driver.run_sweep(study_from_mapping(spec), out, workers=0)
+    assert first.ran == 2 and "No space left on device" in first.export_error and not first.files
+    assert not (out / "results.parquet").exists() and len(read_journal(out / JOURNAL)) == 2
+    monkeypatch.undo()
+    again = driver.run_sweep(study_from_mapping(spec), out, workers=0)
+    assert again.ran == 0 and again.export_error is None and pq.read_table(out / "results.parquet").num_rows == 2

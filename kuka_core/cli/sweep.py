@@ -37,8 +37,8 @@ more than {CONFIRM_ABOVE:,} runs needs --yes.
 
 exit codes:
   0  every run done (diverged runs are results: see the diverged column)
-  1  some runs are missing: a worker died, or the Runner refused a run (its row has
-     "error"); what finished is recorded
+  1  not everything could be delivered: a worker died, the Runner refused a run (its
+     row has "error"), or the results could not be written; what finished is recorded
   2  refused before running: bad input, one line on stderr; nothing is written
   130  interrupted (Ctrl-C); the finished runs are kept, the same command goes on"""
 
@@ -152,11 +152,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         _print(obj, result, study)
     if result.lost:
         print(f"kuka-lab: error: {result.lost}", file=sys.stderr)
+    if result.export_error:
+        print(f"kuka-lab: error: {result.export_error}", file=sys.stderr)
     if result.failed:
         first = next(e for e in result.table.column("error").to_pylist() if e)
         print(f"kuka-lab: error: {result.failed} runs were refused by the Runner (their rows have \"error\"); the "
               f"first: {first}", file=sys.stderr)
-    return EXIT_FAILED if (result.lost or result.failed) else EXIT_OK
+    return EXIT_FAILED if (result.lost or result.failed or result.export_error) else EXIT_OK
 
 
 def _interrupted(result: SweepResult, out: str) -> str:
@@ -172,7 +174,7 @@ def summary(result: SweepResult, study: Study, args: argparse.Namespace) -> dict
                    and r.get("max_goal_error_m") is not None), key=lambda r: r["max_goal_error_m"])
     return {"out": args.out, "study": study.describe_count(), "runs": result.total, "recorded": len(rows),
             "ran": result.ran, "skipped": result.skipped, "diverged": result.diverged, "failed": result.failed,
-            "lost": result.lost, "backend": args.backend, "wall_s": result.wall_s,
+            "lost": result.lost, "export_error": result.export_error, "backend": args.backend, "wall_s": result.wall_s,
             "runs_per_s": result.ran / result.wall_s if result.wall_s > 0 else None, "files": result.files,
             "best": best[:BEST_SHOWN]}
 

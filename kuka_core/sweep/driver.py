@@ -41,6 +41,7 @@ class SweepResult:
     wall_s: float = 0.0  # this call's running time (after the checks) [s]
     files: list[str] = field(default_factory=list)
     lost: str | None = None  # a worker died: the sentence
+    export_error: str | None = None  # results.parquet/.csv or report.html could not be written: the sentence
     interrupted: bool = False
 
     @property
@@ -133,8 +134,13 @@ def _finish(result: SweepResult, study: Study, folder: ResultsFolder | None, row
         from .folder import write_atomic
         from .report import sweep_report
 
-        written = write_results(result.table, folder.path)
-        write_atomic(folder.path / "report.html", sweep_report(result.table, study).encode())
+        try:
+            written = write_results(result.table, folder.path)
+            write_atomic(folder.path / "report.html", sweep_report(result.table, study).encode())
+        except OSError as exc:  # a full disk: the journal has every run; the same command compacts again
+            result.export_error = (f"cannot write the results to {folder.path}: {exc.strerror or exc} (every run is "
+                                   f"in its journal.jsonl; the same command writes them once it can)")
+            return
         result.files = [str(p) for p in [*written, folder.path / "report.html"]]
 
 
