@@ -37,7 +37,7 @@ from typing import Any
 from ..scenario import Scenario
 from ..user_controller import UserCode, UserCodeError
 from .errors import SweepError
-from .grid import FIELD_KINDS, Axis, make_axis
+from .grid import Axis, make_axis
 from .study import Study
 
 if sys.version_info >= (3, 11):
@@ -128,10 +128,9 @@ def make_study(fixed: dict[str, Any], axes: list[Axis], samples: int | None = No
                 files[name] = UserCode.from_file(name)
             except UserCodeError as exc:
                 raise SweepError(str(exc)) from None
-    kinds = {k for k in FIELD_KINDS}
     for key in fixed:
         if key not in _KEYS:
-            raise SweepError(f"unknown field {key!r}; a study fixes Scenario fields ({', '.join(sorted(kinds))}, …)")
+            raise SweepError(f"unknown field {key!r}; a study fixes Scenario fields ({', '.join(sorted(_KEYS))})")
     return Study(fixed=dict(fixed), axes=list(axes), samples=samples, seed=seed, files=files)
 
 

@@ -30,7 +30,7 @@ from ..robot import ROBOTS
 from ..scenario import Scenario
 from ..user_controller import UserCode, UserCodeError
 from .errors import SweepError
-from .grid import FIELD_KINDS, Axis
+from .grid import Axis
 from .ids import run_id
 from .robots import robot
 
@@ -297,11 +297,6 @@ def _samples(study: Study, builder: _Builder) -> Iterator[Job]:
         if job.run_id not in seen:
             seen.add(job.run_id)
             yield job
-
-
-def field_kind(name: str) -> str | None:
-    """The kind of a scenario field a study may vary, None for a gain."""
-    return FIELD_KINDS.get(name)
 
 
 __all__ = ["CONFIRM_ABOVE", "Job", "Study", "check_study", "gain_names", "jobs", "probe"]
