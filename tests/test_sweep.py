@@ -10,6 +10,8 @@ import msgspec
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import kuka_core
 from kuka_core import Scenario, load_session, run_scenario
@@ -268,3 +270,23 @@ def test_results_that_cannot_be_written_are_said_and_written_by_the_next_call(tm
     monkeypatch.undo()
     again = driver.run_sweep(study_from_mapping(spec), out, workers=0)
     assert again.ran == 0 and again.export_error is None and pq.read_table(out / "results.parquet").num_rows == 2
+
+
+@settings(max_examples=300, deadline=None)
+@given(text=st.text(alphabet="PD[]6=,:.-+e0123456789 naif_x", max_size=24), log=st.booleans())
+def test_any_axis_text_is_an_axis_or_one_sentence(text, log):
+    """Whatever is typed after --grid: an Axis with finite values, or a SweepError of one line."""
+    try:
+        axis = parse_axis(text, log=log)
+    except SweepError as exc:
+        assert str(exc) and "\n" not in str(exc)
+        return
+    assert axis.values or axis.low is not None
+    for v in axis.values:
+        assert isinstance(v, (bool, float, str)) and (not isinstance(v, float) or math.isfinite(v))
+
+
+def test_one_axis_of_more_than_a_million_values_is_refused_before_it_is_made():
+    with pytest.raises(SweepError) as exc:
+        parse_axis("P=1:2:1000001")
+    assert "1,000,001 values on one axis" in str(exc.value) and "n ≤ 1,000,000" in str(exc.value)

@@ -29,6 +29,7 @@ FIELD_KINDS: dict[str, str] = {
     "saturate": "bool", "joint_limits": "str", "rotor_inertia": "bool", "controller_model": "str", "engine": "str",
     "goals": "goals",
 }
+MAX_AXIS = 1_000_000  # values on one axis (a finer grid than this is a job for --samples)
 GAIN_PREFIX = "gains."  # `gains.joint_damping`: impedance's gain, not the scenario field of that name
 _TRUE, _FALSE = {"true", "on", "yes", "1"}, {"false", "off", "no", "0"}
 _WORDS = (_TRUE | _FALSE) - {"1", "0"}
@@ -138,8 +139,8 @@ def _range_axis(name: str, text: str, log: bool, where: str) -> Axis:
         raise SweepError(f"{where}: the count in {text!r} must be a whole number of values, got {parts[2]!r}") from None
     if n < 1:
         raise SweepError(f"{where}: the grid {text!r} is empty (n = {n}); n must be at least 1")
-    if n > 10**7:  # before numpy allocates it: a study's size is judged on the product (Study.count)
-        raise SweepError(f"{where}: {n:,} values on one axis is not a grid to run; give n ≤ 10,000,000")
+    if n > MAX_AXIS:  # before numpy allocates it (a study's size is judged on the product: Study.count)
+        raise SweepError(f"{where}: {n:,} values on one axis is not a grid to run; give n ≤ {MAX_AXIS:,}")
     points = np.geomspace(a, b, n) if log else np.linspace(a, b, n)
     # n = 1 gives [a]; the ends are exactly a and b (numpy sets them), so 0.5:8:9 has 0.5 and 8.0.
     return Axis(name=name, values=[float(v) for v in points], low=min(a, b), high=max(a, b), log=log)
@@ -197,4 +198,4 @@ def _value(kind: str, v: Any, where: str) -> Any:
     return v
 
 
-__all__ = ["FIELD_KINDS", "GAIN_PREFIX", "Axis", "make_axis", "parse_axis"]
+__all__ = ["FIELD_KINDS", "GAIN_PREFIX", "MAX_AXIS", "Axis", "make_axis", "parse_axis"]
