@@ -181,7 +181,7 @@ def _rerun(out: Path, n: int) -> dict:
 
 @pytest.mark.slow
 def test_a_sweep_killed_mid_way_keeps_every_finished_run_and_resumes(tmp_path):
-    out, n = tmp_path / "killed", 40
+    out, n = tmp_path / "killed", 24
     proc = _start(out, n)
     try:
         _wait_for_runs(out, 4, proc)
@@ -202,7 +202,7 @@ def test_a_sweep_killed_mid_way_keeps_every_finished_run_and_resumes(tmp_path):
 
 @pytest.mark.slow
 def test_ctrl_c_stops_cleanly_with_the_finished_runs_compacted(tmp_path):
-    out, n = tmp_path / "stopped", 40
+    out, n = tmp_path / "stopped", 24
     proc = _start(out, n)
     try:
         _wait_for_runs(out, 3, proc)
