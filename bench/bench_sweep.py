@@ -5,8 +5,10 @@ iiwa14-course, each with its own P (P = 90 … 110, so every run id differs), in
 folder (journal, sessions, Parquet, CSV and report included).
 
 (a) Throughput: the same study of N runs on 1 worker and on 2, interleaved, `--repeats`
-    times; runs/s = N / wall time of the whole `run_sweep` call (the pool's start included)
-    and, in brackets, between the first and the last result (steady state). Issue targets:
+    times; runs/s = N / wall time of the whole `run_sweep` call (the pool's start included,
+    the forkserver's once-per-process start not: a warm-up sweep runs first) and, in
+    brackets, between the first and the last result (steady state), with how many runs were
+    in progress on average. Issue targets:
     ≥ 30 runs/s on 2 workers; 2 workers ≥ 1.8× one.
 (b) Per-run overhead beyond the ticks, in this process, in CPU time (time.process_time: what
     the process itself spent, so the other load on a shared machine counts less than in wall
@@ -56,24 +58,37 @@ def study(n: int, low: float = 90.0, high: float = 110.0) -> Study:
 def timed_sweep(s: Study, workers: int, backend: str = "local") -> dict[str, float]:
     """One sweep into a fresh folder: whole wall time and first-to-last-result time [s]."""
     stamps: list[float] = []
+    run_walls: list[float] = []
+
+    def on_run(row: dict[str, Any]) -> None:
+        stamps.append(time.perf_counter())
+        run_walls.append(float(row["wall_s"]))
+
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         t0 = time.perf_counter()
-        result = run_sweep(s, Path(tmp) / "out", backend=backend, workers=workers,
-                           on_run=lambda _row: stamps.append(time.perf_counter()))
+        result = run_sweep(s, Path(tmp) / "out", backend=backend, workers=workers, on_run=on_run)
         wall = time.perf_counter() - t0
     assert result.ran == s.count() and not result.lost, "the sweep did not finish"
     steady = stamps[-1] - stamps[0] if len(stamps) > 1 else wall
-    return {"wall_s": wall, "runs_per_s": result.ran / wall, "steady_runs_per_s": (len(stamps) - 1) / steady}
+    # concurrency: the runs' own wall times over the sweep's, i.e. how many ran at once on average
+    # (2 with 2 busy workers even where the CPU share they get is that of one: a loaded machine)
+    return {"wall_s": wall, "runs_per_s": result.ran / wall, "steady_runs_per_s": (len(stamps) - 1) / steady,
+            "concurrency": sum(run_walls) / wall, "first_result_s": stamps[0] - t0 if stamps else wall}
 
 
 def throughput(n: int, repeats: int) -> dict[str, Any]:
     out: dict[str, list[dict[str, float]]] = {"1": [], "2": []}
+    # The forkserver (which imports kuka-lab once, seconds on a loaded machine) starts with the
+    # process's first pool: here, so that neither side pays it.
+    timed_sweep(study(2, 70.0, 71.0), 2)
     for k in range(repeats):
         s = study(n, 90.0 + k * 1e-6, 110.0)  # a new study each repeat: nothing to resume
         for w in ("1", "2"):
             out[w].append(timed_sweep(s, int(w)))
-            print(f"  repeat {k + 1}, {w} worker(s): {out[w][-1]['runs_per_s']:.1f} runs/s "
-                  f"(steady {out[w][-1]['steady_runs_per_s']:.1f}), load {load()}", flush=True)
+            r = out[w][-1]
+            print(f"  repeat {k + 1}, {w} worker(s): {r['runs_per_s']:.1f} runs/s (steady {r['steady_runs_per_s']:.1f}, "
+                  f"{r['concurrency']:.2f} runs at once, first result after {r['first_result_s']:.1f} s), "
+                  f"load {load()}", flush=True)
     med = {w: statistics.median(r["runs_per_s"] for r in rs) for w, rs in out.items()}
     steady = {w: statistics.median(r["steady_runs_per_s"] for r in rs) for w, rs in out.items()}
     return {"runs": n, "repeats": repeats, "runs_per_s": med, "steady_runs_per_s": steady,
