@@ -1,4 +1,5 @@
-"""A run's files — session.json, log.csv, log.npz, report.html — in memory or on disk.
+"""A run's files — session.json, log.csv, log.npz, run.json, report.html, replay.html — in
+memory or on disk.
 
 `export_bundle(result)` builds them as bytes (the dashboard offers them as a download, see
 `zip_bundle`); `write_run(result, out_dir)` writes them with `write_files`, which never
@@ -9,11 +10,17 @@ dx,dy,dz,dx_des,dy_des,dz_des,saturated,at_limit` (n joints of the robot; the do
 then extra columns), one row per control tick: the state at t and the torque held over
 [t, t + dt). Floats are written as Python's repr (the shortest text that reads back to the
 same double), flags as 0/1, so the same run gives the same bytes.
+
+run.json: the run's JSON object (`run_object`: metrics, how it ended, warnings), so an
+opened run (`runs.open_run`) knows what its log cannot say (the stability margin, why it
+stopped). replay.html: the motion in 3D, offline (`replay_html`); `replay=False` skips it
+(it is the slow file: a few seconds for the 12 s course task).
 """
 
 from __future__ import annotations
 
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +32,8 @@ from .run_json import json_safe, run_object
 from .runner import RunResult
 from .session import session_bytes
 
-RUN_FILES = ("session.json", "log.csv", "log.npz", "report.html")
+RUN_FILES = ("session.json", "log.csv", "log.npz", "run.json", "report.html", "replay.html")
+REPLAY_FILE = "replay.html"
 _XYZ = ("x", "y", "z")
 
 
@@ -58,19 +66,36 @@ def log_npz(log: Log) -> bytes:
     return buf.getvalue()
 
 
-def export_bundle(result: RunResult) -> dict[str, bytes]:
-    """The four files of a run, by name, as bytes."""
-    return {"session.json": session_bytes(result.runner), "log.csv": log_csv(result.log),
-            "log.npz": log_npz(result.log), "report.html": run_report(result).encode()}
+def export_bundle(result: RunResult, replay: bool = True) -> dict[str, bytes]:
+    """The files of a run, by name, as bytes (`RUN_FILES`; without replay.html if not `replay`)."""
+    files = {"session.json": session_bytes(result.runner), "log.csv": log_csv(result.log),
+             "log.npz": log_npz(result.log),
+             "run.json": json.dumps(run_object(result), indent=2, allow_nan=False).encode() + b"\n",
+             "report.html": run_report(result, replay_link=REPLAY_FILE if replay else None).encode()}
+    if replay:
+        from .replay_html import replay_html
+
+        files[REPLAY_FILE] = replay_html(result.scenario, result.log, title=_title(result)).encode()
+    return files
 
 
-def write_run(result: RunResult, out_dir: str | Path) -> list[Path]:
-    """Write session.json, log.csv, log.npz and report.html into `out_dir` (made if missing)."""
+def run_files(replay: bool = True) -> tuple[str, ...]:
+    """The names `export_bundle` writes."""
+    return RUN_FILES if replay else tuple(n for n in RUN_FILES if n != REPLAY_FILE)
+
+
+def _title(result: RunResult) -> str:
+    return f"kuka-lab replay — {run_object(result)['label']} on {result.scenario.robot}"
+
+
+def write_run(result: RunResult, out_dir: str | Path, replay: bool = True) -> list[Path]:
+    """Write the run's files (`export_bundle`) into `out_dir` (made if missing)."""
     check_out_dir(out_dir)
-    return write_files(export_bundle(result), out_dir)
+    return write_files(export_bundle(result, replay), out_dir)
 
 
 __all__ = [
+    "REPLAY_FILE",
     "RUN_FILES",
     "ExportError",
     "check_out_dir",
@@ -79,6 +104,7 @@ __all__ = [
     "log_columns",
     "log_csv",
     "log_npz",
+    "run_files",
     "run_object",
     "write_files",
     "write_run",

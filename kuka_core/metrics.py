@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -27,42 +28,53 @@ SETTLE_TOL_M = 5e-3  # settling band for settling_time_s [m]
 
 
 def compute_metrics(runner: RunState) -> dict[str, Any]:
-    """Task- and joint-space metrics of a (possibly diverged) run; units in the names.
+    """The metrics of a Runner's run (see `log_metrics`)."""
+    goals = np.asarray(runner.plan.requested, dtype=float)
+    start = runner.plan.targets[-2] if len(goals) > 1 else None
+    return log_metrics(runner.log, runner.dt, goals, runner.goal_times, start, runner.diverged is not None,
+                       runner.margin, runner.max_margin, runner.controller.space == "joint")
+
+
+def log_metrics(log: Log, dt: float, goals: np.ndarray, goal_times: Sequence[float], last_start: np.ndarray | None,
+                diverged: bool, margin: float, max_margin: float, joint_space: bool) -> dict[str, Any]:
+    """Task- and joint-space metrics of a (possibly diverged) run's log; units in the names.
+
+    `goals` (K, 3) [m] and `goal_times` [s] are the task the run ended with, `last_start` where
+    its last segment started (None: the log's first position), `dt` the last control period [s].
 
     error_at_goal_m[k] = ‖x(t_k) − goal_k‖ at goal k's due time (null if the run stopped
     before); rms/max_error_m of ‖x_des − x‖; settling_time_s: from the last goal's due time
     until ‖x − goal‖ stays under 5 mm (null if never); effort = ∫‖τ‖² dt [N²·m²·s];
     overshoot_m: largest excursion past the last goal along the last segment's direction.
     """
-    log = runner.log
     t, x, x_des, q, q_des, tau = (log.column(k) for k in ("t", "x", "x_des", "q", "q_des", "tau"))
     # Per-row durations: the control period may change during a run ("dt" events).
-    row_dt = np.diff(t, append=t[-1] + runner.dt) if len(t) else np.zeros(0)
+    row_dt = np.diff(t, append=t[-1] + dt) if len(t) else np.zeros(0)
     err = np.linalg.norm(x_des - x, axis=1)
-    goals = np.asarray(runner.plan.requested, dtype=float)
+    goals = np.asarray(goals, dtype=float)
     if len(t) == 0:  # stopped before its first tick (a non-finite torque at t = 0): nothing to measure
         return {"error_at_goal_m": [None] * len(goals), "final_error_m": None, "rms_error_m": None,
                 "max_error_m": None, "effort": 0.0, "settling_time_s": None, "overshoot_m": None,
-                "saturation_time_s": 0.0, "joint_limit_time_s": 0.0, "stability_margin": float(runner.margin),
-                "max_stability_margin": float(runner.max_margin)}
-    times = runner.goal_times or [float(t[-1])]
+                "saturation_time_s": 0.0, "joint_limit_time_s": 0.0, "stability_margin": float(margin),
+                "max_stability_margin": float(max_margin)}
+    times = list(goal_times) or [float(t[-1])]
     at_goal: list[float | None] = []
     for g, tg in zip(goals, times, strict=False):  # after a hold `times` is [t_end], shorter than `goals`
         k = int(np.searchsorted(t, tg - 1e-9))
         # A goal due exactly at the end of the run is read off the last row.
-        k = len(t) - 1 if k == len(t) and not runner.diverged and tg <= t[-1] + runner.dt + 1e-9 else k
+        k = len(t) - 1 if k == len(t) and not diverged and tg <= t[-1] + dt + 1e-9 else k
         at_goal.append(float(np.linalg.norm(x[k] - g)) if k < len(t) else None)
     final_goal = goals[-1]
     dist_final = np.linalg.norm(x - final_goal, axis=1)
     after = t >= times[-1] - 1e-12
     settling = None
-    if after.any() and not runner.diverged:
+    if after.any() and not diverged:
         outside = np.where(after & (dist_final >= SETTLE_TOL_M))[0]
         if outside.size == 0:
             settling = 0.0
         elif outside[-1] < len(t) - 1:
             settling = float(t[outside[-1] + 1] - times[-1])
-    start = runner.plan.targets[-2] if len(goals) > 1 else x[0]
+    start = x[0] if last_start is None else np.asarray(last_start, dtype=float)
     direction = final_goal - start
     overshoot = 0.0
     if np.linalg.norm(direction) > 1e-9 and after.any():
@@ -78,14 +90,14 @@ def compute_metrics(runner: RunState) -> dict[str, Any]:
         "overshoot_m": overshoot,
         "saturation_time_s": float(np.sum(row_dt[log.column("saturated")])),
         "joint_limit_time_s": float(np.sum(row_dt[log.column("at_limit")])),
-        "stability_margin": float(runner.margin),
-        "max_stability_margin": float(runner.max_margin),
+        "stability_margin": float(margin),
+        "max_stability_margin": float(max_margin),
     }
-    if runner.controller.space == "joint":
+    if joint_space:
         jerr = q_des - q
         metrics["joint_rms_error_rad"] = float(np.sqrt(np.mean(np.sum(jerr ** 2, axis=1))))
         metrics["joint_max_error_rad"] = float(np.max(np.abs(jerr)))
     return metrics
 
 
-__all__ = ["SETTLE_TOL_M", "RunState", "compute_metrics"]
+__all__ = ["SETTLE_TOL_M", "RunState", "compute_metrics", "log_metrics"]

@@ -72,6 +72,9 @@ code, .mono { font-family: "JetBrains Mono", "DejaVu Sans Mono", monospace; font
 ul.warnings { margin: 0; padding-left: 20px; }
 ul.warnings li { margin: 2px 0; }
 ul.warnings li::marker { color: var(--warn); }
+p.replay { margin: 0 0 16px; font-weight: 600; }
+p.replay a { color: var(--brand); }
+p.replay .sub { color: var(--muted); font-weight: 400; }
 footer { color: var(--muted); font-size: 12px; text-align: center; padding: 0 0 24px; }
 """
 
@@ -125,13 +128,18 @@ def _unit(text: str, unit: str) -> str:
 
 
 # -- pages -----------------------------------------------------------------------------------
-def run_report(result: RunResult, created: str = "") -> str:
-    """The HTML report of one run (see the module docstring)."""
+def run_report(result: RunResult, created: str = "", replay_link: str | None = None) -> str:
+    """The HTML report of one run (see the module docstring); `replay_link`: the relative
+    address of the run's 3D replay (replay.html beside it), linked at the top."""
     run = run_object(result)
     runner, sc = result.runner, result.scenario
     data = _plot_data(result)
     title = f"{run['label']} on {sc.robot}"
     body = [_banner(run)]
+    if replay_link:
+        body.append(f'<p class="replay"><a href="{html.escape(replay_link)}">▶ 3D replay of the motion</a> '
+                    f'<span class="sub">({html.escape(replay_link)} beside this report: plays offline, '
+                    f'with a scrub bar)</span></p>')
     body.append('<div class="grid">'
                 + _card("Metrics", _kv_table(metric_rows(run["metrics"])))
                 + _card("Scenario", _kv_table(_scenario_rows(result))) + "</div>")

@@ -1,4 +1,4 @@
-"""The `kuka-lab` command line: fk, ik, run, compare, serve — one module per command.
+"""The `kuka-lab` command line: fk, ik, run, compare, report, serve — one module per command.
 
 Every refusal is one line on stderr and exit code 2 (`EXIT_CODES` lists them all);
 `--json` output on stdout is always strict JSON (`strict_json`: no NaN/Infinity). Whatever
@@ -16,7 +16,7 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-from . import compare, fk, ik, run, serve
+from . import compare, fk, ik, report, run, serve
 from ._common import (
     EXIT_CODES,
     EXIT_DIVERGED,
@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                 epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action=_VersionAction, nargs=0, help="print the version (and, on stderr, the engine)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in (fk, ik, run, compare, serve):
+    for module in (fk, ik, run, compare, report, serve):
         module.register(sub)
     return p
 

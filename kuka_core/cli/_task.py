@@ -66,6 +66,8 @@ def _add_task_args(p: argparse.ArgumentParser, out_help: str) -> None:
     p.add_argument("--engine", choices=["auto", "native", "python"],
                    help="control loop: compiled (native), Python, or auto (native when built; default)")
     p.add_argument("--out", metavar="DIR", help=out_help)
+    p.add_argument("--no-replay", action="store_true",
+                   help="with --out: no replay.html (the 3D replay, a few seconds to build per run)")
     p.add_argument("--json", action="store_true", help="print JSON (a run object; compare: a list)")
     p.add_argument("--max-log-gb", type=float, metavar="GB",
                    help=f"cap on the memory of a run's log [GB = 1e9 bytes] (default {DEFAULT_MAX_LOG_BYTES / 1e9:g}; "

@@ -7,9 +7,9 @@ import sys
 from typing import Any
 
 from ..export import (
-    RUN_FILES,
     ExportError,
     export_bundle,
+    run_files,
     run_object,
     write_files,
 )
@@ -66,9 +66,9 @@ def compare_scenarios(changes: dict[str, Any], user_code: list[UserCode] | None 
     return rows + [_checked(Scenario(controller=c.label, user_code=[c], **changes)) for c in user_code or []]
 
 
-def compare_files(scenarios: list[Scenario]) -> list[str]:
+def compare_files(scenarios: list[Scenario], replay: bool = True) -> list[str]:
     """The files compare --out writes: label/<each run file> and compare.html."""
-    return [f"{scenario_label(s)}/{name}" for s in scenarios for name in RUN_FILES] + ["compare.html"]
+    return [f"{scenario_label(s)}/{name}" for s in scenarios for name in run_files(replay)] + ["compare.html"]
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -83,7 +83,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     cap_name = f"--max-log-gb, shared by compare's {len(scenarios)} runs"
     for s in scenarios:
         _check_budget(s, cap, cap_name)
-    _check_out(args.out, compare_files(scenarios))
+    _check_out(args.out, compare_files(scenarios, not args.no_replay))
     results = []
     for k, s in enumerate(scenarios, start=1):
         try:
@@ -96,7 +96,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.out:
         files: dict[str, bytes] = {}
         for obj, result in zip(objs, results, strict=True):
-            files.update({f"{obj['label']}/{name}": data for name, data in export_bundle(result).items()})
+            files.update({f"{obj['label']}/{name}": data for name, data in export_bundle(result, replay=not args.no_replay).items()})
         files["compare.html"] = compare_report(results).encode()
         try:
             written = write_files(files, args.out)

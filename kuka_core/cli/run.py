@@ -11,9 +11,9 @@ import msgspec
 from .. import native
 from ..controllers import CONTROLLERS
 from ..export import (
-    RUN_FILES,
     ExportError,
     export_bundle,
+    run_files,
     run_object,
     write_files,
 )
@@ -67,7 +67,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     run.add_argument("--no-saturate", action="store_true", help="do not clip torques at the effort limits")
     run.add_argument("--joint-limits", choices=["clamp", "ignore"], help="at a joint limit: inelastic stop (default) or ignore")
     run.add_argument("--session", metavar="FILE", help="re-run a session.json (flags given too override it)")
-    _add_task_args(run, "write session.json, log.csv, log.npz and report.html there")
+    _add_task_args(run, "write session.json, log.csv, log.npz, run.json, report.html and replay.html there")
     run.set_defaults(func=cmd_run)
 
 
@@ -76,7 +76,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = _run_scenario(args)
     cap = _max_log_bytes(args)
     _check_budget(scenario, cap)
-    _check_out(args.out, RUN_FILES)
+    _check_out(args.out, run_files(not args.no_replay))
     try:
         result = _simulate(scenario, cap, args.progress)
     except RunInterrupted as stop:
@@ -85,7 +85,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     export_error = None
     if args.out:
         try:
-            obj["files"] = [str(p) for p in write_files(export_bundle(result), args.out)]
+            obj["files"] = [str(p) for p in write_files(export_bundle(result, replay=not args.no_replay), args.out)]
         except ExportError as exc:
             obj["export_error"] = export_error = str(exc)
         except KeyboardInterrupt:
