@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from kuka_core.cli import main
+from kuka_core.export import RUN_FILES
 
 SHORT = ["--segment-time", "1.0", "--hold-time", "0.2"]
-FILES = ["log.csv", "log.npz", "report.html", "session.json"]
+FILES = sorted(RUN_FILES)  # session.json, log.csv, log.npz, run.json, report.html, replay.html
 
 
 def run(capsys, *args: str) -> tuple[int, str, str]:
@@ -81,6 +82,22 @@ def test_report_is_offline_and_shows_the_metrics(saved_run):
     assert '<script src="http' not in page
     assert "Plotly.newPlot(" in page and "plotly.js" in page.lower()
     assert "error at goal 2" in page and "settling time" in page
+
+
+def test_the_export_has_the_replay_linked_from_the_report_and_the_run_json(saved_run):
+    assert 'href="replay.html"' in (saved_run / "report.html").read_text()
+    replay = (saved_run / "replay.html").read_text()
+    assert "__VISER_EMBED_DATA__" in replay and "<title>kuka-lab replay — impedance on iiwa14</title>" in replay
+    obj = json.loads((saved_run / "run.json").read_text())
+    assert obj["label"] == "impedance" and obj["metrics"]["max_stability_margin"] > 0
+
+
+def test_no_replay_leaves_replay_html_out_and_the_report_unlinked(tmp_path, capsys):
+    code, _, _ = run(capsys, "run", "--controller", "pd", "--segment-time", "0.2", "--hold-time", "0.05",
+                     "--out", str(tmp_path / "N"), "--no-replay")
+    assert code == 0
+    assert sorted(os.listdir(tmp_path / "N")) == [f for f in FILES if f != "replay.html"]
+    assert "replay.html" not in (tmp_path / "N" / "report.html").read_text()
 
 
 def test_out_under_a_regular_file_exits_2_and_writes_nothing(tmp_path, capsys):
@@ -161,7 +178,7 @@ def test_a_diverging_run_in_text_mode_says_so_in_one_line_on_stderr(capsys):
 
 def test_compare_runs_six_labelled_rows_and_writes_each(tmp_path, capsys):
     code, out, _err = run(capsys, "compare", "--segment-time", "0.5", "--hold-time", "0.1", "--json",
-                         "--out", str(tmp_path / "C"))
+                         "--out", str(tmp_path / "C"), "--no-replay")
     assert code == 0
     rows = json.loads(out)
     assert [r["label"] for r in rows] == ["pd", "rrc", "impedance", "impedance_no_damping", "computed_torque", "osc"]
@@ -169,7 +186,7 @@ def test_compare_runs_six_labelled_rows_and_writes_each(tmp_path, capsys):
     assert all(math.isfinite(r["metrics"]["rms_error_m"]) for r in rows)
     written = sorted(os.listdir(tmp_path / "C"))
     assert written == sorted(["compare.html", *(r["label"] for r in rows)])
-    assert sorted(os.listdir(tmp_path / "C" / "osc")) == FILES
+    assert sorted(os.listdir(tmp_path / "C" / "osc")) == [f for f in FILES if f != "replay.html"]  # --no-replay
     assert '<script src="http' not in (tmp_path / "C" / "compare.html").read_text()
 
 

@@ -13,7 +13,7 @@ from kuka_core.cli import main
 CLI_MD = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
 
 
-@pytest.mark.parametrize("command", ["fk", "ik", "run", "compare", "serve"])
+@pytest.mark.parametrize("command", ["fk", "ik", "run", "compare", "report", "serve"])
 def test_each_command_s_help_in_docs_cli_md_is_the_live_help(command, capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "100")
     with pytest.raises(SystemExit) as exc:
