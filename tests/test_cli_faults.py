@@ -21,7 +21,7 @@ from kuka_core import Runner, Scenario, cli
 from kuka_core.cli import _task, main
 from kuka_core.cli import compare as cli_compare
 from kuka_core.cli import run as cli_run
-from kuka_core.export import RUN_FILES, log_csv
+from kuka_core.export import log_csv, run_files
 
 REPO = Path(__file__).resolve().parents[1]
 HOME = ["0"] * 7
@@ -255,7 +255,7 @@ def test_ctrl_c_during_run_keeps_the_partial_log_with_out(monkeypatch, tmp_path,
     assert out == ""
     assert err.splitlines() == [
         (f"kuka-lab: interrupted: stopped at t = 1.000 s of 2.5 s; the partial log (1000 ticks) "
-         f"was written to {tmp_path / 'P'} (session.json, log.csv, log.npz, report.html; its "
+         f"was written to {tmp_path / 'P'} (session.json, log.csv, log.npz, run.json, report.html; its "
          "session.json re-runs the whole run)")]
     partial = (tmp_path / "P" / "log.csv").read_bytes().splitlines()
     assert len(partial) == 1 + 1000
@@ -336,7 +336,7 @@ def test_real_sigint_exits_130_with_one_line(tmp_path):
     lines = [ln[ln.index("kuka-lab:"):] for ln in text.splitlines() if "kuka-lab:" in ln]
     assert proc.returncode == 130 and out == b""
     assert len(lines) == 1 and lines[0].startswith("kuka-lab: interrupted: stopped at t = "), (seen + rest)[-2000:]
-    assert "partial log" in lines[0] and sorted(os.listdir(tmp_path / "P")) == sorted(RUN_FILES)
+    assert "partial log" in lines[0] and sorted(os.listdir(tmp_path / "P")) == sorted(run_files(replay=False))
 
 
 # -- --out that fails after the run ---------------------------------------------------------------

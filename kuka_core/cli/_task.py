@@ -21,10 +21,10 @@ from .. import progress, strict_json
 from ..budget import DEFAULT_MAX_LOG_BYTES, LogBudgetError, check_log_budget
 from ..events import MAX_GOAL_M
 from ..export import (
-    RUN_FILES,
     ExportError,
     check_out_dir,
     export_bundle,
+    run_files,
     write_files,
 )
 from ..runner import Runner, RunResult, _event_dts
@@ -97,14 +97,14 @@ def _keep_partial(result: RunResult, out: str | None) -> str:
     where = f"stopped at t = {sim_t:.3f} s of {total:g} s"
     if not out:
         return f"{where}; nothing was written (with --out DIR the partial log is kept)"
-    try:
-        write_files(export_bundle(result), out)
+    try:  # (no replay.html: after Ctrl-C the user wants out, and it is the slow file)
+        write_files(export_bundle(result, replay=False), out)
     except ExportError as exc:
         return f"{where}; the partial log could not be written: {exc}"
     except KeyboardInterrupt:
         return f"{where}; interrupted again while writing {out}: nothing was written there"
     return (f"{where}; the partial log ({len(result.log)} ticks) was written to {out} "
-            f"({', '.join(RUN_FILES)}; its session.json re-runs the whole run)")
+            f"({', '.join(run_files(replay=False))}; its session.json re-runs the whole run)")
 
 
 def user_code_arg(value: str) -> UserCode | None:
