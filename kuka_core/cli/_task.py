@@ -25,10 +25,10 @@ from .. import progress, strict_json
 from ..budget import DEFAULT_MAX_LOG_BYTES, LogBudgetError, check_log_budget
 from ..events import MAX_GOAL_M
 from ..export import (
-    RUN_FILES,
     ExportError,
     check_out_dir,
     export_bundle,
+    run_files,
     write_files,
 )
 from ..interrupt import finish_writing, stop_on_ctrl_c
@@ -73,6 +73,8 @@ def _add_task_args(p: argparse.ArgumentParser, out_help: str) -> None:
     p.add_argument("--engine", choices=["auto", "native", "python"],
                    help="control loop: compiled (native), Python, or auto (native when built; default)")
     p.add_argument("--out", metavar="DIR", help=out_help)
+    p.add_argument("--no-replay", action="store_true",
+                   help="with --out: no replay.html (the 3D replay, a few seconds to build per run)")
     p.add_argument("--json", action="store_true", help="print JSON (a run object; compare: a list)")
     p.add_argument("--max-log-gb", type=float, metavar="GB",
                    help=f"cap on the memory of a run's log [GB = 1e9 bytes] (default {DEFAULT_MAX_LOG_BYTES / 1e9:g}; "
@@ -114,14 +116,14 @@ def _keep_partial(result: RunResult, out: str | None) -> str:
     say(f"{where}; writing {rows} to {out}…")
     try:
         with finish_writing(f"{rows} to {out}"):
-            write_files(export_bundle(result), out)
+            write_files(export_bundle(result, replay=False), out)  # (no replay.html: after Ctrl-C the user wants out, and it is the slow file)
         remove_partial(out)
     except ExportError as exc:
         return f"{where}; the partial log could not be written: {exc}"
     except KeyboardInterrupt:
         return f"{where}; interrupted again while writing {out}: nothing was written there"
     return (f"{where}; the partial log ({len(result.log)} ticks) was written to {out} "
-            f"({', '.join(RUN_FILES)}; its session.json re-runs the whole run)")
+            f"({', '.join(run_files(replay=False))}; its session.json re-runs the whole run)")
 
 
 def say(text: str) -> None:
