@@ -15,7 +15,18 @@ import sys
 import sysconfig
 from pathlib import Path
 
-from setuptools import setup
+NATIVE_ROOT = Path("kuka_core/native")
+
+
+def native_sources() -> list[str]:
+    """Every file the compiled engine is built from, the one list: the extension's sources
+    and `depends` (every .cpp and .hpp under kuka_core/native) plus this file and
+    pyproject.toml (the build's flags and pins). scripts/_setup.sh calls it to decide whether
+    the editable install is stale (`python setup.py` is not run for that: `native_sources`
+    is read with runpy, which leaves `setup()` uncalled), and tests/test_native_sources.py
+    checks that it covers everything engine.cpp includes."""
+    native = sorted(str(p) for p in NATIVE_ROOT.rglob("*") if p.suffix in (".cpp", ".hpp"))
+    return [*native, "setup.py", "pyproject.toml"]
 
 
 def _find_include(sub: str) -> str | None:
@@ -45,11 +56,11 @@ def _extensions() -> list:
     # One translation unit; the laws, the simulator etc. are headers beside it (engine.cpp
     # lists them). `depends` makes a header change rebuild it (setuptools compares mtimes),
     # and MANIFEST.in puts the headers into the sdist the wheel is built from.
-    headers = sorted(str(p) for p in Path("kuka_core/native").rglob("*.hpp"))
+    engine = str(NATIVE_ROOT / "engine.cpp")
     ext = Pybind11Extension(
         "kuka_core.native._engine",
-        ["kuka_core/native/engine.cpp"],
-        depends=headers,
+        [engine],
+        depends=[f for f in native_sources() if f != engine],
         include_dirs=[pinocchio_inc, str(Path(eigen_inc) / "eigen3")],
         define_macros=[("NDEBUG", "1"), ("BOOST_MPL_LIMIT_LIST_SIZE", "30"), ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
                        ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None), ("BOOST_FUSION_INVOKE_MAX_ARITY", "12")],
@@ -60,4 +71,7 @@ def _extensions() -> list:
     return [ext]
 
 
-setup(ext_modules=_extensions())
+if __name__ == "__main__":  # (pip's setuptools backend runs this file as __main__ too)
+    from setuptools import setup
+
+    setup(ext_modules=_extensions())

@@ -1,13 +1,27 @@
 # Sourced by scripts/serve.sh and scripts/test.sh: make .venv with kuka-lab installed.
-# Idempotent and quick once done; reinstalls when pyproject.toml, setup.py or the native
-# engine's source changes (an editable install does not rebuild the engine by itself, and a
-# stale one would run old code).
+# Idempotent and quick once done; reinstalls when pyproject.toml, setup.py or any file the
+# native engine is compiled from changes, headers included (an editable install does not
+# rebuild the engine by itself, and a stale one would run old code). The list of those files
+# is setup.py's `native_sources()`, read here: one list for the build and this check.
 #   $1: the pip extra to install ("" for the app, "test" for the test suite)
+
+# The files the install depends on, one a line (setup.py's native_sources(); runpy reads the
+# function without calling setup()). Any Python 3 will do: it only lists files.
+_kuka_sources() {
+    local python=.venv/bin/python
+    [ -x "$python" ] || python=$(command -v python3)
+    "$python" -c 'import runpy; print("\n".join(runpy.run_path("setup.py", run_name="kuka_sources")["native_sources"]()))'
+}
 
 # True if stamp file $1 exists and is newer than everything the install depends on.
 _kuka_fresh() {
-    [ -f "$1" ] && ! [ pyproject.toml -nt "$1" ] && ! [ setup.py -nt "$1" ] \
-        && ! [ kuka_core/native/engine.cpp -nt "$1" ]
+    [ -f "$1" ] || return 1
+    local f files
+    files=$(_kuka_sources) || return 1  # (cannot tell: stale)
+    for f in $files; do
+        [ "$f" -nt "$1" ] && return 1
+    done
+    return 0
 }
 
 kuka_setup_venv() {
