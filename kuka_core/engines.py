@@ -7,8 +7,7 @@ and the torque held over [t, t + dt)), integrates, and checks the guard and the 
 
 - `PythonEngine`: `sim.py` + the controller's `compute` (the reference, formula by formula).
 - `NativeEngine`: `native/engine.cpp` (the same tick in C++ on Pinocchio's templates, laid out
-  like the Python: `native/sim.hpp`, one header per law in `native/controllers/`); the five
-  built-in laws are compiled, any other controller (a user's file, a registered subclass) is
+  like the Python: `native/sim.hpp`, one header per law in `native/controllers/`); the laws are compiled (with their state: `Controller.state`), any other controller (a user's file, a registered subclass) is
   called back into Python once per tick.
 
 Both share the state holder, `Simulator` (the native engine writes its state back after each
@@ -119,9 +118,11 @@ class PythonEngine(Engine):
                 des = controller.desired(t, q)
                 x, dx = sim.ee_state()
                 log.append(t, q, dq, des.q, des.dq, tau, x, des.x, dx, des.dx, sim.flags.saturated,
-                           sim.flags.at_limit)
+                           sim.flags.at_limit, controller.state)
                 rows += 1
-                sim.advance(tau, force)
+                sim.advance(tau, force)  # (rebinds sim.q, sim.dq: q, dq stay the tick's start)
+                if controller.state.size:  # only an accepted step advances the law's state
+                    controller.state = controller.next_state(t, q, dq, sim.options.dt)
                 done += 1
                 # With saturation on, a sampled-control instability does not blow up: it
                 # chatters between the torque limits. Stop it rather than show a buzzing arm.
@@ -153,6 +154,8 @@ class NativeEngine(Engine):
                         clamp_joint_limits=o.joint_limits == "clamp", max_velocity=o.max_velocity,
                         max_acceleration=o.max_acceleration)
         native.configure_controller(eng, controller)
+        if native.is_builtin(controller):  # (set_controller started it at zero: a gain change keeps it)
+            eng.set_law_state(state=controller.state)
         eng.set_state(q=sim.q, dq=sim.dq, t0=sim.t0, steps=sim.steps)
         eng.set_flags(at_limit=sim.flags.at_limit, saturated=sim.flags.saturated, saturated_ticks=self.saturated_ticks)
 
@@ -183,7 +186,8 @@ class NativeEngine(Engine):
             cols = log.arrays
             eng.attach_log(t=log.t, q=cols["q"], dq=cols["dq"], q_des=cols["q_des"], dq_des=cols["dq_des"],
                            tau=cols["tau"], x=cols["x"], x_des=cols["x_des"], dx=cols["dx"], dx_des=cols["dx_des"],
-                           saturated=log.saturated, at_limit=log.at_limit, ring=log.ring)
+                           saturated=log.saturated, at_limit=log.at_limit,
+                           state=cols.get("state", np.zeros((log.capacity, 0))), ring=log.ring)
             self._log_id = id(log.t)
         assert controller.schedule is not None, "plan() or hold() first"
         P, V, A = controller.schedule.samples(sim.t0, sim.options.dt, sim.steps, n)
@@ -195,6 +199,8 @@ class NativeEngine(Engine):
         sim.t = sim.t0 + sim.steps * sim.options.dt
         sim.flags.saturated, sim.flags.at_limit = eng.saturated, eng.at_limit
         self.saturated_ticks = eng.saturated_ticks
+        if controller.state.size:  # the law's state, written back after each block
+            controller.state = np.array(eng.law_state)
         status = native.STATUS_NAMES[r.status]
         if status == "ok":
             return TickResult("ok", r.ticks, r.rows)

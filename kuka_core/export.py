@@ -29,13 +29,13 @@ RUN_FILES = ("session.json", "log.csv", "log.npz", "report.html")
 _XYZ = ("x", "y", "z")
 
 
-def log_columns(n: int) -> list[str]:
-    """The CSV header for an arm with n joints."""
+def log_columns(n: int, n_state: int = 0) -> list[str]:
+    """The CSV header for an arm with n joints (and a law's state: state0… after the flags)."""
     cols = ["t"]
     for name in ("q", "dq", "q_des", "dq_des", "tau"):
         cols += [f"{name}{i}" for i in range(n)]
     cols += [*_XYZ, *(f"{a}_des" for a in _XYZ), *(f"d{a}" for a in _XYZ), *(f"d{a}_des" for a in _XYZ)]
-    return cols + ["saturated", "at_limit"]
+    return cols + ["saturated", "at_limit"] + [f"state{i}" for i in range(n_state)]
 
 
 def log_csv(log: Log) -> bytes:
@@ -44,10 +44,12 @@ def log_csv(log: Log) -> bytes:
     floats = np.column_stack([cols["t"], *(cols[k] for k in LOG_VECTORS)])
     flags = np.column_stack([cols["saturated"], cols["at_limit"]]).astype(np.int8)
     out = io.StringIO()
-    out.write(",".join(log_columns(log.n)) + "\n")
-    for row, (sat, lim) in zip(floats.tolist(), flags.tolist(), strict=True):
+    out.write(",".join(log_columns(log.n, log.n_state)) + "\n")
+    states = cols["state"].tolist() if log.n_state else [[]] * len(floats)
+    for row, (sat, lim), state in zip(floats.tolist(), flags.tolist(), states, strict=True):
         out.write(",".join(map(repr, row)))
-        out.write(f",{sat},{lim}\n")
+        out.write(f",{sat},{lim}")
+        out.write("".join(f",{v!r}" for v in state) + "\n")
     return out.getvalue().encode()
 
 

@@ -12,21 +12,24 @@ class Log:
 
     Memory: (1 + 5n + 12) float64 + 2 bools per tick: for n = 7, 386 bytes per tick,
     23.2 MB for 60 s at 1 kHz (a headless run also tabulates its reference: 3 × 7 or 3 × 3
-    float64 more per tick, 168 / 72 bytes).
+    float64 more per tick, 168 / 72 bytes). `n_state` > 0 adds a "state" array: a law's
+    state at each tick (`Controller.state`, columns state0…; 8·n_state bytes per tick),
+    zero-padded for a law with a shorter state.
     """
 
-    def __init__(self, n: int, capacity: int, ring: bool = False) -> None:
-        self.n, self.capacity, self.ring = n, int(capacity), ring
+    def __init__(self, n: int, capacity: int, ring: bool = False, n_state: int = 0) -> None:
+        self.n, self.capacity, self.ring, self.n_state = n, int(capacity), ring, int(n_state)
         self.t = np.zeros(self.capacity)
+        widths = {**LOG_VECTORS, **({"state": self.n_state} if self.n_state else {})}
         self.arrays: dict[str, np.ndarray] = {k: np.zeros((self.capacity, n if isinstance(d, str) else d))
-                                              for k, d in LOG_VECTORS.items()}
+                                              for k, d in widths.items()}
         self.saturated = np.zeros(self.capacity, dtype=bool)
         self.at_limit = np.zeros(self.capacity, dtype=bool)
         self.count = 0  # ticks appended in total
 
     def append(self, t: float, q: np.ndarray, dq: np.ndarray, q_des: np.ndarray, dq_des: np.ndarray, tau: np.ndarray,
                x: np.ndarray, x_des: np.ndarray, dx: np.ndarray, dx_des: np.ndarray, saturated: bool,
-               at_limit: bool) -> None:
+               at_limit: bool, state: np.ndarray | None = None) -> None:
         i = self.count % self.capacity if self.ring else self.count
         if i >= self.capacity:
             self._grow()  # a mid-run dt change can need more rows than planned
@@ -41,6 +44,10 @@ class Log:
         a["x_des"][i] = x_des
         a["dx"][i] = dx
         a["dx_des"][i] = dx_des
+        if self.n_state:  # (a row holds the first n_state values; the rest stay zero)
+            k = min(self.n_state, 0 if state is None else state.size)
+            a["state"][i, :k] = state[:k] if state is not None else ()
+            a["state"][i, k:] = 0.0
         self.saturated[i] = saturated
         self.at_limit[i] = at_limit
         self.count += 1
@@ -76,7 +83,7 @@ class Log:
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """All fields in time order."""
-        return {k: self.column(k) for k in ["t", *LOG_VECTORS, "saturated", "at_limit"]}
+        return {k: self.column(k) for k in ["t", *self.arrays, "saturated", "at_limit"]}
 
     @property
     def nbytes(self) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol
 
 import numpy as np
@@ -21,7 +22,18 @@ class RunState(Protocol):
     diverged: Diverged | None
     margin: float
     max_margin: float
+    growth_rate: float
+    max_growth_rate: float
     controller: Controller
+
+def _growth(runner: RunState) -> dict[str, float | None]:
+    """growth_rate_per_s (now) and max_growth_rate_per_s (over the run): ln ρ(A)/dt of the
+    linearised tick map over (q, q̇, law state), stability.growth_rate; > 0.02 is flagged.
+    None (JSON null) for a pure law, which the stability margin covers."""
+    now, worst = float(runner.growth_rate), float(runner.max_growth_rate)
+    return {"growth_rate_per_s": None if math.isnan(now) else now,
+            "max_growth_rate_per_s": None if math.isnan(worst) else worst}
+
 
 SETTLE_TOL_M = 5e-3  # settling band for settling_time_s [m]
 
@@ -44,7 +56,8 @@ def compute_metrics(runner: RunState) -> dict[str, Any]:
         return {"error_at_goal_m": [None] * len(goals), "final_error_m": None, "rms_error_m": None,
                 "max_error_m": None, "effort": 0.0, "settling_time_s": None, "overshoot_m": None,
                 "saturation_time_s": 0.0, "joint_limit_time_s": 0.0, "stability_margin": float(runner.margin),
-                "max_stability_margin": float(runner.max_margin)}
+                "max_stability_margin": float(runner.max_margin),
+        **_growth(runner), **_growth(runner)}
     times = runner.goal_times or [float(t[-1])]
     at_goal: list[float | None] = []
     for g, tg in zip(goals, times, strict=False):  # after a hold `times` is [t_end], shorter than `goals`
@@ -80,6 +93,7 @@ def compute_metrics(runner: RunState) -> dict[str, Any]:
         "joint_limit_time_s": float(np.sum(row_dt[log.column("at_limit")])),
         "stability_margin": float(runner.margin),
         "max_stability_margin": float(runner.max_margin),
+        **_growth(runner),
     }
     if runner.controller.space == "joint":
         jerr = q_des - q

@@ -109,6 +109,8 @@ def metric_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
             rows += [(f"error at goal {k + 1}", _unit(_mm(v), "mm")) for k, v in enumerate(value)]
         elif key.endswith("_m"):
             rows.append((key[:-2].replace("_", " "), _unit(_mm(value), "mm")))
+        elif key.endswith("_per_s"):  # a rate (the stability readout's growth rate)
+            rows.append((key[:-6].replace("_", " "), _unit(_num(value, ".3g"), "1/s")))
         elif key.endswith("_s"):
             rows.append((key[:-2].replace("_", " "), _unit(_num(value, ".3f"), "s")))
         elif key.endswith("_rad"):

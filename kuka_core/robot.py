@@ -33,6 +33,8 @@ MODELS_DIR = Path(__file__).resolve().parent / "models"
 
 
 COURSE_POSTURE = (1.0, 1.0, -1.0, -1.0, 1.0, 1.0, 1.0)
+COURSE_GOALS = ((0.7, 0.2, 0.7), (0.3, 0.5, 0.9))
+"""The course's two goals [m] (world frame): the iiwa14's default task."""
 """The course's null-space posture θ0 [rad] for the iiwa."""
 
 IIWA14_GEAR_RATIO = (160.0, 160.0, 160.0, 160.0, 100.0, 160.0, 160.0)
@@ -59,6 +61,9 @@ class RobotSpec:
     posture: tuple[float, ...] | None = None  # null-space posture θ0; None: mid-range of the joints
     armature: tuple[float, ...] | None = None  # reflected rotor inertia per joint [kg·m²]; None: no data
     rotor_inertia: bool = False  # whether `load_robot` applies `armature` by default
+    # The default task: goals [m] in the world frame, each reachable by this arm from home
+    # (tests/test_robot.py solves their IK for every robot); a Scenario without goals takes them.
+    goals: tuple[tuple[float, float, float], ...] = COURSE_GOALS
 
 
 ROBOTS: dict[str, RobotSpec] = {
@@ -69,9 +74,13 @@ ROBOTS: dict[str, RobotSpec] = {
     "iiwa14-course": RobotSpec("iiwa14-course", "iiwa14-course.urdf", "ee", True, "iiwa14 with the course's inertias",
                                COURSE_POSTURE, IIWA14_ARMATURE, False),
     "panda": RobotSpec("panda", "panda_description/urdf/panda.urdf", "panda_hand_tcp", False, "Franka Emika Panda (7 DOF)"),
-    "ur5": RobotSpec("ur5", "ur_description/urdf/ur5_robot.urdf", "tool0", False, "Universal Robots UR5 (6 DOF)"),
-    "xarm7": RobotSpec("xarm7", "xarm_description/urdf/xarm7.urdf", "link7", False, "UFACTORY xArm7 (7 DOF)"),
-    "z1": RobotSpec("z1", "z1_description/urdf/z1.urdf", "link06", False, "Unitree Z1 (6 DOF)"),
+    # The course's goals are out of these arms' reach (0.4–290 mm short): goals of their own size.
+    "ur5": RobotSpec("ur5", "ur_description/urdf/ur5_robot.urdf", "tool0", False, "Universal Robots UR5 (6 DOF)",
+                     goals=((0.4, 0.3, 0.4), (0.3, -0.2, 0.5))),
+    "xarm7": RobotSpec("xarm7", "xarm_description/urdf/xarm7.urdf", "link7", False, "UFACTORY xArm7 (7 DOF)",
+                       goals=((0.45, 0.2, 0.45), (0.3, -0.25, 0.6))),
+    "z1": RobotSpec("z1", "z1_description/urdf/z1.urdf", "link06", False, "Unitree Z1 (6 DOF)",
+                    goals=((0.35, 0.1, 0.3), (0.25, -0.15, 0.4))),
 }
 
 

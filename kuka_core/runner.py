@@ -26,7 +26,15 @@ from .metrics import compute_metrics
 from .robot import ROBOTS, Robot, RotorInertiaError, load_robot
 from .scenario import Scenario, ScenarioError
 from .sim import Diverged, SimOptions, Simulator
-from .stability import MARGIN_UNSTABLE, choose_control_period, feedback_margin
+from .stability import (
+    GROWTH_UNSTABLE,
+    MARGIN_UNSTABLE,
+    choose_control_period,
+    feedback_margin,
+    growth_rate,
+    plant_derivatives,
+    state_jacobians,
+)
 from .user_controller import UserCode, UserCodeError, UserController, make_user_controller
 
 MARGIN_EVERY_S = 0.1  # how often the stability margin is evaluated [s of sim time]
@@ -76,14 +84,18 @@ class Runner:
         if not ring:  # a ring's size is fixed by its caller; a headless log grows with the ticks
             check_log_budget(scenario.total_time(), min([self.dt, *_event_dts(scenario)]), self.robot.nq,
                              max_log_bytes)
-        self.log = Log(self.robot.nq, log_capacity or self.n_steps, ring=ring)
         self.events = sorted(scenario.events, key=lambda e: e.step)
-        self._check_events()
+        n_state = self._check_events()
+        self.log = Log(self.robot.nq, log_capacity or self.n_steps, ring=ring, n_state=n_state)
         self._next_event = 0
         self.ticks = 0  # control ticks done; events are keyed by it (dt may change mid-run)
         self.force = np.zeros(3)
         self._has_force = False
         self.margin = float("nan")
+        # ln ρ(A)/dt of the linearised tick map over (q, q̇, state) [1/s] (stability.py): laws
+        # with state only (NaN for a pure law, whose sampled-control margin is the test).
+        self.growth_rate = float("nan")
+        self.max_growth_rate = float("nan")  # (max over the run; NaN: never evaluated)
         self._margin_every = max(1, int(round(MARGIN_EVERY_S / self.dt)))
         self.diverged: Diverged | None = None
         self.stopped_by: Literal["diverged", "user_code"] = "diverged"  # why `diverged` is set
@@ -98,11 +110,13 @@ class Runner:
         if not ring and self.controller.schedule is not None:  # headless: every tick time is known,
             self.controller.schedule.tabulate(0.0, self.dt, self.n_steps + 1)  # so precompute the reference
 
-    def _check_events(self) -> None:
+    def _check_events(self) -> int:
         """What the events' schema leaves to the robot and the controller, checked before
         simulating, not mid-run: gains events applied in order to a spare controller (a gain
-        name, a per-joint list of the wrong length), a rotor switch on an arm without data."""
+        name, a per-joint list of the wrong length), a rotor switch on an arm without data.
+        Returns the largest law state of the run's controllers (the log's state columns)."""
         spare: Controller | None = None
+        n_state = self.controller.state_size()
         for e in self.events:
             try:
                 if isinstance(e, SwitchesEvent) and e.data.rotor_inertia and self.rotor_armature is None:
@@ -110,12 +124,14 @@ class Runner:
                                             f"arms do)")
                 if isinstance(e, ControllerEvent):
                     spare = self._make_controller(e.data.name, dict(e.data.gains), e.data.code)
+                    n_state = max(n_state, spare.state_size())
                 elif isinstance(e, GainsEvent):
                     if spare is None:
                         spare = self._make_controller(self.scenario.controller, dict(self.scenario.gains))
                     spare.set_gains(e.data)
             except (GainError, UserCodeError, ValueError) as exc:
                 raise ScenarioError(f"event at step {e.step} ({e.kind}): {exc}") from None
+        return n_state
 
     # -- the models ------------------------------------------------------------------------
     def _make_plant(self, robot: Robot | None) -> Robot:
@@ -307,21 +323,48 @@ class Runner:
     # -- stepping --------------------------------------------------------------------------
     def _update_margin(self) -> None:
         """margin = dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) at the current state (plant's M;
-        K_eff includes the simulator's held g(q) when it adds it)."""
+        K_eff includes the simulator's held g(q) when it adds it), and the growth rate
+        ln ρ(A)/dt of the linearised tick map over (q, q̇, law state) (stability.py)."""
         sim = self.sim
         try:
             M = sim.robot.mass_matrix(sim.q)
             K, D = self.backend.feedback_matrices(self.controller, sim.t, sim.q, sim.dq)
             self.margin = feedback_margin(K, D, M, self.dt)
+            # Laws with state only, which the margin cannot see (a pure law's loop is the margin's
+            # business; a frozen linearisation of a task-space law along its motion is not a
+            # stability test). Their state Jacobians by differences of a built-in only (user
+            # code is never probed for them).
+            if self.controller.state.size and native.is_builtin(self.controller):
+                state = state_jacobians(self.controller, sim.t, sim.q, sim.dq, self.dt)
+                self.growth_rate = growth_rate(K, D, M, self.dt, state, self._plant_derivatives())
         except np.linalg.LinAlgError:
             self.margin = float("inf")
+            self.growth_rate = float("inf") if self.controller.state.size else self.growth_rate
         except UserCodeError:
             pass  # the probe failed: the real call at this tick will report it (margin kept)
+        if self.growth_rate > GROWTH_UNSTABLE and not self.max_growth_rate > GROWTH_UNSTABLE:  # (NaN: never warned)
+            self.warnings.append(
+                f"the closed loop grows at t = {sim.t:.3f} s: growth rate ln ρ(A)/dt = {self.growth_rate:.3g} /s > "
+                f"{GROWTH_UNSTABLE:g} /s (the linearised tick over q, q̇ and the law's state, e.g. an integral "
+                f"too strong for the damping); lower the integral gain or raise the damping")
+        self.max_growth_rate = float(np.fmax(self.max_growth_rate, self.growth_rate))  # (NaN-aware)
         if self.margin >= MARGIN_UNSTABLE and self.max_margin < MARGIN_UNSTABLE:
             self.warnings.append(
                 f"sampled-control unstable at t = {sim.t:.3f} s: dt·λmax(M⁻¹(D_eff + dt/2·K_eff)) = "
                 f"{self.margin:.2f} ≥ 2 (dt = {self.dt * 1e3:g} ms); use a shorter control period or smaller gains")
         self.max_margin = max(self.max_margin, self.margin)
+
+    def _plant_derivatives(self) -> tuple[np.ndarray, np.ndarray]:
+        """The plant's (∂q̈/∂q, ∂q̈/∂q̇) at the torque this tick would hold (the law's τ, the
+        simulator's g(q), the push), for the growth rate."""
+        sim = self.sim
+        tau = np.asarray(self.controller.probe_instance().compute(sim.t, sim.q, sim.dq), dtype=float)
+        if sim.options.gravity_comp:
+            tau = tau + sim.robot.gravity(sim.q)
+        if self._has_force:
+            tau = tau + sim.robot.position_jacobian(sim.q).T @ self.force
+        return plant_derivatives(sim.robot, sim.q, sim.dq, tau,
+                                 sim.robot.damping if sim.options.joint_damping else None)
 
     @property
     def done(self) -> bool:

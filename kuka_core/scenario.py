@@ -38,10 +38,13 @@ from .events import (
     check_goals,
     check_segment_times,
 )
+from .robot import COURSE_GOALS as _COURSE_GOALS
+from .robot import ROBOTS
 from .sim import SimOptions
 from .user_controller import UserCode
 
-COURSE_GOALS = [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]
+COURSE_GOALS = [list(g) for g in _COURSE_GOALS]
+"""The course's goals [m]: iiwa14's default task (each robot's own: `RobotSpec.goals`)."""
 
 
 class ScenarioError(KukaLabError, ValueError):
@@ -125,7 +128,9 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     robot: str = "iiwa14"
     controller: str = "pd"
     gains: dict[str, Any] = {}
-    goals: list[list[float]] = msgspec.field(default_factory=lambda: [list(g) for g in COURSE_GOALS])
+    # [] (the default): the robot's own default task, `RobotSpec.goals`, filled in at
+    # construction, so a scenario (and the session that records it) always lists its goals.
+    goals: list[list[float]] = []
     segment_time: float | list[float] = 5.0
     hold_time: float = 2.0  # simulated after the last goal is due [s]
     duration: float | None = None  # total simulated time [s]; None: segments + hold_time
@@ -157,6 +162,11 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # e.g. "my_pd.py"). The source travels in the session: running it is code execution,
     # so `kuka-lab run --session` asks for --allow-code (see user_controller.py).
     user_code: list[UserCode] = []
+
+    def __post_init__(self) -> None:
+        if not self.goals:  # (an unknown robot gets the course's: validation names the robot)
+            spec = ROBOTS.get(self.robot)
+            self.goals = [list(g) for g in (spec.goals if spec is not None else _COURSE_GOALS)]
 
     def user_controller(self, label: str) -> UserCode | None:
         """The embedded user controller named `label`, if any."""
@@ -199,8 +209,6 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
                              f"or a file path/to/controller.py")
         for code in self.embedded_code():
             code.check_hash()
-        if not self.goals:
-            raise ScenarioError("at least one goal is needed")
         try:
             check_goals(self.goals)
             check_segment_times(self.segment_time, len(self.goals))

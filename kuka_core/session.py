@@ -1,9 +1,9 @@
 """Session files: a run's `Scenario` plus what was resolved at run time, as JSON.
 
-    {"format": "kuka-lab-session", "version": 3,
+    {"format": "kuka-lab-session", "version": 4,
      "scenario": {…Scenario…},
      "resolved": {"dt": …, "gravity_comp": …, "gains": {…all gains…}, "engine": "native",
-                  "rotor_inertia": true, "armature": [3.38176, …]},
+                  "rotor_inertia": true, "armature": [3.38176, …], "state_size": 0},
      "versions": {"kuka_lab": …, "pinocchio": …, "numpy": …, "python": …},
      "created": "2026-05-09T07:35:25+00:00"}
 
@@ -22,6 +22,12 @@ the controller's model (`scenario.controller_model`). Files of versions 1 and 2 
 before the rotor inertia existed and replay links only (rotor inertia off). Their iiwa14
 runs also predate the July 2023 link 2/4 inertia correction, so an iiwa14 (not
 iiwa14-course) run of a version-1/2 file differs from its recording; `version_notes` says so.
+Version 4 added laws with state and per-robot tasks: `resolved.state_size` is the width of
+the log's state columns (state0…, the law's state at each tick, e.g. an integral; 0 for
+the pure laws), and `scenario.goals` left out means the robot's own default goals
+(`RobotSpec.goals`; a written session always lists them). Files of versions 1–3 were made
+when a missing `goals` meant the course's goals: migrating them fills those in. Version 4 is
+this round's one format version; later additions to it are optional fields with defaults.
 """
 
 from __future__ import annotations
@@ -40,11 +46,11 @@ from .events import ControllerEvent, Event, GainsEvent, SwitchesEvent
 from .files import write_files
 from .robot import ROBOTS, Robot
 from .runner import Runner
-from .scenario import Scenario, schema_sentence
+from .scenario import COURSE_GOALS, Scenario, schema_sentence
 from .sim import SimOptions
 
 FORMAT: Literal["kuka-lab-session"] = "kuka-lab-session"
-VERSION = 3  # 2: the engine that ran it; 3: the model (rotor inertia, armature, controller model)
+VERSION = 4  # 2: the engine that ran it; 3: the model (rotor inertia, armature, controller model); 4: law state, per-robot goals
 
 
 class SessionError(KukaLabError, ValueError):
@@ -61,6 +67,7 @@ class Resolved(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     engine: str = "python"  # the engine that ran it (files before the native one: python)
     rotor_inertia: bool = False  # the plant's rotor inertia at t = 0 (files before version 3: off)
     armature: list[float] | None = None  # what rotor inertia "on" means [kg·m²] (None: no rotor data)
+    state_size: int = 0  # the log's state columns (the largest law state of the run; before version 4: 0)
 
 
 class Session(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -139,7 +146,8 @@ def make_session(runner: Runner) -> Session:
                    resolved=Resolved(dt=float(runner.scenario_dt), gravity_comp=runner.initial_gravity_comp,
                                      gains=msgspec.to_builtins(runner.initial_gains), engine=runner.engine,
                                      rotor_inertia=runner.initial_rotor_inertia,
-                                     armature=None if runner.rotor_armature is None else runner.rotor_armature.tolist()),
+                                     armature=None if runner.rotor_armature is None else runner.rotor_armature.tolist(),
+                                     state_size=runner.log.n_state),
                    versions=package_versions(),
                    created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
 
@@ -184,6 +192,7 @@ def parse_session(raw: Any, where: str = "session") -> Session:
     if version > VERSION:
         raise SessionError(f"{where} has session version {version}, newer than this kuka-lab reads "
                            f"(up to {VERSION}); upgrade kuka-lab to use it")
+    raw = migrate(raw, version)
     try:
         session = msgspec.convert(raw, Session)
     except msgspec.ValidationError as exc:
@@ -198,6 +207,15 @@ def parse_session(raw: Any, where: str = "session") -> Session:
     except ValueError as exc:
         raise SessionError(f"{where}: {exc}") from None
     return session
+
+
+def migrate(raw: dict[str, Any], version: int) -> dict[str, Any]:
+    """A decoded session of `version` in the current format's terms (a new dict; the version
+    number is kept: `version_notes` reads it). 1–3 → 4: a scenario without `goals` meant the
+    course's goals then (version 4 reads it as the robot's own)."""
+    if version >= 4 or not isinstance(raw.get("scenario"), dict) or "goals" in raw["scenario"]:
+        return raw
+    return {**raw, "scenario": {**raw["scenario"], "goals": [list(g) for g in COURSE_GOALS]}}
 
 
 def load_session(path: str | Path) -> Scenario:
@@ -254,5 +272,5 @@ def _check_event(event: Event, gains_type: type[msgspec.Struct] | None, gains: m
 
 
 __all__ = ["FORMAT", "VERSION", "Resolved", "Session", "SessionError", "check_scenario", "initial_gains",
-           "load_session", "make_session", "package_versions", "parse_session", "read_session", "resolved_gravity_comp", "save_session",
+           "load_session", "make_session", "migrate", "package_versions", "parse_session", "read_session", "resolved_gravity_comp", "save_session",
            "scenario_label", "session_bytes"]

@@ -15,6 +15,27 @@ pencil is taken on the symmetric parts (skew parts, e.g. Coriolis, neither damp 
 stiffen), so for couplings that are far from symmetric it is an estimate.
 
 Thresholds (the dashboard's colours): amber above 1, red at 1.6, unstable at 2.
+
+The margin is a sampled-control bound: it cannot see a loop that is unstable in continuous
+time, e.g. an integral term too strong for its damping (pid with P = 100, I = 200, D = 2 on
+iiwa14-course: each joint's s³m + s²D + sP + I has a root in the right half-plane when
+m > D·P/I = 1 kg·m², and the error drifts to 1.5 m at margin 1.35). The second number,
+`growth_rate`, is the linearised closed loop over (q, q̇, law state) for one tick:
+
+    δq̇' = δq̇ + dt·M⁻¹(−K δq − D_eff δq̇ + T δs)           (semi-implicit Euler, τ held)
+    δq'  = δq + dt·δq̇'
+    δs'  = S_q δq + S_q̇ δq̇ + S_s δs                          (the law's next_state)
+    growth_rate = ln ρ(A) / dt  [1/s]                          ρ: spectral radius of A
+
+with the plant's own ∂q̈/∂q, ∂q̈/∂q̇ (gravity, Coriolis: Pinocchio's ABA derivatives at the
+held torque) added to the δq̇' row (δq̇' = … + dt(∂q̈/∂q δq + ∂q̈/∂q̇ δq̇)), T = ∂τ/∂s and S by
+central differences of the law (built-ins only: a user's file has no state hooks and is never probed for them).
+A growth rate above `GROWTH_UNSTABLE` (0.02/s: the error doubles in < 35 s) means the
+linearised loop diverges. It is evaluated for laws with state only: for a pure law the
+margin is the test (a joint PD with P, D > 0 is stable in continuous time), and a frozen
+linearisation of a task-space law along its motion is no stability test (leaving the
+singular home, impedance's JᵀF has a negative geometric stiffness for a moment: 0.5–68 /s
+for rrc, impedance and osc on runs that converge).
 """
 
 from __future__ import annotations
@@ -23,14 +44,17 @@ import math
 from itertools import pairwise
 
 import numpy as np
+import pinocchio as pin
 
 from .controllers import CONTROLLERS, make_controller
 from .controllers.base import Controller
-from .robot import Robot
+from .robot import Robot, symmetrize_upper
 from .user_controller import UserCodeError
 
 MARGIN_WARN = 1.0  # amber above, red at ≥ 1.6, unstable at 2
 MARGIN_UNSTABLE = 2.0
+GROWTH_UNSTABLE = 0.02  # growth rate of the linearised tick map above which a run is flagged [1/s]
+STATE_FD_EPS = 1e-6  # state step of the central differences (units of the state)
 DAMPING_FD_EPS = 1e-4  # q̇ step of the central differences [rad/s]
 STIFFNESS_FD_EPS = 1e-6  # q step of the central differences [rad]
 
@@ -127,6 +151,85 @@ def margin_from_damping(D: np.ndarray, mass_matrix: np.ndarray, dt: float) -> fl
     return float(dt * max(lam.max(), 0.0))
 
 
+def state_jacobians(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, dt: float,
+                    eps_q: float = STIFFNESS_FD_EPS, eps_dq: float = DAMPING_FD_EPS,
+                    eps_s: float = STATE_FD_EPS) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(T, S_q, S_q̇, S_s) of a law with state s (m = s.size) by central differences:
+    T = ∂τ/∂s [N·m per unit of s] (n×m), and ∂s'/∂q, ∂s'/∂q̇, ∂s'/∂s of s' = next_state
+    (m×n, m×n, m×m). The controller's state is restored (a built-in's compute and
+    next_state read it, never write it)."""
+    s0 = controller.state
+    n, m = q.size, s0.size
+    T, Sq, Sdq, Ss = np.empty((n, m)), np.empty((m, n)), np.empty((m, n)), np.empty((m, m))
+    try:
+        for j in range(m):
+            sp, sm = s0.copy(), s0.copy()
+            sp[j] += eps_s
+            sm[j] -= eps_s
+            controller.state = sp
+            tp, np_ = controller.compute(t, q, dq), controller.next_state(t, q, dq, dt)
+            controller.state = sm
+            tm, nm = controller.compute(t, q, dq), controller.next_state(t, q, dq, dt)
+            T[:, j] = (tp - tm) / (2 * eps_s)
+            Ss[:, j] = (np_ - nm) / (2 * eps_s)
+        controller.state = s0
+        for i in range(n):
+            e = np.zeros(n)
+            e[i] = 1.0
+            Sq[:, i] = (controller.next_state(t, q + eps_q * e, dq, dt)
+                        - controller.next_state(t, q - eps_q * e, dq, dt)) / (2 * eps_q)
+            Sdq[:, i] = (controller.next_state(t, q, dq + eps_dq * e, dt)
+                         - controller.next_state(t, q, dq - eps_dq * e, dt)) / (2 * eps_dq)
+    finally:
+        controller.state = s0
+    return T, Sq, Sdq, Ss
+
+
+def tick_map(K: np.ndarray, D: np.ndarray, mass_matrix: np.ndarray, dt: float,
+             state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+             plant: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """A, the linearised one-tick map of (δq, δq̇, δs) (module docstring): K = K_eff
+    [N·m/rad], D = D_eff [N·m·s/rad] of the command, M [kg·m²], dt [s], `state` the law's
+    (T, S_q, S_q̇, S_s) from `state_jacobians` (None: a pure law), `plant` the plant's own
+    (∂q̈/∂q, ∂q̈/∂q̇) at the held torque (Pinocchio's ABA derivatives: gravity, Coriolis;
+    None: a bare inertia)."""
+    n = K.shape[0]
+    Minv = np.linalg.inv(mass_matrix)
+    T, Sq, Sdq, Ss = state if state is not None else (np.zeros((n, 0)), np.zeros((0, n)), np.zeros((0, n)),
+                                                      np.zeros((0, 0)))
+    Aq, Av = plant if plant is not None else (np.zeros((n, n)), np.zeros((n, n)))
+    m = Ss.shape[0]
+    eye = np.eye(n)
+    vel = np.hstack([dt * (Aq - Minv @ K), eye + dt * (Av - Minv @ D), dt * Minv @ T])  # δq̇' row
+    pos = np.hstack([eye, np.zeros((n, n)), np.zeros((n, m))]) + dt * vel  # δq' = δq + dt·δq̇'
+    return np.vstack([pos, vel, np.hstack([Sq, Sdq, Ss])])
+
+
+def growth_rate(K: np.ndarray, D: np.ndarray, mass_matrix: np.ndarray, dt: float,
+                state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+                plant: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """ln ρ(A) / dt [1/s] of the linearised tick map A (`tick_map`): > 0 means a mode grows
+    (by e per 1/growth seconds); inf for non-finite inputs."""
+    if not all(np.all(np.isfinite(a)) for a in (K, D, *(state or ()), *(plant or ()))):
+        return math.inf
+    rho = float(np.max(np.abs(np.linalg.eigvals(tick_map(K, D, mass_matrix, dt, state, plant)))))
+    return math.log(rho) / dt if rho > 0 else -math.inf
+
+
+def plant_derivatives(robot: Robot, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
+                      damping: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(∂q̈/∂q, ∂q̈/∂q̇) of the plant's q̈ = ABA(q, q̇, τ − damping·q̇) at the held motor
+    torque τ [N·m] (Pinocchio's analytic ABA derivatives; `damping` [N·m·s/rad] when the
+    simulator applies the model's viscous damping)."""
+    tau_total = tau if damping is None else tau - damping * dq
+    ddq_dq, ddq_dv, Minv = pin.computeABADerivatives(robot.model, robot.data, q, dq, tau_total)
+    ddq_dv = np.array(ddq_dv)
+    if damping is not None:
+        Minv = symmetrize_upper(np.asarray(Minv))
+        ddq_dv -= Minv * damping  # (Minv·diag(damping))
+    return np.array(ddq_dq), ddq_dv
+
+
 CONTROL_PERIODS = tuple(1e-3 / 2 ** k for k in range(5))  # 1, 1/2, 1/4, 1/8, 1/16 ms
 
 
@@ -176,6 +279,7 @@ def control_period_at(controller: Controller, robot: Robot, poses: list[np.ndarr
     return CONTROL_PERIODS[-1]
 
 
-__all__ = ["CONTROL_PERIODS", "DAMPING_FD_EPS", "MARGIN_UNSTABLE", "MARGIN_WARN", "STIFFNESS_FD_EPS",
-           "choose_control_period", "control_period_at", "damping_matrix", "feedback_margin",
-           "margin_from_damping", "stability_margin", "stiffness_matrix"]
+__all__ = ["CONTROL_PERIODS", "DAMPING_FD_EPS", "GROWTH_UNSTABLE", "MARGIN_UNSTABLE", "MARGIN_WARN", "STATE_FD_EPS",
+           "STIFFNESS_FD_EPS", "choose_control_period", "control_period_at", "damping_matrix", "feedback_margin",
+           "growth_rate", "margin_from_damping", "plant_derivatives", "stability_margin", "state_jacobians", "stiffness_matrix",
+           "tick_map"]

@@ -18,10 +18,13 @@ import numpy as np
 import pytest
 
 from kuka_core import Runner, Scenario, cli
+from kuka_core.budget import DEFAULT_MAX_LOG_BYTES, format_bytes
 from kuka_core.cli import _task, main
 from kuka_core.cli import compare as cli_compare
 from kuka_core.cli import run as cli_run
+from kuka_core.cli.compare import COMPARE_RUNS
 from kuka_core.export import RUN_FILES, log_csv
+from kuka_core.session import scenario_label
 
 REPO = Path(__file__).resolve().parents[1]
 HOME = ["0"] * 7
@@ -141,7 +144,8 @@ CASES: dict[str, tuple[Callable[[Path], list[str]], int, str | None, object]] = 
         2, r"--gains is nested too deeply", EMPTY),
     "compare-shares-the-cap": (
         lambda t: ["compare", "--segment-time", "1000", "--json"],
-        2, r"over the 333 MB cap \(--max-log-gb, shared by compare's 6 runs\)", EMPTY),
+        2, (rf"over the {format_bytes(DEFAULT_MAX_LOG_BYTES // len(COMPARE_RUNS))} cap \(--max-log-gb, shared by "
+            rf"compare's {len(COMPARE_RUNS)} runs\)"), EMPTY),
     "run-out-log-csv-is-a-directory": (
         lambda t: ["run", "--controller", "pd", *SHORT, "--out", obstacle(t, "log.csv"), "--json"],
         2, r"cannot write .*D/log\.csv: a directory is in the way", EMPTY),
@@ -275,7 +279,7 @@ def test_ctrl_c_during_compare_names_the_run(monkeypatch, tmp_path, capsys):
     assert main(["compare", *SHORT, "--out", str(tmp_path / "C")]) == 130
     out, err = capsys.readouterr()
     assert out == "" and not (tmp_path / "C").exists()
-    assert err == (f"kuka-lab: interrupted: stopped during run 3 of 6 (impedance); nothing was written to "
+    assert err == (f"kuka-lab: interrupted: stopped during run 3 of {len(COMPARE_RUNS)} (impedance); nothing was written to "
                    f"{tmp_path / 'C'}\n")
 
 
@@ -410,7 +414,7 @@ def test_failed_out_after_compare_still_prints_every_row(monkeypatch, tmp_path, 
     assert main(["compare", *SHORT, "--out", str(out), "--json"]) == 1
     stdout, err = capsys.readouterr()
     rows = strict_loads(stdout)
-    assert [r["label"] for r in rows] == ["pd", "rrc", "impedance", "impedance_no_damping", "computed_torque", "osc"]
+    assert [r["label"] for r in rows] == [scenario_label(Scenario(controller=n, gains=g)) for n, g in COMPARE_RUNS]
     assert all("compare.html: a directory is in the way" in r["export_error"] for r in rows)
     assert len(err.splitlines()) == 1 and os.listdir(out) == ["compare.html"]
 

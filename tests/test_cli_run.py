@@ -12,7 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from kuka_core import Scenario
 from kuka_core.cli import main
+from kuka_core.cli.compare import COMPARE_RUNS
+from kuka_core.session import scenario_label
+
+COMPARE_LABELS = [scenario_label(Scenario(controller=n, gains=g)) for n, g in COMPARE_RUNS]
 
 SHORT = ["--segment-time", "1.0", "--hold-time", "0.2"]
 FILES = ["log.csv", "log.npz", "report.html", "session.json"]
@@ -159,13 +164,13 @@ def test_a_diverging_run_in_text_mode_says_so_in_one_line_on_stderr(capsys):
     assert len(lines) == 1 and lines[0].startswith("kuka-lab: diverged at t = ") and "stability margin" in lines[0]
 
 
-def test_compare_runs_six_labelled_rows_and_writes_each(tmp_path, capsys):
+def test_compare_runs_a_labelled_row_per_registered_law_and_variant_and_writes_each(tmp_path, capsys):
     code, out, _err = run(capsys, "compare", "--segment-time", "0.5", "--hold-time", "0.1", "--json",
                          "--out", str(tmp_path / "C"))
     assert code == 0
     rows = json.loads(out)
-    assert [r["label"] for r in rows] == ["pd", "rrc", "impedance", "impedance_no_damping", "computed_torque", "osc"]
-    assert [r["controller"] for r in rows][3] == "impedance"
+    assert [r["label"] for r in rows] == COMPARE_LABELS
+    assert rows[COMPARE_LABELS.index("impedance_no_damping")]["controller"] == "impedance"
     assert all(math.isfinite(r["metrics"]["rms_error_m"]) for r in rows)
     written = sorted(os.listdir(tmp_path / "C"))
     assert written == sorted(["compare.html", *(r["label"] for r in rows)])
@@ -179,8 +184,7 @@ def test_compare_table_has_a_row_per_run(capsys):
     assert code == 0
     lines = out.splitlines()
     assert lines[0].split()[:3] == ["label", "dt", "ms"] and "diverged" in lines[0]
-    assert [ln.split()[0] for ln in lines[2:8]] == ["pd", "rrc", "impedance", "impedance_no_damping",
-                                                   "computed_torque", "osc"]
+    assert [ln.split()[0] for ln in lines[2:2 + len(COMPARE_LABELS)]] == COMPARE_LABELS
 
 
 def test_help_documents_the_exit_codes(capsys):

@@ -2,11 +2,10 @@
 validate their gains, switch and re-plan without a jump, and run deterministically.
 
 Tolerances on ‖x(t_goal) − goal‖, the ee error at each goal's due time (course goals from
-home), about twice what was measured, in mm (goal 1 / goal 2; final = after the 2 s hold):
+home), about twice what was measured: with the defaults on iiwa14, each law's own
+`goal_tolerance_m` / `final_tolerance_m` (its class, beside the measured figures), so a new
+law brings its own and no table here lists the laws. Course gains (mm, goal 1 / goal 2):
 
-  defaults on iiwa14 (1 ms)   pd 0.56 / 0.26, final 0.006    rrc 0.22 / 0.08, final 0.04
-                              impedance 0.47 / 0.22, 0.08     computed_torque 0.004 / 0.007
-                              osc 0.13 / 0.05, final 0.05
   course gains, iiwa14-course pd (1 ms) 0.35 / 1.13   impedance (1 ms) 0.45 / 0.12
                               rrc D = 4 (0.5 ms) 14.1 / 1.9: the joint-velocity loop lags
 
@@ -22,14 +21,12 @@ import numpy as np
 import pytest
 
 from kuka_core import Runner, Scenario, make_event
-from kuka_core.controllers import CONTROLLERS, GainError, UnknownControllerError, make_controller
+from kuka_core.controllers import BUILTINS, CONTROLLERS, GainError, UnknownControllerError, make_controller
+from kuka_core.controllers.gain_meta import strict_gain_specs
 from kuka_core.robot import load_robot
 from kuka_core.scenario import COURSE_GOALS
 from kuka_core.stability import stability_margin
 
-IK_TOL_M = 1e-4
-GOAL_TOL_M = {"pd": 1.2e-3, "rrc": 5e-4, "impedance": 1e-3, "computed_torque": 2 * IK_TOL_M, "osc": 3e-4}
-FINAL_TOL_M = {"pd": 2 * IK_TOL_M, "rrc": 1e-4, "impedance": 2e-4, "computed_torque": 2 * IK_TOL_M, "osc": 1e-4}
 COURSE_GOAL_TOL_M = {"pd": 2.5e-3, "impedance": 1e-3, "rrc": 30e-3}
 LOG_COLUMNS = ["t", "q", "dq", "q_des", "dq_des", "tau", "x", "x_des", "dx", "dx_des", "saturated", "at_limit"]
 
@@ -59,8 +56,8 @@ def test_every_controller_reaches_both_course_goals_with_its_defaults(default_ru
     assert result.runner.warnings == []
     errors = result.metrics["error_at_goal_m"]
     assert len(errors) == len(COURSE_GOALS)
-    assert max(errors) <= GOAL_TOL_M[name], errors
-    assert result.metrics["final_error_m"] <= FINAL_TOL_M[name]
+    assert max(errors) <= CONTROLLERS[name].goal_tolerance_m, errors
+    assert result.metrics["final_error_m"] <= CONTROLLERS[name].final_tolerance_m
     assert result.metrics["max_stability_margin"] < 2.0
 
 
@@ -174,14 +171,23 @@ def test_stability_margin_of_impedance_sees_d_jtj_plus_d_and_the_held_k_jtj_and_
 
 # -- gains ---------------------------------------------------------------------------------
 
-BAD_GAINS = {
-    "pd": [{"P": math.nan}, {"D": -1.0}, {"p": 100.0}, {"P": [1.0, 2.0, 3.0]}, {"D": math.inf}, {"P": "high"}],
-    "rrc": [{"P": math.nan}, {"D": -4.0}, {"gain": 1.0}, {"D": [1.0] * 6}, {"k_null": -1.0}, {"posture": [0.0] * 6}],
-    "impedance": [{"K": math.nan}, {"d": -1.0}, {"stiffness": 1.0}, {"K": [1.0, 2.0]}, {"D": [0.1] * 8}],
-    "computed_torque": [{"Kp": math.nan}, {"Kd": -1.0}, {"kp": 1.0}, {"Kp": [1.0] * 3}],
-    "osc": [{"Kp": math.nan}, {"Kd": -1.0}, {"Kv": 1.0}, {"Kp": [1.0] * 7}, {"posture": [0.0] * 6 + [math.nan]},
-            {"posture": [0.0] * 8}],
-}
+def bad_gains(name: str, n: int = 7) -> list[dict]:
+    """Gains every law must refuse, made from its gain metadata (`gain_specs`): an unknown
+    name, and per gain a NaN, an inf, text, a value under its minimum, a list one too long,
+    a switch that is not a bool, a posture with a NaN — so a new law needs no entry here."""
+    out: list[dict] = [{"no_such_gain": 1.0}]
+    for spec in strict_gain_specs(CONTROLLERS[name].gains_type):
+        if spec.kind == "switch":
+            out.append({spec.name: 3})
+            continue
+        out += [{spec.name: math.nan}, {spec.name: math.inf}, {spec.name: "high"}]
+        if spec.minimum is not None:
+            out.append({spec.name: spec.minimum - 1.0})
+        if spec.kind in ("vector", "posture"):
+            out.append({spec.name: [0.5] * (spec.size(n) + 1)})
+        if spec.kind == "posture":
+            out.append({spec.name: [0.0] * (n - 1) + [math.nan]})
+    return out
 
 
 @pytest.mark.parametrize("name, gains, sentence", [
@@ -200,14 +206,14 @@ def test_a_bad_gain_is_one_sentence_naming_it(name, gains, sentence):
 @pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_bad_gains_raise_gain_error_and_set_gains_keeps_the_old_ones(name):
     robot = load_robot("iiwa14", with_visuals=False)
-    for bad in BAD_GAINS[name]:
+    for bad in bad_gains(name):
         with pytest.raises(GainError):
             make_controller(name, robot, bad)
     ctrl = make_controller(name, robot)
     ctrl.hold(0.0, robot.home())
     q, dq = np.full(7, 0.2), np.full(7, 0.1)
     gains_before, tau_before = ctrl.gains, ctrl.compute(0.0, q, dq)
-    for bad in BAD_GAINS[name]:
+    for bad in bad_gains(name):
         with pytest.raises(GainError):
             ctrl.set_gains(bad)
         assert ctrl.gains == gains_before
@@ -217,15 +223,17 @@ def test_bad_gains_raise_gain_error_and_set_gains_keeps_the_old_ones(name):
 def test_unknown_controller_name_is_an_error_naming_the_choices():
     robot = load_robot("iiwa14", with_visuals=False)
     with pytest.raises(UnknownControllerError, match="pd"):
-        make_controller("pid", robot)
+        make_controller("no_such_law", robot)
     with pytest.raises(ValueError, match="unknown controller"):
-        Scenario(controller="pid").validate()
+        Scenario(controller="no_such_law").validate()
 
 
 # -- events: switching, re-planning --------------------------------------------------------
 
-SWITCHES = [("pd", "impedance"), ("impedance", "pd"), ("rrc", "osc"), ("osc", "computed_torque"),
-            ("computed_torque", "rrc")]
+# Every built-in to the next in the registry and back round (each law is left and entered once),
+# plus the course's pd ↔ impedance pair.
+_NAMES = list(BUILTINS)
+SWITCHES = sorted({*zip(_NAMES, _NAMES[1:] + _NAMES[:1], strict=True), ("pd", "impedance"), ("impedance", "pd")})
 
 
 @pytest.mark.parametrize("before, after", SWITCHES)
@@ -324,15 +332,15 @@ def test_osc_from_the_singular_home_keeps_joint_speeds_physical(robot):
 
 
 @pytest.mark.parametrize("controller", ["pd", "rrc", "impedance"])
-@pytest.mark.parametrize("robot,goals", [("ur5", [[0.4, 0.3, 0.4], [0.3, -0.2, 0.5]]), ("panda", COURSE_GOALS)])
-def test_other_arms_settle_on_their_goals_with_inertia_scaled_defaults(robot, goals, controller):
+@pytest.mark.parametrize("robot", ["ur5", "panda"])
+def test_other_arms_settle_on_their_goals_with_inertia_scaled_defaults(robot, controller):
     """A course-style single D = 2 left the UR5 ringing at 49 mm on goal 2; gains scaled by
     M_ii settle every arm (measured: ≤ 0.5 mm final error, ≤ 7 mm at the due times)."""
     from kuka_core.robot import available_robots
 
     if robot not in available_robots():
         pytest.skip("example-robot-data is not installed")
-    result = run(controller=controller, robot=robot, goals=goals)
+    result = run(controller=controller, robot=robot)  # (each arm's own default goals)
     assert not result.diverged
     assert max(result.metrics["error_at_goal_m"]) < 1.5e-2
     assert result.metrics["final_error_m"] < 2e-3

@@ -135,3 +135,4 @@ def test_automatic_period_shortens_for_a_stiff_gain_the_old_margin_missed():
     runner = Runner(Scenario(robot="iiwa14", controller="pd", gains={"P": 1e7}))
     assert runner.dt < 1e-3
     assert runner.margin <= 1.2 + 1e-9
+

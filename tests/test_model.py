@@ -21,7 +21,7 @@ import pytest
 from kuka_core import Runner, Scenario, ScenarioError, make_event, native
 from kuka_core.controllers.defaults import ROBOT_DEFAULT_GAINS
 from kuka_core.robot import IIWA14_ARMATURE, MODELS_DIR, RotorInertiaError, load_robot
-from kuka_core.session import parse_session, session_bytes
+from kuka_core.session import VERSION, parse_session, session_bytes
 
 DRAKE = json.loads((Path(__file__).parent / "data" / "drake-iiwa14.json").read_text())
 SAMPLES = DRAKE["samples"]
@@ -144,7 +144,7 @@ def test_session_records_the_model_and_replays_the_switched_run_bit_for_bit():
     runner = Runner(switch_scenario("auto"))
     result = runner.run()
     raw = msgspec.json.decode(session_bytes(runner))
-    assert raw["version"] == 3
+    assert raw["version"] == VERSION
     assert raw["resolved"]["rotor_inertia"] is True
     assert raw["resolved"]["armature"] == list(IIWA14_ARMATURE)
     again = Runner(parse_session(raw).replay_scenario()).run()

@@ -18,11 +18,16 @@ import pytest
 from kuka_core import Runner, Scenario, make_event, native
 from kuka_core.controllers import BUILTINS, PD, make_controller
 from kuka_core.metrics import compute_metrics
-from kuka_core.robot import load_robot
+from kuka_core.robot import ROBOTS, available_robots, load_robot
 from kuka_core.session import make_session
 
 needs_native = pytest.mark.skipif(not native.available(), reason=f"native engine not built: {native.IMPORT_ERROR}")
 FIELDS = ["t", "q", "dq", "q_des", "dq_des", "tau", "x", "x_des", "dx", "dx_des", "saturated", "at_limit"]
+
+
+def _fields(log) -> list[str]:
+    """The log's columns: FIELDS, and "state" when a law with state ran."""
+    return FIELDS + (["state"] if log.n_state else [])
 
 
 def test_native_engine_is_built():
@@ -35,7 +40,7 @@ def test_native_engine_is_built():
 
 def _max_diff(a: Runner, b: Runner) -> float:
     return max(float(np.max(np.abs(np.asarray(a.log.column(k), float) - np.asarray(b.log.column(k), float))))
-               for k in FIELDS)
+               for k in _fields(a.log))
 
 
 def _pair(**kw) -> tuple[Runner, Runner]:
@@ -46,12 +51,12 @@ def _pair(**kw) -> tuple[Runner, Runner]:
 
 
 @needs_native
-@pytest.mark.parametrize("robot", ["iiwa14", "ur5", "panda", "z1"])
+@pytest.mark.parametrize("robot", available_robots())
 def test_aba_and_every_controller_torque_agree_with_python(robot):
     r = load_robot(robot, with_visuals=False)
     eng = native.make_engine(r)
     rng = np.random.default_rng(3)
-    goal = np.array([[0.3, 0.1, 0.3]]) if robot == "z1" else np.array([[0.5, 0.2, 0.6]])
+    goal = np.array(ROBOTS[robot].goals[:1])  # (the robot's own default task: reachable for it)
     for _ in range(10):
         q, dq, tau = rng.uniform(r.q_lower, r.q_upper), rng.normal(size=r.nq), 10 * rng.normal(size=r.nq)
         ref = pin.aba(r.model, r.data, q, dq, tau)
@@ -70,6 +75,8 @@ def test_aba_and_every_controller_torque_agree_with_python(robot):
         for _ in range(10):
             t = rng.uniform(0, 2.5)
             q, dq = rng.uniform(r.q_lower, r.q_upper), rng.normal(size=r.nq)
+            ctrl.state = rng.normal(size=ctrl.state_size())  # a law with state: torque and update read it
+            eng.set_law_state(ctrl.state)
             expected = ctrl.compute(t, q, dq)
             got = eng.torque(q, dq, *ctrl.schedule.sample(t))
             assert np.max(np.abs(got - expected)) <= 1e-11 * max(1.0, np.max(np.abs(expected))), (name, gains)
@@ -83,8 +90,10 @@ def test_every_builtin_is_compiled_and_every_compiled_law_is_a_builtin():
     assert set(native.BUILTIN_KINDS) == set(BUILTINS)
     assert {name: law["kind"] for name, law in native.LAWS.items()} == native._engine.KINDS
     assert sorted(native._engine.KINDS.values()) == list(range(len(BUILTINS)))
+    robot = load_robot("iiwa14", with_visuals=False)
     for name, law in native.LAWS.items():
         assert law["space"] == BUILTINS[name].space, name
+        assert law["stateful"] == (make_controller(name, robot).state_size() > 0), name
         assert set(native.controller_params(make_controller(name, load_robot("iiwa14", with_visuals=False)))[1]) \
             == set(law["params"]), name
 
@@ -106,7 +115,7 @@ def test_a_bad_compiled_law_parameter_is_one_sentence_and_keeps_the_law():
     with pytest.raises(ValueError, match=r"^controller rrc parameter nullspace must be true or false$"):
         eng.set_controller(kind=native.LAWS["rrc"]["kind"], params={**native.controller_params(
             make_controller("rrc", r))[1], "nullspace": "yes"})
-    with pytest.raises(ValueError, match=r"^unknown controller kind 99; the compiled kinds are 0 to 4"):
+    with pytest.raises(ValueError, match=rf"^unknown controller kind 99; the compiled kinds are 0 to {len(BUILTINS) - 1}"):
         eng.set_controller(kind=99, params=params)
     assert np.array_equal(eng.torque(q, dq, *ref), before)  # the PD set first is still the law
     with pytest.raises(ValueError, match=r"needs 7 values each \(joint space\), got 3, 7, 7"):
@@ -141,6 +150,17 @@ def test_whole_run_matches_the_python_engine(controller):
     assert mp["error_at_goal_m"] == pytest.approx(mn["error_at_goal_m"], rel=1e-6, abs=1e-12)
     assert mp["effort"] == pytest.approx(mn["effort"], rel=1e-9)
     assert mp["max_stability_margin"] == pytest.approx(mn["max_stability_margin"], rel=1e-6)
+    np.testing.assert_allclose(py.controller.state, nat.controller.state, rtol=1e-6, atol=1e-12)
+
+
+@needs_native
+@pytest.mark.parametrize("controller", native.BUILTIN_KINDS)
+@pytest.mark.parametrize("robot", [r for r in available_robots() if not r.startswith("iiwa14")])
+def test_every_law_on_every_other_robot_matches_the_python_engine(robot, controller):
+    """Each built-in on each arm's own default task (1.5 s: both engines, rounding only)."""
+    py, nat = _pair(controller=controller, robot=robot, duration=1.5)
+    assert len(py.log) == len(nat.log)
+    assert _max_diff(py, nat) < 1e-8
 
 
 @needs_native
@@ -173,7 +193,7 @@ def test_blocks_equal_ticks_bit_for_bit():
     ticks = Runner(scenario)
     while not ticks.done:
         ticks.tick()
-    for k in FIELDS:
+    for k in _fields(blocks.log):
         assert np.array_equal(blocks.log.column(k), ticks.log.column(k)), k
     assert blocks.margin == ticks.margin
 
@@ -274,7 +294,7 @@ def _free_native_log(robot, q0, dq0, integrator: str, seconds: float, dt: float 
     log = Log(n, ticks + 1)
     a = log.arrays
     eng.attach_log(log.t, a["q"], a["dq"], a["q_des"], a["dq_des"], a["tau"], a["x"], a["x_des"], a["dx"],
-                   a["dx_des"], log.saturated, log.at_limit, False)
+                   a["dx_des"], log.saturated, log.at_limit, np.zeros((ticks + 1, 0)), False)
     ref = np.zeros((ticks + 1, n))
     status, _done, rows, *_ = eng.run(ref, ref, ref, ticks + 1, 0, None, False, 10**9)
     assert status == 0 and rows == ticks + 1

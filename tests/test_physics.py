@@ -22,11 +22,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kuka_core.ik import COURSE_POSTURE
-from kuka_core.robot import MODELS_DIR, ROBOTS, Robot, load_robot
+from kuka_core.robot import MODELS_DIR, ROBOTS, Robot, available_robots, load_robot
 from kuka_core.sim import SimOptions, Simulator
 
-ROBOT_NAMES = ["iiwa14", "iiwa14-course"]
+# The bundled URDFs (MuJoCo loads these files as they are; the energy bounds are theirs);
+# the checks that need no bound per arm run on every available robot (`any_robot`).
+ROBOT_NAMES = [name for name, spec in ROBOTS.items() if spec.bundled]
 # (robot, rotor inertia): the iiwa14 as shipped (rotor inertia on), links only, the course's arm.
 MODEL_CASES = [("iiwa14", True), ("iiwa14", False), ("iiwa14-course", False)]
 # MuJoCo's URDF importer: keep every link as its own body and the inertias as written.
@@ -39,6 +40,11 @@ Q_HANGING = np.array([0.0, np.pi, 0.0, 0.0, 0.0, 0.0, 0.0])  # stable equilibriu
 
 @pytest.fixture(scope="module", params=ROBOT_NAMES)
 def robot(request) -> Robot:
+    return load_robot(request.param, with_visuals=False)
+
+
+@pytest.fixture(scope="module", params=available_robots())
+def any_robot(request) -> Robot:
     return load_robot(request.param, with_visuals=False)
 
 
@@ -257,10 +263,14 @@ def test_work_of_a_constant_torque_is_the_energy_gained(robot):
 
 # -- equilibrium and a push ----------------------------------------------------------------
 
-@pytest.mark.parametrize("pose", ["home", "course_posture", "bent", "random"])
-def test_gravity_compensation_holds_the_arm_still_for_10_s(robot, pose):
-    q0 = {"home": np.zeros(7), "course_posture": COURSE_POSTURE, "bent": Q_INSIDE,
+@pytest.mark.parametrize("pose", ["home", "posture", "bent", "random"])
+def test_gravity_compensation_holds_the_arm_still_for_10_s(any_robot, pose):
+    robot = any_robot
+    mid, span = 0.5 * (robot.q_lower + robot.q_upper), robot.q_upper - robot.q_lower
+    q0 = {"home": robot.home(), "posture": robot.default_posture(), "bent": mid + 0.3 * (robot.q_upper - mid),
           "random": robot.random_q(np.random.default_rng(3))}[pose]
+    # Off the limit stops (panda's home is on joint 4's): the test is about gravity, not contact.
+    q0 = np.clip(q0, robot.q_lower + 0.05 * span, robot.q_upper - 0.05 * span)
     sim = Simulator(robot, SimOptions(dt=1e-3, gravity_comp=True), q0)
     zero = np.zeros(robot.nq)
     for _ in range(10_000):
@@ -271,10 +281,11 @@ def test_gravity_compensation_holds_the_arm_still_for_10_s(robot, pose):
     assert np.abs(sim.dq).max() < 1e-6
 
 
-def test_constant_ee_force_accelerates_the_ee_along_the_force(robot):
+def test_constant_ee_force_accelerates_the_ee_along_the_force(any_robot):
     """At rest with gravity compensated: ẍ = J M⁻¹ Jᵀ f, so ẍ·f = fᵀΛ⁻¹f > 0, and the ee
     keeps moving along f for the first instants."""
-    q0 = COURSE_POSTURE.copy()
+    robot = any_robot
+    q0 = robot.clamp(robot.default_posture())
     force = np.array([0.0, 20.0, -10.0])
     sim = Simulator(robot, SimOptions(dt=1e-3, gravity_comp=True), q0)
     x0 = robot.ee_position(q0)

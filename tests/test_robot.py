@@ -6,7 +6,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from kuka_core.robot import load_robot
+from kuka_core.ik import solve_ik_nullspace
+from kuka_core.robot import ROBOTS, available_robots, load_robot
 
 PI = np.pi
 SHOULDER = np.array([0.0, 0.0, 0.36])  # 0.1575 + 0.2025
@@ -179,12 +180,13 @@ def test_random_pose_jacobian_has_full_rank(iiwa):
 
 # --- dynamics -----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ["iiwa14", "iiwa14-course"])
+@pytest.mark.parametrize("name", available_robots())
 def test_mass_matrix_is_symmetric_positive_definite(name):
     robot = load_robot(name, with_visuals=False)
-    for q in [np.zeros(7)] + random_qs(robot, 10, seed=7):
+    n = robot.nq
+    for q in [robot.home()] + random_qs(robot, 10, seed=7):
         M = robot.mass_matrix(q)
-        assert M.shape == (7, 7)
+        assert M.shape == (n, n)
         np.testing.assert_array_equal(M, M.T)
         assert np.linalg.eigvalsh(M)[0] > 0
 
@@ -207,15 +209,15 @@ def potential_energy_by_hand(robot, q: np.ndarray) -> float:
                for i in range(1, robot.model.njoints))
 
 
-@pytest.mark.parametrize("name", ["iiwa14", "iiwa14-course"])
+@pytest.mark.parametrize("name", available_robots())
 def test_gravity_torque_is_gradient_of_potential_energy(name):
     robot = load_robot(name, with_visuals=False)
     assert -robot.model.gravity.linear[2] == pytest.approx(9.81)
     h = 1e-6
     for q in random_qs(robot, 8, seed=9):
-        grad = np.empty(7)
-        for i in range(7):
-            dq = np.zeros(7)
+        grad = np.empty(robot.nq)
+        for i in range(robot.nq):
+            dq = np.zeros(robot.nq)
             dq[i] = h
             grad[i] = (potential_energy_by_hand(robot, q + dq) - potential_energy_by_hand(robot, q - dq)) / (2 * h)
         np.testing.assert_allclose(robot.gravity(q), grad, atol=1e-6)
@@ -308,3 +310,20 @@ def test_check_q_returns_a_flat_float_vector(iiwa):
     out = iiwa.check_q([[0, 1, 2, 3, 4, 5, 6]])
     assert out.shape == (7,) and out.dtype == float
     np.testing.assert_array_equal(out, np.arange(7.0))
+
+
+@pytest.mark.parametrize("name", available_robots())
+def test_every_robot_s_default_goals_are_reachable_from_home_and_within_its_reach(name):
+    """Each RobotSpec carries its own default task (a Scenario without goals takes it): every
+    goal has a null-space IK solution inside the joint limits, each from the previous one as
+    the planner chains them, and the goals are distinct (a task, not a hold)."""
+    robot = load_robot(name, with_visuals=False)
+    goals = np.array(ROBOTS[name].goals, dtype=float)
+    assert goals.shape[0] >= 2 and np.linalg.norm(goals[1] - goals[0]) > 0.05
+    q = robot.home()
+    for goal in goals:
+        res = solve_ik_nullspace(robot, goal, posture=robot.default_posture(), q_init=q, tol=1e-4)
+        assert res.success, (name, goal.tolist(), res.error)
+        assert np.all(res.q >= robot.q_lower - 1e-9) and np.all(res.q <= robot.q_upper + 1e-9)
+        np.testing.assert_allclose(robot.ee_position(res.q), goal, atol=1e-4)
+        q = res.q

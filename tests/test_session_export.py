@@ -13,7 +13,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from kuka_core import Log, Scenario, export, files, run_scenario
+from kuka_core import Log, Runner, Scenario, export, files, run_scenario
 from kuka_core.export import (
     ExportError,
     export_bundle,
@@ -25,8 +25,10 @@ from kuka_core.export import (
     zip_bundle,
 )
 from kuka_core.report import compare_report, run_report
+from kuka_core.robot import ROBOTS
 from kuka_core.session import (
     FORMAT,
+    VERSION,
     SessionError,
     load_session,
     parse_session,
@@ -36,6 +38,7 @@ from kuka_core.session import (
 )
 
 SHORT = {"segment_time": 0.5, "hold_time": 0.1}
+COURSE_GOALS = ((0.7, 0.2, 0.7), (0.3, 0.5, 0.9))  # (the course's: what a goal-less file meant before version 4)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +64,7 @@ def session_dict(result) -> dict:
 # -- session -----------------------------------------------------------------------------------
 def test_session_pins_the_automatic_dt_gravity_comp_and_default_gains(result):
     raw = session_dict(result)
-    assert raw["format"] == FORMAT and raw["version"] == 3
+    assert raw["format"] == FORMAT and raw["version"] == VERSION
     assert raw["resolved"]["rotor_inertia"] is False and len(raw["resolved"]["armature"]) == 7
     assert raw["resolved"]["engine"] == result.runner.engine
     assert raw["scenario"]["dt"] is None and raw["resolved"]["dt"] == result.runner.dt
@@ -84,6 +87,27 @@ def test_replayed_session_reproduces_the_log_bit_for_bit(result, tmp_path):
     (tmp_path / "session.json").write_bytes(session_bytes(result.runner))
     again = run_scenario(load_session(tmp_path))  # a folder means its session.json
     assert log_csv(again.log) == log_csv(result.log)
+
+
+def test_version_3_session_without_goals_migrates_to_the_course_goals_on_any_robot():
+    """Before version 4 a missing `goals` meant the course's goals; since, the robot's own
+    default task. A version-3 file for ur5 without goals keeps meaning what it meant."""
+    raw = json.loads(session_bytes(Runner(Scenario(robot="iiwa14-course", **SHORT))))
+    raw["version"], raw["scenario"]["robot"] = 3, "ur5"
+    del raw["scenario"]["goals"]
+    del raw["resolved"]["state_size"]  # (a version-3 file has none)
+    assert parse_session(raw).scenario.goals == [list(g) for g in COURSE_GOALS]
+    raw["version"] = VERSION  # the same content read as version 4: ur5's own goals
+    assert parse_session(raw).scenario.goals == [list(g) for g in ROBOTS["ur5"].goals]
+    assert ROBOTS["ur5"].goals != COURSE_GOALS
+
+
+def test_session_records_the_goals_it_ran_and_the_law_state_width():
+    runner = Runner(Scenario(robot="ur5", **SHORT))
+    raw = json.loads(session_bytes(runner))
+    assert raw["version"] == VERSION == 4
+    assert raw["scenario"]["goals"] == [list(g) for g in ROBOTS["ur5"].goals]  # explicit, not "the default"
+    assert raw["resolved"]["state_size"] == runner.log.n_state == 0  # pd has no state
 
 
 def test_version_1_session_without_an_engine_replays_on_the_python_engine(result):

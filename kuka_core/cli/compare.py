@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import Any
 
+from ..controllers import BUILTINS
 from ..export import (
     RUN_FILES,
     ExportError,
@@ -33,15 +34,15 @@ from ._task import (
 
 EXIT_OK = 0
 
-# compare's rows: (controller, gains); labels come from session.scenario_label.
+# compare's rows: (controller, gains), from the registry (each built-in's `compare_rows`);
+# labels come from session.scenario_label.
 COMPARE_RUNS: list[tuple[str, dict[str, Any]]] = [
-    ("pd", {}), ("rrc", {}), ("impedance", {}), ("impedance", {"joint_damping": False}),
-    ("computed_torque", {}), ("osc", {})]
+    (name, dict(gains)) for name, cls in BUILTINS.items() for gains in cls.compare_rows]
 
-COMPARE_EPILOG = f"""Rows: pd, rrc, impedance, impedance_no_damping (impedance without its joint damping
-term), computed_torque, osc, each with its default gains on the same task and its own
-automatic control period unless --dt is given. --out DIR writes one folder per run (as
-run --out) and compare.html, all or nothing.
+COMPARE_EPILOG = f"""Rows: {", ".join(scenario_label(Scenario(controller=n, gains=g)) for n, g in COMPARE_RUNS)}
+(impedance_no_damping: impedance without its joint damping term), each with its default
+gains on the same task and its own automatic control period unless --dt is given. --out DIR
+writes one folder per run (as run --out) and compare.html, all or nothing.
 
 {EXIT_CODES}"""
 

@@ -8,14 +8,14 @@ from ..errors import KukaLabError
 from ..robot import Robot
 from .base import Controller, GainError
 from .computed_torque import ComputedTorque
-from .defaults import default_gains
 from .impedance import Impedance
 from .osc import OperationalSpace
 from .pd import PD
 from .rrc import ResolvedRate
 
 BUILTINS: dict[str, type[Controller]] = {c.name: c for c in (PD, ResolvedRate, Impedance, ComputedTorque, OperationalSpace)}
-"""The five laws of the course and beyond, compiled in the native engine too."""
+"""The built-in laws, compiled in the native engine too (`native/controllers/registry.hpp`):
+the one list everything else reads (compare's rows, the CLI's choices, the tests)."""
 CONTROLLERS: dict[str, type[Controller]] = dict(BUILTINS)
 """Every controller by name: the built-ins and those added with `register_controller`."""
 
@@ -42,7 +42,8 @@ class UnknownControllerError(KukaLabError, ValueError):
 def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None = None,
                     plant: Robot | None = None) -> Controller:
     """Instantiate a controller by registry name: generic defaults, then the robot's own
-    defaults (`defaults.py`), then `gains` (a dict of overrides or a full gains Struct).
+    defaults (`Controller.robot_default_gains`), then `gains` (a dict of overrides or a full
+    gains Struct).
 
     `robot` is the controller's model (what its M, g and J come from); `plant` (default:
     the same) is the simulated arm, whose inertia decides which default gains are stable.
@@ -53,7 +54,7 @@ def make_controller(name: str, robot: Robot, gains: dict[str, Any] | Any | None 
     if gains is not None and not isinstance(gains, dict):
         return cls(robot, gains)
     plant = robot if plant is None else plant
-    merged = default_gains(plant.name, name, plant)
+    merged = cls.robot_default_gains(plant)
     if "posture" in cls.gains_type.__struct_fields__:
         merged["posture"] = robot.default_posture().tolist()
     merged.update(gains or {})

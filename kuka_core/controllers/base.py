@@ -24,6 +24,7 @@ from ..errors import KukaLabError
 from ..ik import COURSE_POSTURE, damped_pinv, solve_ik_nullspace
 from ..robot import Robot
 from ..trajectory import Schedule
+from .defaults import default_gains
 
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
 Gain = NonNegative | list[NonNegative]
@@ -143,13 +144,26 @@ class Desired:
 
 
 class Controller(ABC):
-    """Base class: subclasses set the class variables and implement `_replan` and `compute`.
+    """Base class: subclasses set the class variables and implement `compute` (and, for a
+    law with state, `state_size` and `next_state`).
 
     Class variables:
         name: CLI/registry name.
         space: "joint" (tracks a joint-space min-jerk between IK solutions) or "task".
         gains_type: msgspec Struct of the gains, with defaults.
         sim_gravity_comp: whether the course's simulator adds g(q) for this controller.
+        goal_tolerance_m / final_tolerance_m: what the law promises with its default gains on
+            iiwa14's default task: ‖x − goal‖ at each goal's due time and after the hold [m]
+            (tests/test_controllers.py checks every law against its own figures).
+        compare_rows: the gains overrides of each row `kuka-lab compare` runs it with ({}:
+            its defaults; a second entry adds a variant row, e.g. impedance without damping).
+
+    State (a law with memory, e.g. an integral): `state` holds `state_size()` floats, zero
+    at construction (a Reset builds a new controller), kept across gain changes and
+    re-plans. `compute` reads it and stays a pure function of (t, q, q̇, state); once per
+    tick, after τ was applied and the step accepted, the engine sets
+    `state = next_state(t, q, q̇, dt)` (both engines: the compiled one writes its state back
+    after each block). The log records `state` at each tick (columns state0…).
     """
 
     name: ClassVar[str]
@@ -157,6 +171,9 @@ class Controller(ABC):
     gains_type: ClassVar[type[msgspec.Struct]]
     sim_gravity_comp: ClassVar[bool] = True
     description: ClassVar[str] = ""
+    goal_tolerance_m: ClassVar[float] = 1e-3
+    final_tolerance_m: ClassVar[float] = 2e-4
+    compare_rows: ClassVar[tuple[dict[str, Any], ...]] = ({},)
 
     def __init__(self, robot: Robot, gains: dict[str, Any] | msgspec.Struct | None = None) -> None:
         self.robot = robot.clone()  # own pinocchio Data: the controller is used from the sim thread
@@ -168,6 +185,27 @@ class Controller(ABC):
         self.plan_info: GoalPlan | None = None
         self.schedule: Schedule | None = None
         self.posture = robot.default_posture()
+        self.state = np.zeros(self.state_size())
+
+    @classmethod
+    def robot_default_gains(cls, robot: Robot) -> dict[str, Any]:
+        """This law's default gains for the arm `robot` (the plant: its inertia decides what
+        is stable), over the gains Struct's generic defaults. The built-ins of the course
+        read the tables in `defaults.py`; a new law overrides this beside its formula."""
+        return default_gains(robot.name, cls.name, robot)
+
+    def state_size(self) -> int:
+        """How many floats the law's state has (0: a pure law of (t, q, q̇))."""
+        return 0
+
+    def next_state(self, t: float, q: np.ndarray, dq: np.ndarray, dt: float) -> np.ndarray:
+        """The state after the tick [t, t + dt) from (t, q [rad], q̇ [rad/s]) at its start;
+        must not mutate anything (the stability readout differentiates it)."""
+        return self.state
+
+    def reset_state(self) -> None:
+        """The state back to zero (what a new controller starts with)."""
+        self.state = np.zeros(self.state_size())
 
     def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x(q), J(q)) of the ee, cached for the last q: one tick asks several times
@@ -232,8 +270,9 @@ class Controller(ABC):
 
     def probe_instance(self) -> Controller:
         """The instance that finite differences call (the margin, the automatic period).
-        Built-in laws are pure functions of (t, q, q̇): themselves. A user's file returns a
-        second module instance so its own globals see exactly one call per tick."""
+        Built-in laws are pure functions of (t, q, q̇, state): themselves (the state is read,
+        never written, by `compute` and `next_state`). A user's file returns a second module
+        instance so its own globals see exactly one call per tick."""
         return self
 
     def desired(self, t: float, q: np.ndarray) -> Desired:

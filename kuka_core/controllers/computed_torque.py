@@ -34,6 +34,9 @@ class ComputedTorque(Controller):
     gains: ComputedTorqueGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = False
     description = "inverse dynamics τ = M(q̈d + Kp e + Kd ė) + h(q, q̇)"
+    # measured on iiwa14: 0.004 / 0.007 mm (the IK tolerance, 0.1 mm, is the floor of a joint-space law)
+    goal_tolerance_m = 2e-4
+    final_tolerance_m = 2e-4
 
     def _apply_gains(self) -> None:
         self.Kp = per_joint(self.gains.Kp, self.n, "Kp")

@@ -39,6 +39,10 @@ class Impedance(Controller):
     gains: ImpedanceGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = False
     description = "Cartesian impedance τ = Jᵀ(K(xd−x)+d(ẋd−ẋ)) + g − Dθ̇"
+    # measured on iiwa14: 0.47 / 0.22 mm at the goals, 0.08 mm final
+    goal_tolerance_m = 1e-3
+    final_tolerance_m = 2e-4
+    compare_rows = ({}, {"joint_damping": False})  # with and without its −Dθ̇ term (the seed's two cases)
 
     def _apply_gains(self) -> None:
         self.K = per_joint(self.gains.K, 3, "K")

@@ -45,6 +45,9 @@ class OperationalSpace(Controller):
     gains: OSCGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = False
     description = "operational space: Λ = (JM⁻¹Jᵀ)⁻¹, null-space posture"
+    # measured on iiwa14: 0.13 / 0.05 mm at the goals, 0.05 mm final
+    goal_tolerance_m = 3e-4
+    final_tolerance_m = 1e-4
 
     def _apply_gains(self) -> None:
         self.Kp = per_joint(self.gains.Kp, 3, "Kp")

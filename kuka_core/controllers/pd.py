@@ -32,6 +32,9 @@ class PD(Controller):
     gains: PDGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = True
     description = "joint PD on a min-jerk joint trajectory (IK of the goals)"
+    # measured on iiwa14: 0.56 / 0.26 mm at the goals, 0.006 mm final (about half of these)
+    goal_tolerance_m = 1.2e-3
+    final_tolerance_m = 2e-4
 
     def _apply_gains(self) -> None:
         self.P = per_joint(self.gains.P, self.n, "P")

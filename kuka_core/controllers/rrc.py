@@ -44,6 +44,9 @@ class ResolvedRate(Controller):
     gains: RRCGains  # (typing only: what validate_gains returns for gains_type)
     sim_gravity_comp = True
     description = "resolved rate: θ̇d = J⁺(P(xd−x)+ẋd) + null-space posture, τ = D(θ̇d−θ̇)"
+    # measured on iiwa14: 0.22 / 0.08 mm at the goals, 0.04 mm final
+    goal_tolerance_m = 5e-4
+    final_tolerance_m = 1e-4
 
     def _apply_gains(self) -> None:
         self.P = per_joint(self.gains.P, 3, "P")

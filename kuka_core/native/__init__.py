@@ -7,7 +7,7 @@ native one cannot run: a controller it does not know (a user's own subclass), a 
 other than revolute, or an install where the extension did not compile. `Runner` picks the
 engine (``engine="auto"``) and records it in the session, so a re-run uses the same one and
 reproduces its log bit for bit (across engines the logs agree to rounding, not bit for bit:
-2e-16 … 4e-12 over whole runs of the five controllers, see tests/test_native.py).
+2e-16 … 4e-12 over whole runs of the built-in controllers, see tests/test_native.py).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from ..controllers import BUILTINS, Controller
 from ..robot import Robot
 
-API_VERSION = 2
+API_VERSION = 3
 """The bindings this wrapper calls (engine.cpp's API_VERSION): an extension built from older
 sources (a checkout updated without a rebuild) is reported as such and not used."""
 
@@ -46,7 +46,8 @@ def available() -> bool:
 
 LAWS: dict[str, dict[str, Any]] = dict(_engine.LAWS) if _engine is not None else {}
 """The compiled laws by name (`controllers/registry.hpp`): {"kind": int, "space": "joint" |
-"task", "params": the parameter names the law reads}; empty where the engine is not built."""
+"task", "params": the parameter names the law reads, "stateful": whether it has a state};
+empty where the engine is not built."""
 BUILTIN_KINDS: tuple[str, ...] = tuple(LAWS) if _engine is not None else tuple(BUILTINS)
 """The names of the compiled laws (the built-ins' names where the engine is not built); every
 other controller runs through the per-tick callback."""
@@ -69,6 +70,8 @@ def unsupported_reason(robot: Robot, controller: Controller) -> str | None:
     compiled law runs natively through the per-tick Python callback)."""
     if _engine is None:
         return f"the native engine is not built ({IMPORT_ERROR})"
+    if controller.state.size and not is_builtin(controller):  # the callback has no state hook
+        return f"controller {controller.name!r} has a state, which only the compiled laws keep natively"
     for joint in robot.model.joints[1:]:
         if joint.shortname() not in ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned"):
             return f"joint type {joint.shortname()} is not supported natively"

@@ -27,6 +27,7 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -103,6 +104,14 @@ class Engine {
     use_plan_rows(is_joint_space(*law_));
   }
 
+  // The compiled law's state (Controller.state): set after set_controller (which starts it at
+  // zero) so a gain change keeps it; read back after each block.
+  void set_law_state(const Vec &state) {
+    if (!law_) throw std::logic_error("set_controller() first");
+    kuka::set_law_state(*law_, state);
+  }
+  Vec get_law_state() const { return law_ ? kuka::law_state(*law_) : Vec(); }
+
   void set_user_controller(py::function fn, py::function check, bool joint_space) {
     user_ = UserLaw{std::move(fn), std::move(check), joint_space};
     law_.reset();
@@ -128,8 +137,8 @@ class Engine {
   void attach_log(py::array_t<double> t, py::array_t<double> q, py::array_t<double> dq, py::array_t<double> q_des,
                   py::array_t<double> dq_des, py::array_t<double> tau, py::array_t<double> x,
                   py::array_t<double> x_des, py::array_t<double> dx, py::array_t<double> dx_des,
-                  py::array_t<bool> saturated, py::array_t<bool> at_limit, bool ring) {
-    log_ = attach_log_view(t, q, dq, q_des, dq_des, tau, x, x_des, dx, dx_des, saturated, at_limit, ring, n_);
+                  py::array_t<bool> saturated, py::array_t<bool> at_limit, py::array_t<double> state, bool ring) {
+    log_ = attach_log_view(t, q, dq, q_des, dq_des, tau, x, x_des, dx, dx_des, saturated, at_limit, state, ring, n_);
   }
 
   // -- the tick loop (PythonEngine.run) ----------------------------------------------------
@@ -157,6 +166,8 @@ class Engine {
     Guard guard_code = NONE;
     long done = 0, rows = 0;
     double t_stop = sim_.time();
+    const bool stateful = law_ && kuka::law_state(*law_).size() > 0;
+    Vec q_start, dq_start;
     {
       // Long blocks (headless runs) let other Python threads run meanwhile. A single tick
       // (the dashboard, 1000 calls/s) keeps the GIL: releasing it per call hands it to the
@@ -177,12 +188,19 @@ class Engine {
         const bool sat = sim_.saturated;
         log_row(log_.row(log_count + rows), t, tau, ref, sat);
         rows += 1;
+        if (stateful) {  // (advance overwrites the state the law's update starts from)
+          q_start = sim_.q;
+          dq_start = sim_.dq;
+        }
         guard_code = sim_.advance(tau, push);
         if (guard_code != NONE) {
           status = GUARD;
           t_stop = sim_.time() + sim_.options.dt;  // Simulator._guard: self.t + dt
           break;
         }
+        // Only an accepted step advances the law's state (engines.py: PythonEngine.run).
+        if (stateful) advance_law_state(*law_, ControllerModel{cmodel_, dc_, sim_.ee}, q_start, dq_start, ref,
+                                        sim_.options.dt);
         done += 1;
         // With saturation on, a sampled-control instability does not blow up: it chatters
         // between the torque limits. Stop it rather than show a buzzing arm.
@@ -283,6 +301,14 @@ class Engine {
     std::memcpy(log_.dx + row * 3, dx.data(), sizeof(double) * 3);
     log_.saturated[row] = saturated;
     log_.at_limit[row] = sim_.at_limit;  // from the previous tick's advance, as in Python
+    if (log_.n_state > 0) {  // the law's state at t, zero-padded (Log.append)
+      double *out = log_.state + row * log_.n_state;
+      std::fill(out, out + log_.n_state, 0.0);
+      if (law_) {
+        const Vec s = kuka::law_state(*law_);
+        std::memcpy(out, s.data(), sizeof(double) * std::min<long>(s.size(), log_.n_state));
+      }
+    }
   }
 
   // Controller.desired: the reference row to log. A joint-space law logs its row and the ee
@@ -390,6 +416,9 @@ PYBIND11_MODULE(_engine, m) {
       .def("set_controller", &Engine::set_controller, py::arg("kind"), py::arg("params"),
            "Use the compiled law of `kind` (KINDS[name]) with its parameters, a dict of the names LAWS[name]"
            "['params'] lists (arrays one value per joint or per task axis, SI units of the Python gains).")
+      .def("set_law_state", &Engine::set_law_state, py::arg("state"),
+           "Set the compiled law's state (Controller.state: as many values as the law has, none for a pure "
+           "law); set_controller starts it at zero, so call it after each set_controller to keep it.")
       .def("set_user_controller", &Engine::set_user_controller, py::arg("fn"), py::arg("check"),
            py::arg("joint_space"),
            "Use a Python callable fn(t, q, dq, p, v, a) -> n torques [N m] as the controller (called once per "
@@ -403,10 +432,11 @@ PYBIND11_MODULE(_engine, m) {
            "stop's).")
       .def("attach_log", &Engine::attach_log, py::arg("t"), py::arg("q"), py::arg("dq"), py::arg("q_des"),
            py::arg("dq_des"), py::arg("tau"), py::arg("x"), py::arg("x_des"), py::arg("dx"), py::arg("dx_des"),
-           py::arg("saturated"), py::arg("at_limit"), py::arg("ring"),
+           py::arg("saturated"), py::arg("at_limit"), py::arg("state"), py::arg("ring"),
            "Write rows into these arrays of a kuka_core.log.Log (kept alive here; C order, writeable, one "
            "capacity): t [s]; q [rad], dq [rad/s], q_des, dq_des, tau [N m] (n wide); x, x_des [m], dx, dx_des "
-           "[m/s] (3 wide); the saturated and at_limit flags. ring: wrap at the capacity (the dashboard's log).")
+           "[m/s] (3 wide); the saturated and at_limit flags; state: the law's state (any width, 0: none; "
+           "zero-padded). ring: wrap at the capacity (the dashboard's log).")
       .def("run", &Engine::run, py::arg("p"), py::arg("v"), py::arg("a"), py::arg("n"), py::arg("log_count"),
            py::arg("force"), py::arg("margin_unstable"), py::arg("chatter_ticks"),
            "Run up to n control ticks tracking plan rows p, v, a (at least n rows each, n or 3 wide), writing log "
@@ -436,14 +466,16 @@ PYBIND11_MODULE(_engine, m) {
       .def_property_readonly("saturated", &Engine::saturated, "Whether the last tick's torque was clipped at tau_max.")
       .def_property_readonly("saturated_ticks", &Engine::saturated_ticks,
                              "Consecutive saturated ticks up to now (the chatter stop's count).")
+      .def_property_readonly("law_state", &Engine::get_law_state,
+                             "The compiled law's state now (empty for a pure law or a user's callback).")
       .def_property_readonly("nq", &Engine::nq, "The number of joints n.");
 
   // What kuka_core/native/__init__.py expects of this module (bumped when a binding changes):
   // a stale build from older sources is then reported as "rebuild", not as a TypeError.
-  m.attr("API_VERSION") = 2;
+  m.attr("API_VERSION") = 3;
   auto [kinds, laws] = kuka::describe_builtin_laws();
   m.attr("KINDS") = kinds;  // {name: kind} of the compiled laws
-  m.attr("LAWS") = laws;    // {name: {"kind", "space", "params"}}
+  m.attr("LAWS") = laws;    // {name: {"kind", "space", "params", "stateful"}}
   m.attr("STATUS") = py::dict(py::arg("ok") = static_cast<int>(kuka::OK), py::arg("guard") = static_cast<int>(kuka::GUARD),
                               py::arg("nonfinite_torque") = static_cast<int>(kuka::NONFINITE_TORQUE),
                               py::arg("chatter") = static_cast<int>(kuka::CHATTER));

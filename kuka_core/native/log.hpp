@@ -4,7 +4,7 @@
 //
 // A row is the state at t and the torque held over [t, t + dt): t [s]; q [rad], dq [rad/s],
 // q_des, dq_des, tau [N·m] (n wide); x, x_des [m], dx, dx_des [m/s] (3 wide); the
-// saturated and at_limit flags. A ring log (the dashboard's) wraps at its capacity.
+// saturated and at_limit flags; the law's state (n_state wide, may be 0). A ring log (the dashboard's) wraps at its capacity.
 #pragma once
 
 #include <pybind11/numpy.h>
@@ -26,6 +26,8 @@ struct LogView {
   double *t = nullptr, *q = nullptr, *dq = nullptr, *q_des = nullptr, *dq_des = nullptr, *tau = nullptr;
   double *x = nullptr, *x_des = nullptr, *dx = nullptr, *dx_des = nullptr;
   bool *saturated = nullptr, *at_limit = nullptr;
+  double *state = nullptr;  // the law's state, n_state wide (0: not logged)
+  long n_state = 0;
   long capacity = 0;
   bool ring = false;
 
@@ -39,7 +41,7 @@ inline LogView attach_log_view(py::array_t<double> t, py::array_t<double> q, py:
                                py::array_t<double> q_des, py::array_t<double> dq_des, py::array_t<double> tau,
                                py::array_t<double> x, py::array_t<double> x_des, py::array_t<double> dx,
                                py::array_t<double> dx_des, py::array_t<bool> saturated, py::array_t<bool> at_limit,
-                               bool ring, long n) {
+                               py::array_t<double> state, bool ring, long n) {
   const long cap = static_cast<long>(t.shape(0));
   const char *names[] = {"t", "q", "dq", "q_des", "dq_des", "tau", "x", "x_des", "dx", "dx_des", "saturated",
                          "at_limit"};
@@ -67,6 +69,13 @@ inline LogView attach_log_view(py::array_t<double> t, py::array_t<double> q, py:
   v.dx_des = dx_des.mutable_data();
   v.saturated = saturated.mutable_data();
   v.at_limit = at_limit.mutable_data();
+  // The state array: (capacity, w) for any w ≥ 0 (w = 0: the law's state is not logged).
+  if (state.ndim() != 2 || state.shape(0) != cap || !(state.flags() & py::array::c_style) || !state.writeable())
+    throw std::invalid_argument("log array state must be C-contiguous, writeable, with " + std::to_string(cap) +
+                                " rows");
+  v.owners.push_back(state);
+  v.n_state = static_cast<long>(state.shape(1));
+  v.state = v.n_state > 0 ? state.mutable_data() : nullptr;
   v.capacity = cap;
   v.ring = ring;
   return v;

@@ -12,11 +12,19 @@
 //   static constexpr std::array params;         the parameter names from_params reads
 //   static Law from_params(const Params &);     its gains, checked
 //   Vec torque(const ControllerModel &, q, dq, const Reference &) const;   τ [N·m]
+// and, for a law with state (Controller.state / next_state in Python), also
+//   Vec state;                                  sized by from_params (zeros), read by torque()
+//   Vec next_state(const ControllerModel &, q, dq, const Reference &, double dt) const;
+//                                               the state after the tick [t, t + dt)
+// The engine sets `state = next_state(...)` after each accepted tick, takes the state from
+// Python with set_law_state (after every set_controller: a gain change keeps it) and gives it
+// back as `law_state` after each block. Adding a law: its header, one entry in BuiltinLaw.
 #pragma once
 
 #include <pybind11/pybind11.h>
 
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <variant>
 
@@ -45,12 +53,53 @@ BuiltinLaw make_builtin_law(int kind, const py::dict &values, Eigen::Index n) {
   }
 }
 
+// Whether a law type declares a state (a `state` member; then it has next_state too).
+template <typename Law, typename = void>
+struct has_state : std::false_type {};
+template <typename Law>
+struct has_state<Law, std::void_t<decltype(std::declval<Law &>().state)>> : std::true_type {};
+
+// The law's state (empty for a pure law).
+inline Vec law_state(const BuiltinLaw &law) {
+  return std::visit(
+      [](const auto &l) -> Vec {
+        if constexpr (has_state<std::decay_t<decltype(l)>>::value) return l.state;
+        else return Vec();
+      },
+      law);
+}
+
+// Replace the law's state (one sentence if the size is not the law's).
+inline void set_law_state(BuiltinLaw &law, const Vec &state) {
+  std::visit(
+      [&](auto &l) {
+        using Law = std::decay_t<decltype(l)>;
+        Eigen::Index size = 0;
+        if constexpr (has_state<Law>::value) size = l.state.size();
+        if (state.size() != size)
+          throw std::invalid_argument(std::string("controller ") + Law::name + " has " + std::to_string(size) +
+                                      " state values, got " + std::to_string(state.size()));
+        if constexpr (has_state<Law>::value) l.state = state;
+      },
+      law);
+}
+
+// Advance a law with state over one tick from (q, q̇) at its start; a pure law: nothing.
+inline void advance_law_state(BuiltinLaw &law, const ControllerModel &m, const Vec &q, const Vec &dq,
+                              const Reference &ref, double dt) {
+  std::visit(
+      [&](auto &l) {
+        if constexpr (has_state<std::decay_t<decltype(l)>>::value) l.state = l.next_state(m, q, dq, ref, dt);
+      },
+      law);
+}
+
 // Whether the law's plan rows are joint rows (n wide) rather than task rows (3 wide).
 inline bool is_joint_space(const BuiltinLaw &law) {
   return std::visit([](const auto &l) { return std::decay_t<decltype(l)>::joint_space; }, law);
 }
 
-// {name: kind} and {name: {"kind", "space", "params"}} for the module (the Python side's registry view).
+// {name: kind} and {name: {"kind", "space", "params", "stateful"}} for the module (the Python side's registry view).
 template <std::size_t... I>
 std::pair<py::dict, py::dict> describe_builtin_laws(std::index_sequence<I...>) {
   py::dict kinds, laws;
@@ -60,7 +109,8 @@ std::pair<py::dict, py::dict> describe_builtin_laws(std::index_sequence<I...>) {
     for (size_t j = 0; j < Law::params.size(); ++j) params[j] = py::str(Law::params[j]);
     kinds[Law::name] = static_cast<int>(decltype(index)::value);
     laws[Law::name] = py::dict(py::arg("kind") = static_cast<int>(decltype(index)::value),
-                               py::arg("space") = Law::joint_space ? "joint" : "task", py::arg("params") = params);
+                               py::arg("space") = Law::joint_space ? "joint" : "task", py::arg("params") = params,
+                               py::arg("stateful") = has_state<Law>::value);
   };
   (add(std::integral_constant<std::size_t, I>{}), ...);
   return {kinds, laws};
