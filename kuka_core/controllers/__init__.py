@@ -11,9 +11,11 @@ from .computed_torque import ComputedTorque
 from .impedance import Impedance
 from .osc import OperationalSpace
 from .pd import PD
+from .pid import PID
 from .rrc import ResolvedRate
 
-BUILTINS: dict[str, type[Controller]] = {c.name: c for c in (PD, ResolvedRate, Impedance, ComputedTorque, OperationalSpace)}
+BUILTINS: dict[str, type[Controller]] = {c.name: c for c in (PD, ResolvedRate, Impedance, ComputedTorque, OperationalSpace,
+                                                          PID)}
 """The built-in laws, compiled in the native engine too (`native/controllers/registry.hpp`):
 the one list everything else reads (compare's rows, the CLI's choices, the tests)."""
 CONTROLLERS: dict[str, type[Controller]] = dict(BUILTINS)
@@ -65,6 +67,7 @@ __all__ = [
     "BUILTINS",
     "CONTROLLERS",
     "PD",
+    "PID",
     "ComputedTorque",
     "Controller",
     "GainError",

@@ -33,11 +33,12 @@
 #include "osc.hpp"
 #include "params.hpp"
 #include "pd.hpp"
+#include "pid.hpp"
 #include "rrc.hpp"
 
 namespace kuka {
 
-using BuiltinLaw = std::variant<PD, ResolvedRate, Impedance, ComputedTorque, OperationalSpace>;
+using BuiltinLaw = std::variant<PD, ResolvedRate, Impedance, ComputedTorque, OperationalSpace, PID>;
 constexpr int kBuiltinCount = static_cast<int>(std::variant_size_v<BuiltinLaw>);
 
 // The law of kind `kind` with its parameters read from `values` (n joints).
