@@ -19,7 +19,7 @@ from kuka_core import Runner, Scenario
 from kuka_core.controllers import make_controller
 from kuka_core.robot import load_urdf
 from kuka_core.sim import Diverged, SimOptions, Simulator
-from kuka_core.stability import stability_margin
+from kuka_core.stability import GROWTH_UNSTABLE, growth_rate, stability_margin, tick_map
 
 INERTIA = 0.01  # kg·m² about the joint axis
 DT = 1e-3
@@ -136,3 +136,45 @@ def test_automatic_period_shortens_for_a_stiff_gain_the_old_margin_missed():
     assert runner.dt < 1e-3
     assert runner.margin <= 1.2 + 1e-9
 
+
+# -- the growth rate: the linearised tick over (q, q̇, law state) ----------------------------
+
+def test_growth_rate_flags_the_integral_instability_the_margin_misses_before_10_mm():
+    """pid with P = 100, I = 200, D = 2 on iiwa14-course: per joint m s³ + D s² + P s + I has
+    a right-half-plane root where m > D·P/I = 1 kg·m² (the shoulder), a continuous-time
+    instability the sampled-control margin cannot see. The growth rate must say so before
+    the tracking error ‖x_des − x‖ passes 10 mm."""
+    runner = Runner(Scenario(controller="pid", robot="iiwa14-course", dt=1e-3, duration=30.0,
+                             gains={"P": 100.0, "I": 200.0, "D": 2.0, "tau_i_max": 1e6}))
+    result = runner.run()
+    err = np.linalg.norm(runner.log.column("x_des") - runner.log.column("x"), axis=1)
+    t = runner.log.column("t")
+    assert err.max() > 0.1  # it really drifts away (measured: see the docs' figure)
+    t_10mm = float(t[np.argmax(err > 0.01)])
+    warned = [w for w in runner.warnings if "grows" in w]
+    assert warned, runner.warnings
+    t_warned = float(warned[0].split("t = ")[1].split(" s")[0])
+    assert t_warned < t_10mm, (t_warned, t_10mm)
+    assert result.metrics["max_growth_rate_per_s"] > GROWTH_UNSTABLE
+    assert result.metrics["max_stability_margin"] < 2.0  # the margin alone says "stable"
+
+
+def test_growth_rate_is_negative_for_pid_s_defaults_and_not_taken_for_a_pure_law():
+    """A stable loop decays: pid's defaults on iiwa14 hold the growth rate below zero; pd
+    (no state) leaves it to the margin: None, null in the JSON."""
+    runner = Runner(Scenario(controller="pid", goals=[[0.6, 0.2, 0.7]], segment_time=0.5, duration=0.6))
+    assert runner.growth_rate < 0.0, runner.growth_rate
+    runner.run()
+    assert runner.max_growth_rate < 0.0 and not any("grows" in w for w in runner.warnings)
+    pd = Runner(Scenario(controller="pd", goals=[[0.6, 0.2, 0.7]], segment_time=0.5, duration=0.6)).run()
+    assert pd.metrics["max_growth_rate_per_s"] is None
+
+
+def test_growth_rate_of_a_pure_pd_joint_is_the_log_of_its_step_map_s_spectral_radius():
+    """One joint, k = P/m, d = D/m: the tick map's eigenvalues are the closed form's."""
+    K, D, M, dt = np.array([[400.0]]), np.array([[4.0]]), np.array([[0.01]]), 1e-3
+    k, d = 400.0 / 0.01, 4.0 / 0.01
+    A = np.array([[1 - dt * dt * k, dt * (1 - dt * d)], [-dt * k, 1 - dt * d]])
+    rho = np.abs(np.linalg.eigvals(A)).max()
+    assert growth_rate(K, D, M, dt) == pytest.approx(np.log(rho) / dt, rel=1e-12)
+    assert np.allclose(tick_map(K, D, M, dt), A)
