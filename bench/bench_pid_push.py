@@ -37,8 +37,9 @@ def main() -> None:
         t, x = runner.log.column("t"), runner.log.column("x")
         err = np.linalg.norm(x - goal, axis=1)
         steady, pushed = err[t >= t[-1] - 1.0].mean(), err[t >= 10.5].max()
+        growth = result.metrics["max_growth_rate_per_s"]  # (None for a law without state)
         print(f"  {name:4s} steady error {steady * 1e3:8.4f} mm · max during push {pushed * 1e3:8.3f} mm · "
-              f"max growth rate {result.metrics['max_growth_rate_per_s']:.3g} /s · "
+              f"max growth rate {'—' if growth is None else f'{growth:.3g} /s'} · "
               f"engine {runner.engine} · {time.perf_counter() - t0:.1f} s wall")
 
 

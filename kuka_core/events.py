@@ -178,7 +178,7 @@ class DtEvent(Event, tag="dt", kw_only=True):
 
 
 AnyEvent = GainsEvent | SwitchesEvent | GoalsEvent | ControllerEvent | ForceEvent | DtEvent
-"""Every event kind (the session file's `events`, format version 3)."""
+"""Every event kind (the session file's `events`, format version 4)."""
 
 EVENT_TYPES: dict[str, type[Event]] = {cls.kind: cls for cls in
                                        (GainsEvent, SwitchesEvent, GoalsEvent, ControllerEvent, ForceEvent, DtEvent)}
