@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Protocol
 
@@ -22,7 +23,19 @@ class RunState(Protocol):
     diverged: Diverged | None
     margin: float
     max_margin: float
+    growth_rate: float
+    max_growth_rate: float
     controller: Controller
+
+
+def _growth(runner: RunState) -> dict[str, float | None]:
+    """growth_rate_per_s (now) and max_growth_rate_per_s (over the run): ln ρ(A)/dt of the
+    linearised tick map over (q, q̇, law state), stability.growth_rate; > 0.02 is flagged.
+    None (JSON null) for a pure law, which the stability margin covers."""
+    now, worst = float(runner.growth_rate), float(runner.max_growth_rate)
+    return {"growth_rate_per_s": None if math.isnan(now) else now,
+            "max_growth_rate_per_s": None if math.isnan(worst) else worst}
+
 
 SETTLE_TOL_M = 5e-3  # settling band for settling_time_s [m]
 
@@ -31,8 +44,9 @@ def compute_metrics(runner: RunState) -> dict[str, Any]:
     """The metrics of a Runner's run (see `log_metrics`)."""
     goals = np.asarray(runner.plan.requested, dtype=float)
     start = runner.plan.targets[-2] if len(goals) > 1 else None
-    return log_metrics(runner.log, runner.dt, goals, runner.goal_times, start, runner.diverged is not None,
-                       runner.margin, runner.max_margin, runner.controller.space == "joint")
+    metrics = log_metrics(runner.log, runner.dt, goals, runner.goal_times, start, runner.diverged is not None,
+                          runner.margin, runner.max_margin, runner.controller.space == "joint")
+    return {**metrics, **_growth(runner)}
 
 
 def log_metrics(log: Log, dt: float, goals: np.ndarray, goal_times: Sequence[float], last_start: np.ndarray | None,
