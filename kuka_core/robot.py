@@ -59,6 +59,10 @@ class RobotSpec:
     posture: tuple[float, ...] | None = None  # null-space posture θ0; None: mid-range of the joints
     armature: tuple[float, ...] | None = None  # reflected rotor inertia per joint [kg·m²]; None: no data
     rotor_inertia: bool = False  # whether `load_robot` applies `armature` by default
+    # A bundled robot whose joint limits (position, velocity, effort) and visual geometry this
+    # one takes: the course's own file has no position limits and meshes that are not bundled.
+    # The dynamics (inertias, joint frames) stay this URDF's own.
+    proxy: str | None = None
 
 
 ROBOTS: dict[str, RobotSpec] = {
@@ -68,6 +72,11 @@ ROBOTS: dict[str, RobotSpec] = {
     # The same arm: its motors are Drake's iiwa14's, so `rotor_inertia=True` applies those figures.
     "iiwa14-course": RobotSpec("iiwa14-course", "iiwa14-course.urdf", "ee", True, "iiwa14 with the course's inertias",
                                COURSE_POSTURE, IIWA14_ARMATURE, False),
+    # The course's own file (righetti/ROB6003 Project2/urdf/iiwa.urdf, BSD-3: course-iiwa.LICENSE
+    # beside it), unchanged: the exact figures of the course's simulator (kuka_lab.course).
+    "iiwa14-course-exact": RobotSpec("iiwa14-course-exact", "course-iiwa.urdf", "contact", True,
+                                     "the course's own iiwa URDF, unchanged (BSD-3, Ludovic Righetti)",
+                                     COURSE_POSTURE, IIWA14_ARMATURE, False, proxy="iiwa14-course"),
     "panda": RobotSpec("panda", "panda_description/urdf/panda.urdf", "panda_hand_tcp", False, "Franka Emika Panda (7 DOF)"),
     "ur5": RobotSpec("ur5", "ur_description/urdf/ur5_robot.urdf", "tool0", False, "Universal Robots UR5 (6 DOF)"),
     "xarm7": RobotSpec("xarm7", "xarm_description/urdf/xarm7.urdf", "link7", False, "UFACTORY xArm7 (7 DOF)"),
@@ -336,6 +345,8 @@ def load_robot(name: str = "iiwa14", with_visuals: bool = True, rotor_inertia: b
 def _load_robot_links(spec: RobotSpec, with_visuals: bool) -> Robot:
     """The arm of `spec` as its URDF gives it (no armature)."""
     name = spec.name
+    if spec.proxy is not None:
+        return _load_with_proxy(spec, with_visuals)
     if spec.bundled:
         return load_urdf(MODELS_DIR / spec.urdf, spec.ee_frame, name, [str(MODELS_DIR)], None, with_visuals)
     erd = example_robot_data_dir()
@@ -343,3 +354,19 @@ def _load_robot_links(spec: RobotSpec, with_visuals: bool) -> Robot:
         raise RobotLoadError(f"robot {name!r} needs the example-robot-data package (pip install example-robot-data)")
     # package://example-robot-data/robots/... URIs resolve against the folder above `share/`.
     return load_urdf(erd / spec.urdf, spec.ee_frame, name, [str(erd.parent.parent)], _ARM_JOINTS.get(name), with_visuals)
+
+
+def _load_with_proxy(spec: RobotSpec, with_visuals: bool) -> Robot:
+    """`spec`'s URDF for the dynamics, with the limits and visual geometry of `spec.proxy`
+    (the same kinematic chain: its geometry objects hang on the same joint indices)."""
+    assert spec.proxy is not None
+    proxy = _load_robot_links(ROBOTS[spec.proxy], with_visuals)
+    own = load_urdf(MODELS_DIR / spec.urdf, spec.ee_frame, spec.name, [str(MODELS_DIR)], None, with_visuals=False)
+    model = own.model.copy()
+    if model.nq != proxy.nq:
+        raise RobotLoadError(f"robot {spec.name!r} has {model.nq} joints but its proxy {spec.proxy!r} has {proxy.nq}")
+    model.lowerPositionLimit = proxy.model.lowerPositionLimit.copy()
+    model.upperPositionLimit = proxy.model.upperPositionLimit.copy()
+    model.velocityLimit = proxy.model.velocityLimit.copy()
+    model.effortLimit = proxy.model.effortLimit.copy()
+    return Robot(spec.name, model, spec.ee_frame, own.urdf_path, own.package_dirs, proxy.visual_model)

@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Mapping
 from itertools import pairwise
 from typing import Any, ClassVar, Literal
 
+import msgspec
 import numpy as np
 
 from . import native
@@ -28,6 +30,7 @@ from .scenario import Scenario, ScenarioError
 from .sim import Diverged, SimOptions, Simulator
 from .stability import MARGIN_UNSTABLE, choose_control_period, feedback_margin
 from .user_controller import UserCode, UserCodeError, UserController, make_user_controller
+from .user_function import FunctionSpec, function_code, make_function_controller
 
 MARGIN_EVERY_S = 0.1  # how often the stability margin is evaluated [s of sim time]
 
@@ -36,9 +39,13 @@ class Runner:
     """Owns a Simulator and a Controller for one scenario; `tick()` advances one control period."""
 
     def __init__(self, scenario: Scenario, robot: Robot | None = None, log_capacity: int | None = None,
-                 ring: bool = False, max_log_bytes: int | None = None) -> None:
+                 ring: bool = False, max_log_bytes: int | None = None,
+                 functions: Mapping[str, FunctionSpec] | None = None) -> None:
         """`max_log_bytes`: the cap on a headless run's log (default `budget.DEFAULT_MAX_LOG_BYTES`,
-        2 GB); a scenario that needs more is refused with `budget.LogBudgetError` before allocating."""
+        2 GB); a scenario that needs more is refused with `budget.LogBudgetError` before allocating.
+        `functions`: controllers passed from Python, by the label of the `user_code` entry that
+        records their source (`with_function`): the live function runs, not the recorded source."""
+        self.functions: dict[str, FunctionSpec] = dict(functions or {})
         scenario.validate()
         scenario = scenario.typed()  # (events given as dicts become typed events, checked)
         self.scenario = scenario
@@ -157,10 +164,14 @@ class Runner:
     def _make_controller(self, name: str, gains: dict[str, Any], code: UserCode | None = None) -> Controller:
         """A built-in by registry name, or a user's file embedded in the scenario by label
         (or `code` itself: a hot reload's new version)."""
+        # A function passed from Python runs as itself (a hot swap updates `functions` first);
+        # its `code` is only the record of its source.
+        spec = self.functions.get(name)
         code = code if code is not None else self.user_code.get(name)
         if code is None:
             return make_controller(name, self.controller_robot, gains, plant=self.robot)
-        ctrl = make_user_controller(self.controller_robot, code, gains)
+        ctrl = (make_function_controller(self.controller_robot, spec, code, gains) if spec is not None
+                else make_user_controller(self.controller_robot, code, gains))
         if isinstance(ctrl, UserController):
             ctrl.dt = self.dt if hasattr(self, "dt") else (self.scenario.dt or 1e-3)
         return ctrl
@@ -428,9 +439,40 @@ def _event_dts(scenario: Scenario) -> list[float]:
     return [e.data.dt for e in scenario.events if isinstance(e, DtEvent)]
 
 
-def run_scenario(scenario: Scenario, max_log_bytes: int | None = None) -> RunResult:
-    """Build a Runner and run it to the end (`max_log_bytes`: see `Runner`)."""
-    return Runner(scenario, max_log_bytes=max_log_bytes).run()
+def with_function(scenario: Scenario, controller: Callable[..., Any] | FunctionSpec,
+                  gains: dict[str, Any] | None = None) -> tuple[Scenario, dict[str, FunctionSpec]]:
+    """`scenario` run by a function passed from Python: (the scenario with the function's
+    source embedded as `user_code` and named as its controller, {label: spec} for `Runner`).
+
+    `controller`: a function `(t, q, dq)` or `(t, q, dq, ref, gains)`, or a `FunctionSpec`;
+    `gains`: the defaults of a 5-argument function's gains (a file's GAINS)."""
+    spec = controller if isinstance(controller, FunctionSpec) else FunctionSpec(controller, dict(gains or {}))
+    if isinstance(controller, FunctionSpec) and gains:
+        spec = FunctionSpec(spec.fn, dict(gains), spec.space, spec.gravity_comp, spec.clock, spec.probe)
+    if not callable(spec.fn):
+        raise ScenarioError(f"controller= must be a function (t, q, dq) or (t, q, dq, ref, gains), got "
+                            f"{type(spec.fn).__name__}")
+    if scenario.dt is None and not spec.probe:
+        raise ScenarioError("a function passed as controller needs dt= (choosing the control period would call it "
+                            "2n + 1 times per pose; or pass FunctionSpec(fn, probe=True))")
+    code, _ = function_code(spec)
+    others = [c for c in scenario.user_code if c.label != code.label]
+    out = msgspec.structs.replace(scenario, controller=code.label, user_code=[*others, code],
+                                  gravity_comp=spec.gravity_comp if scenario.gravity_comp is None
+                                  else scenario.gravity_comp)
+    return out, {code.label: spec}
 
 
-__all__ = ["MARGIN_EVERY_S", "RunResult", "Runner", "run_scenario"]
+def run_scenario(scenario: Scenario, max_log_bytes: int | None = None, *,
+                 controller: Callable[..., Any] | FunctionSpec | None = None,
+                 gains: dict[str, Any] | None = None) -> RunResult:
+    """Build a Runner and run it to the end (`max_log_bytes`: see `Runner`). `controller`: a
+    function passed from Python in place of `scenario.controller` (`with_function`), its
+    source recorded in the result's scenario."""
+    if controller is None:
+        return Runner(scenario, max_log_bytes=max_log_bytes).run()
+    scenario, functions = with_function(scenario, controller, gains)
+    return Runner(scenario, max_log_bytes=max_log_bytes, functions=functions).run()
+
+
+__all__ = ["MARGIN_EVERY_S", "RunResult", "Runner", "run_scenario", "with_function"]

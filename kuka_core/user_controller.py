@@ -42,6 +42,7 @@ from typing import Any, ClassVar
 import msgspec
 import numpy as np
 
+from . import live_functions
 from .controllers.base import Controller, Gain, GainError, per_joint
 from .errors import KukaLabError
 from .robot import Robot
@@ -321,6 +322,9 @@ class Reference(msgspec.Struct, frozen=True):
 def make_user_controller(robot: Robot, code: UserCode, gains: dict[str, Any] | None = None) -> Controller:
     """The controller a user's file defines: its function wrapped as a `UserController`, or
     an instance of the `Controller` subclass it names (FILE.py:ClassName)."""
+    live = live_functions.lookup(code.sha256)  # a function passed from Python runs as itself (user_function.py)
+    if live is not None:
+        return live(robot, code, gains)
     loaded = LoadedFile(code)
     if loaded.controller_class is not None:
         try:
