@@ -74,17 +74,25 @@ def course_loop(controller: Callable[..., Any], T: float) -> float:
     return time.perf_counter() - start
 
 
-def timed(fn: Callable[..., Any]) -> tuple[Callable[..., Any], list[float]]:
-    """`fn` with the time spent inside it summed into the returned list's one item [s]."""
+def timed(fn: Callable[..., Any], n_args: int = 3) -> tuple[Callable[..., Any], list[float]]:
+    """`fn` with the time spent inside it summed into the returned list's one item [s]; the
+    wrapper has `fn`'s arity (3 or 5: what simulate_robot and a file's check accept)."""
     inside = [0.0]
     clock = time.perf_counter
 
-    def wrapper(*args: Any) -> Any:
+    def wrapper3(t: float, q: Any, dq: Any) -> Any:
         t0 = clock()
-        out = fn(*args)
+        out = fn(t, q, dq)
         inside[0] += clock() - t0
         return out
 
+    def wrapper5(t: float, q: Any, dq: Any, ref: Any, gains: Any) -> Any:
+        t0 = clock()
+        out = fn(t, q, dq, ref, gains)
+        inside[0] += clock() - t0
+        return out
+
+    wrapper = wrapper3 if n_args == 3 else wrapper5
     wrapper.__name__ = getattr(fn, "__name__", "controller")
     return wrapper, inside
 
@@ -122,7 +130,7 @@ def main() -> None:
         # pd.py through kuka-lab run's path (Runner.run: the loop only), its function timed the same way.
         runner = Runner(pd_scenario)
         real = runner.controller._invoke  # type: ignore[attr-defined]
-        wrapped, inside = timed(real)
+        wrapped, inside = timed(real, 5)
         runner.controller._invoke = wrapped  # type: ignore[attr-defined]
         wall = runner.run().wall_s
         walls["pd.py"].append(wall)

@@ -374,6 +374,45 @@ class FunctionController(UserController):
             return out.reshape(self.n)
         return out
 
+    def native_callbacks(self) -> tuple[Callable[..., Any], Callable[[float, Any], np.ndarray]]:
+        """`UserController.native_callbacks`, with the course's 3-argument call inlined: the
+        compiled loop calls the function through one Python frame, not three (what per-tick
+        time a notebook's function costs beyond its own body is mostly these frames)."""
+        fn, check = super().native_callbacks()
+        if self.file.n_args != 3 or self._probing:
+            return fn, check
+        user = self._invoke
+        n, column, f64 = self.n, self._column, np.float64
+        failed = object()
+        accumulate = self._accumulate
+
+        def call(t: float, q: np.ndarray, dq: np.ndarray, p: Any, v: Any, a: Any) -> Any:
+            if self.stop_requested:
+                self._fail(f"interrupted at t = {t:.4f} s")
+                return failed
+            if accumulate:
+                t = self._clock_t
+            try:
+                out = user(t, q.reshape(n, 1), dq.reshape(n, 1))
+            except Exception as exc:  # noqa: BLE001 — the user's function may raise anything: one sentence
+                self._fail(f"{self._where_line(exc.__traceback__)}: {type(exc).__name__} in "
+                           f"{self.code.function}(t = {t:.4f} s): {exc}")
+                return failed
+            except BaseException as exc:  # noqa: BLE001 — a KeyboardInterrupt must not unwind C++
+                self._fail(f"{self.code.function} interrupted: {type(exc).__name__}")
+                return failed
+            self.calls += 1
+            if accumulate:
+                self._clock_t = t + self.dt  # the course's `t += dt`
+            if type(out) is np.ndarray and out.shape == column and out.dtype == f64:
+                return out.reshape(n)  # (the compiled loop's fast path takes (n,) only)
+            return out
+
+        def checked(t: float, out: Any) -> np.ndarray:
+            return np.full(n, np.nan) if out is failed else check(t, out)
+
+        return call, checked
+
     def _line(self) -> str:
         """Where a bad result comes from: the function's `def` line in its cell or file."""
         code = getattr(self.spec.fn, "__code__", None)

@@ -72,7 +72,7 @@ ROBOT = "iiwa14-course-exact"  # the course's own URDF (kuka_core/models/course-
 VIEW_ROBOT = "iiwa14-course"  # the same kinematics, with kuka-lab's visual geometry
 DT = 1e-3  # the course's control and integration period [s]
 DISPLAY_EVERY = 10  # ticks between two frames in real time (the course's loop: every 10 ticks)
-FAST_DISPLAY_S = 1.0 / 30.0  # at speed 0: at most one frame per this wall time [s]
+FAST_DISPLAY_S = 0.25  # at speed 0: at most one frame per this wall time [s] (a frame costs ~1 ms)
 FAST_BLOCK = 100  # ticks per engine block at speed 0 (the Runner's margin period at 1 ms)
 # The guard of the course's loop: a joint faster than this moves 10 rad per 1 ms tick, past
 # anything the integration means (kuka-lab's default guard, 100 rad/s, would stop a violent but
@@ -384,8 +384,12 @@ def simulate_robot(robot_controller: Callable[..., Any], T: float = 10., gravity
     name = getattr(robot_controller, "__name__", "robot_controller")
     text = source.source if source is not None else f"# {source_error}\n"
     code = UserCode(filename=f"{name}.py", function=name, source=text, sha256=sha256(text))
+    # The course's loop has no task: the one goal is where the arm starts (its plan costs no
+    # IK iterations; q_des and x_des in the log are then the home pose).
+    home = [float(v) for v in _robot().ee_position(np.zeros(7))]
     scenario = Scenario(robot=ROBOT, controller=code.label, user_code=[code], dt=DT, duration=n * DT,
-                        saturate=False, joint_limits="ignore", gravity_comp=gravity_comp, rotor_inertia=False)
+                        goals=[home], segment_time=n * DT, hold_time=0.0, saturate=False, joint_limits="ignore",
+                        gravity_comp=gravity_comp, rotor_inertia=False)
     try:
         runner = Runner(scenario, functions={code.label: spec})
     except UserCodeError as exc:
