@@ -43,6 +43,7 @@ from .sim import Diverged, SimOptions, Simulator
 from .stability import choose_control_period, stability_margin
 from .trajectory import Schedule, min_jerk_profile, point_to_point
 from .user_controller import UserCode, UserCodeError, UserController
+from .user_function import FunctionSpec
 
 try:  # the installed distribution's version (pyproject.toml is the one place it is written)
     from importlib.metadata import PackageNotFoundError
@@ -64,6 +65,7 @@ __all__ = [
     "Engine",
     "Event",
     "ForceEvent",
+    "FunctionSpec",
     "GainError",
     "GainsEvent",
     "GoalsEvent",

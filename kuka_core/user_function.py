@@ -154,6 +154,21 @@ class FunctionSource(msgspec.Struct, frozen=True):
                 f"modules and functions of the same module can): the session replays its log but cannot re-run it")
 
 
+def _import_line(name: str, v: Any) -> str | None:
+    """`from MODULE import QUALNAME as name` when `v` is that importable object (a library's
+    function or class, not the user's), else None."""
+    import sys
+
+    mod_name, qual = getattr(v, "__module__", None), getattr(v, "__qualname__", None)
+    if not (isinstance(mod_name, str) and isinstance(qual, str)) or "." in qual or "<" in qual:
+        return None
+    mod = sys.modules.get(mod_name)
+    if mod is None or mod_name == "__main__" or getattr(mod, qual, None) is not v:
+        return None
+    # numpy's functions say "numpy" but some live in submodules: the public name is what counts.
+    return f"from {mod_name} import {qual}" + (f" as {name}" if name != qual else "")
+
+
 def _function_def(fn: Callable[..., Any]) -> str:
     try:
         return textwrap.dedent(inspect.getsource(fn))
@@ -194,6 +209,8 @@ def function_source(fn: Callable[..., Any], values: dict[str, Any] | None = None
             elif inspect.isfunction(v) and v.__module__ == module and not v.__closure__:
                 defs.append(_function_def(v))
                 todo.append(v)
+            elif (imported := _import_line(n, v)) is not None:  # `from numpy import diag`, `from math import sin`
+                lines.append(imported)
             else:
                 s = _value_source(v)
                 if s is None:
@@ -208,18 +225,33 @@ def function_source(fn: Callable[..., Any], values: dict[str, Any] | None = None
 
 
 def snapshot(fn: Callable[..., Any]) -> dict[str, Any]:
-    """Deep copies of the globals `fn` reads (not modules or functions): their values before
-    a run, for `function_source` afterwards (the run changes a course notebook's arrays)."""
-    g = getattr(fn, "__globals__", {})
+    """Deep copies of the globals `fn` reads, and the functions of its module it calls read
+    (not modules or functions): their values before a run, for `function_source` afterwards
+    (the run changes a course notebook's arrays)."""
     out: dict[str, Any] = {}
-    for n in global_names(fn):
-        v = g.get(n, _MISSING)
-        if v is _MISSING or isinstance(v, (types.ModuleType, types.FunctionType, type)):
+    module = getattr(fn, "__module__", None)
+    seen: set[int] = set()
+    todo = [fn]
+    while todo:
+        f = todo.pop()
+        if id(f) in seen:
             continue
-        try:
-            out[n] = copy.deepcopy(v)
-        except Exception:  # noqa: BLE001 — an object deepcopy refuses: recorded as it is now (named if unrecordable)
-            out[n] = v
+        seen.add(id(f))
+        g = getattr(f, "__globals__", {})
+        for n in global_names(f):
+            v = g.get(n, _MISSING)
+            if v is _MISSING or n in out:
+                continue
+            if inspect.isfunction(v):
+                if v.__module__ == module:
+                    todo.append(v)
+                continue
+            if isinstance(v, (types.ModuleType, type)) or callable(v):
+                continue
+            try:
+                out[n] = copy.deepcopy(v)
+            except Exception:  # noqa: BLE001 — an object deepcopy refuses: recorded as it is now (named if unrecordable)
+                out[n] = v
     return out
 
 

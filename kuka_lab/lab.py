@@ -30,10 +30,15 @@ from .course import CourseError, _in_jupyter, browser_url, free_port
 class Lab:
     """A `Dashboard` (app/server.py) on 127.0.0.1 and a free port, in this process."""
 
-    def __init__(self, robot: str = "iiwa14", port: int | None = None) -> None:
+    def __init__(self, robot: str = "iiwa14", port: int | None = None, dt: float | None = 1e-3) -> None:
+        """`dt`: the control period [s]. Fixed by default (1 ms, the course's): the automatic
+        period probes the controller, which a function is not (None: automatic, for the
+        built-ins and files; a function then needs `FunctionSpec(fn, probe=True)`)."""
+        from kuka_lab_app.loop import Settings
         from kuka_lab_app.server import Dashboard
 
-        self.dashboard = Dashboard(host="127.0.0.1", port=port or free_port(), robot=robot)
+        self.dashboard = Dashboard(host="127.0.0.1", port=port or free_port(), robot=robot,
+                                   settings=Settings(robot=robot, dt=dt))
         self.functions: dict[str, FunctionSpec] = {}  # by label, the version in use
         self._started = False
 
