@@ -98,7 +98,8 @@ def test_notebook_runs_in_a_kernel_and_records_the_course_loop(tmp_path):
     recorded = np.load(out)
     reference = reference_values()
     assert int(recorded["ind"]) == int(reference["ind"]) == 10_001
-    assert int(recorded["rr_ind"]) == 5_001 and int(recorded["imp_ind"]) == 3_001
+    # (5 000 and 3 001 calls: 0.001 added 5 000 times reaches 5.0 but 3 000 times stays below 3.0)
+    assert int(recorded["rr_ind"]) == 5_000 and int(recorded["imp_ind"]) == 3_001
     for k in RECORDED:
         np.testing.assert_allclose(recorded[k], np.asarray(reference[k]), rtol=0, atol=1e-9, err_msg=k)
     np.testing.assert_array_equal(recorded["save_t"], reference["save_t"])  # the course's t, bit for bit
