@@ -62,10 +62,14 @@ def test_notebook_runs_in_a_kernel_and_records_the_course_loop(tmp_path):
         f"np.savez({str(out)!r}, " + ", ".join(f"{k}={k}" for k in RECORDED) + ")"))
     nb.cells.append(nbformat.v4.new_code_cell(
         "import json as _json, socket as _socket, time as _time\n"
+        "# the kernel's own machinery may start threads meanwhile (pyzmq's GarbageCollectorThread for large outputs)\n"
+        "_KERNEL = ('zmq.', 'ipykernel.', 'IPython.', 'jupyter_client.')\n"
         "_port = robot_visualizer.viewer().port\n"
         "robot_visualizer.stop()\n"
         "_s = _socket.socket(); _s.bind(('127.0.0.1', _port)); _s.close()  # raises if the port is still taken\n"
-        "_left = [t.name for t in _threading.enumerate() if t.ident not in _before and t.is_alive()]\n"
+        "_left = [f'{t.name} {type(t).__module__}.{type(t).__qualname__}' for t in _threading.enumerate()\n"
+        "         if t.ident not in _before and t.is_alive()\n"
+        "         and not type(t).__module__.startswith(_KERNEL)]\n"
         f"_json.dump({{'port': _port, 'left': _left}}, open({str(report)!r}, 'w'))"))
     env_before = os.environ.get("KUKA_LAB_SPEED")
     os.environ["KUKA_LAB_SPEED"] = "0"
