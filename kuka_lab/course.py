@@ -438,10 +438,12 @@ def _loop(runner: Runner, view: Viewer, rate: float, wall0: float) -> None:
     while not runner.done:
         if not runner.advance(DISPLAY_EVERY):
             return
-        view.show_q(runner.sim.q)
         ahead = wall0 + runner.ticks * dt / rate - time.perf_counter()
-        if ahead > 0:
-            time.sleep(ahead)
+        if ahead > 0:  # on time: draw this frame (behind: skip it, catch up on the ticks first)
+            view.show_q(runner.sim.q)
+            ahead = wall0 + runner.ticks * dt / rate - time.perf_counter()
+            if ahead > 0:
+                time.sleep(ahead)
 
 
 # -- export ------------------------------------------------------------------------------------
