@@ -219,7 +219,7 @@ def test_a_row_return_is_refused_with_its_shape_and_line():
 def test_a_raising_controller_names_its_line_and_keeps_what_ran():
     def fails(t, q, dq):
         if t > 0.05:
-            return np.zeros((7, 1)) / 0 + {}["missing"]
+            return np.zeros((7, 1)) + {}["missing"]
         return np.zeros((7, 1))
 
     with pytest.raises(course.CourseError) as info:
