@@ -15,11 +15,19 @@ a fraction of this machine's free memory — so a session valid here is valid ev
 `DEFAULT_MAX_LOG_BYTES` = 2 GB (decimal, 2·10⁹ bytes), about 3.6 million ticks: an hour of
 simulated time at 1 kHz on a 7-joint arm. `--max-log-gb` (CLI) and `max_log_bytes`
 (`Runner`, `run_scenario`) change it.
+
+A cap above what this machine has cannot be met, so a second rule applies at the start of
+every run: the memory it needs must be at most the memory available then
+(`available_memory_bytes`: Linux's MemAvailable, the memory that can be allocated without
+swapping). A run needs its log; a run whose files are built in memory (`--out`) needs
+`EXPORT_BYTES_PER_TICK` more per tick (log.csv, log.npz, report.html as bytes, and the
+peak while log.csv is formatted). Both rules refuse with `LogBudgetError` before allocating.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 DEFAULT_MAX_LOG_BYTES = 2_000_000_000
 """The default cap on a run's log and tabulated reference [bytes] (2 GB)."""
@@ -29,6 +37,12 @@ LOG_FLOATS_FIXED = 13  # t, x, x_des, dx, dx_des (1 + 4·3)
 LOG_FLOATS_PER_JOINT = 5  # q, dq, q_des, dq_des, tau
 LOG_FLAG_BYTES = 2  # saturated, at_limit
 REFERENCE_FLOATS_PER_JOINT = 3  # tabulated joint reference: position, velocity, acceleration
+EXPORT_BYTES_PER_TICK = 4000
+"""Memory the files of a run need while they are built, per tick [bytes], for 7 joints (an
+upper bound: log.csv's text is 0.86 kB per tick and its formatting peaks at 3.0 kB, log.npz
+0.18 kB, report.html 0.39 kB and its figures peak at 2.9 kB; tests/test_budget.py measures
+it with tracemalloc)."""
+INT64_TICKS = 2 ** 63  # the most ticks a run can count (a tick index is an int64 in both engines)
 
 
 API_HINT = "use a larger dt or a shorter segment_time / hold_time / duration"
@@ -48,6 +62,8 @@ class LogBudgetError(ValueError):
         super().__init__(self.sentence(hint, cap_name))
 
     def sentence(self, hint: str = API_HINT, cap_name: str = "max_log_bytes") -> str:
+        if self.n_ticks >= INT64_TICKS:
+            return f"{too_many_ticks(self.total_time, self.dt)}; {hint.split(', or raise')[0]}"
         per_tick = bytes_per_tick(self.n_joints)
         fit_s = self.max_bytes // per_tick * self.dt
         ticks = f"{self.n_ticks:,}" if self.n_ticks < 10 ** 15 else f"{float(self.n_ticks):.3g}"
@@ -77,26 +93,79 @@ def format_bytes(n: float) -> str:
 
 
 def ticks_for(total_time: float, dt: float) -> int:
-    """Control ticks of a run of `total_time` seconds at period `dt` (as `Runner` counts them)."""
+    """Control ticks of a run of `total_time` seconds at period `dt` (as `Runner` counts them);
+    `INT64_TICKS` for a count past int64 (or infinite), which no run can reach."""
     ticks = total_time / dt
-    return int(round(ticks)) if math.isfinite(ticks) else 2 ** 63
+    return min(int(round(ticks)), INT64_TICKS) if math.isfinite(ticks) else INT64_TICKS
+
+
+def too_many_ticks(total_time: float, dt: float) -> str:
+    """The sentence for a run whose tick count total_time / dt is at least 2^63 (or infinite)."""
+    return (f"a run of {total_time:g} s at dt = {dt:g} s is longer than any run can count (more than 2^63 ≈ "
+            f"{float(INT64_TICKS):.3g} control ticks)")
+
+
+def available_memory_bytes() -> int | None:
+    """The memory this process can allocate now without swapping [bytes]: MemAvailable from
+    /proc/meminfo (Linux), else psutil's `virtual_memory().available` where psutil is
+    installed; None where neither says (then only the cap applies)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024  # (the file's unit is kB = 1024 B)
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import psutil  # type: ignore[import-untyped, unused-ignore]  # (optional: a test dependency only)
+    except ImportError:
+        return None
+    return int(psutil.virtual_memory().available)
+
+
+class MemoryBudgetError(LogBudgetError):
+    """A run under the cap that needs more memory than this machine has available now."""
+
+    def __init__(self, needed_bytes: int, available_bytes: int, max_bytes: int, n_ticks: int, dt: float,
+                 total_time: float, n_joints: int, with_files: bool, hint: str = API_HINT,
+                 cap_name: str = "max_log_bytes") -> None:
+        self.available_bytes, self.with_files = available_bytes, with_files
+        super().__init__(needed_bytes, max_bytes, n_ticks, dt, total_time, n_joints, hint, cap_name)
+
+    def sentence(self, hint: str = API_HINT, cap_name: str = "max_log_bytes") -> str:
+        per_tick = bytes_per_tick(self.n_joints) + (EXPORT_BYTES_PER_TICK if self.with_files else 0)
+        what = f"its log and files, {per_tick} B per tick" if self.with_files else f"its log, {per_tick} B per tick"
+        fit_s = self.available_bytes // per_tick * self.dt
+        return (f"this run would need {format_bytes(self.needed_bytes)} of memory ({what}, {self.n_ticks:,} ticks of "
+                f"{self.dt:g} s), more than the {format_bytes(self.available_bytes)} available on this machine now "
+                f"(under the {format_bytes(self.max_bytes)} cap, {cap_name}, but a run must also fit in memory); "
+                f"{hint.split(', or raise')[0]} (at most {fit_s:.4g} s of simulated time fit), or free memory")
 
 
 def check_log_budget(total_time: float, dt: float, n_joints: int, max_bytes: int | None = None,
-                     hint: str = API_HINT, cap_name: str = "max_log_bytes") -> int:
-    """Raise LogBudgetError unless the log of a `total_time`-second run at `dt` fits in `max_bytes`.
+                     hint: str = API_HINT, cap_name: str = "max_log_bytes", with_files: bool = False,
+                     available: int | None = -1) -> int:
+    """Raise LogBudgetError unless the log of a `total_time`-second run at `dt` fits in
+    `max_bytes`, and MemoryBudgetError unless the run fits in the memory available now.
 
-    needed = round(total_time / dt) × `bytes_per_tick(n_joints)`; returns it [bytes]. `hint`
-    says how to shorten (the CLI names its flags), `cap_name` how to raise the cap. Checked
-    before allocating, so a refusal costs nothing.
+    needed = round(total_time / dt) × `bytes_per_tick(n_joints)` ≤ cap; returns it [bytes].
+    needed + (`with_files`: ticks × `EXPORT_BYTES_PER_TICK`) ≤ `available` (default: measured
+    now, `available_memory_bytes`; None: not checked). `hint` says how to shorten (the CLI
+    names its flags), `cap_name` how to raise the cap. Checked before allocating, so a
+    refusal costs nothing.
     """
     cap = DEFAULT_MAX_LOG_BYTES if max_bytes is None else int(max_bytes)
     n_ticks = ticks_for(total_time, dt)
     needed = log_bytes(n_ticks, n_joints)
-    if needed > cap:
+    if needed > cap or n_ticks >= INT64_TICKS:
         raise LogBudgetError(needed, cap, n_ticks, dt, total_time, int(n_joints), hint, cap_name)
+    memory = needed + (n_ticks * EXPORT_BYTES_PER_TICK if with_files else 0)
+    free = available_memory_bytes() if available == -1 else available
+    if free is not None and memory > free:
+        raise MemoryBudgetError(memory, free, cap, n_ticks, dt, total_time, int(n_joints), with_files, hint,
+                                cap_name)
     return needed
 
 
-__all__ = ["API_HINT", "DEFAULT_MAX_LOG_BYTES", "LogBudgetError", "bytes_per_tick", "check_log_budget",
-           "format_bytes", "log_bytes", "ticks_for"]
+__all__ = ["API_HINT", "DEFAULT_MAX_LOG_BYTES", "EXPORT_BYTES_PER_TICK", "INT64_TICKS", "LogBudgetError",
+           "MemoryBudgetError", "available_memory_bytes", "bytes_per_tick", "check_log_budget", "format_bytes",
+           "log_bytes", "ticks_for", "too_many_ticks"]

@@ -30,9 +30,10 @@ from typing import Annotated, Any, ClassVar
 import msgspec
 
 from .sim import SimOptions
+from .targets import MAX_POSITION_M, far_coordinate
 from .user_controller import UserCode
 
-MAX_GOAL_M = 10.0  # |goal coordinate| bound [m]: the arms reach ~1.3 m; more is a unit typo (700 = mm)
+MAX_GOAL_M = MAX_POSITION_M  # |goal coordinate| bound [m] (targets.far_coordinate: the rule goals and IK share)
 MIN_SEGMENT_S = 1e-6  # shortest min-jerk segment [s] (its 1/T⁵ overflows below)
 
 Vec3 = tuple[float, float, float]
@@ -46,7 +47,10 @@ def _finite(values: Any) -> bool:
 def check_segment_times(segment_time: float | list[float], n_goals: int) -> None:
     """Positive seconds ≥ MIN_SEGMENT_S, one or one per goal (ValueError otherwise)."""
     seg = segment_time if isinstance(segment_time, list) else [segment_time]
-    if len(seg) not in (1, n_goals) or not _finite(seg) or min(seg) <= 0:
+    if len(seg) not in (1, n_goals):
+        raise ValueError(f"segment time has {len(seg)} value{'s' if len(seg) != 1 else ''} for {n_goals} "
+                         f"goal{'s' if n_goals != 1 else ''}: give one for all, or one per goal, got {segment_time}")
+    if not _finite(seg) or min(seg) <= 0:
         raise ValueError(f"segment time must be positive seconds (one, or one per goal), got {segment_time}")
     if min(seg) < MIN_SEGMENT_S:
         raise ValueError(f"segment time must be at least {MIN_SEGMENT_S:g} s, got {segment_time}")
@@ -57,7 +61,7 @@ def check_goals(goals: list[Any]) -> None:
     for k, g in enumerate(goals):
         if len(g) != 3 or not _finite(g):
             raise ValueError(f"goal {k + 1} must be three finite numbers x y z [m], got {list(g)}")
-        if max(abs(v) for v in g) > MAX_GOAL_M:
+        if far_coordinate(g) is not None:
             raise ValueError(f"goal {k + 1} {list(g)} is more than {MAX_GOAL_M:g} m from the base; goals are in metres")
 
 

@@ -45,6 +45,7 @@ def check_out_dir(out_dir: str | Path, names: Iterable[str] = ()) -> None:
     disk, a change while the run goes on) is still caught, and rolled back, by `write_files`.
     """
     out = Path(out_dir)
+    _check_links_and_lengths(out, names)
     if out.exists() and not out.is_dir():
         raise ExportError(f"cannot write to {out}: it exists and is not a directory")
     ancestor = _existing_ancestor(out)
@@ -67,6 +68,41 @@ def check_out_dir(out_dir: str | Path, names: Iterable[str] = ()) -> None:
             raise ExportError(f"cannot replace {target}: no write permission in {target.parent}")
         if not target.exists() and existing.is_dir() and not os.access(existing, os.W_OK | os.X_OK):
             raise ExportError(f"cannot write {target}: no write permission in {existing}")
+
+
+def _check_links_and_lengths(out: Path, names: Iterable[str]) -> None:
+    """ExportError for what only fails when the files are written: a dangling symbolic link on
+    the way to `out` (mkdir there fails), a name longer than the file system allows (NAME_MAX
+    bytes per name, PATH_MAX per path: 255 and 4096 on Linux)."""
+    p = Path(os.path.abspath(out))
+    ancestor = p  # the nearest folder that exists (os.path.lexists never raises for a long name)
+    while not os.path.lexists(ancestor) and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    try:
+        name_max, path_max = os.pathconf(ancestor, "PC_NAME_MAX"), os.pathconf(ancestor, "PC_PATH_MAX")
+    except (OSError, ValueError, AttributeError):  # (no pathconf: Windows) the usual limits
+        name_max, path_max = 255, 4096
+    for rel in ["", *names]:
+        path = p / rel if rel else p
+        for part in path.parts:
+            if len(os.fsencode(part)) > name_max:
+                raise ExportError(f"cannot write to {_short(out)}: the name {part[:24]!r}… is "
+                                  f"{len(os.fsencode(part))} bytes long, more than the {name_max} this file system "
+                                  "allows")
+        if len(os.fsencode(str(path))) >= path_max:
+            raise ExportError(f"cannot write to {_short(out)}: the path of {rel or 'the folder'} is "
+                              f"{len(os.fsencode(str(path)))} bytes long, more than the {path_max} this system "
+                              "allows")
+    for link in [p, *p.parents]:
+        if link.is_symlink() and not link.exists():
+            raise ExportError(f"cannot write to {out}: {link} is a symbolic link to {os.readlink(link)}, which "
+                              "does not exist")
+
+
+def _short(path: Path, limit: int = 60) -> str:
+    """A path for a message, its middle elided when it is long."""
+    text = str(path)
+    return text if len(text) <= limit else f"{text[:limit // 2]}…{text[-limit // 2:]}"
 
 
 def write_files(files: Mapping[str, bytes], out_dir: str | Path) -> list[Path]:

@@ -19,11 +19,13 @@ from typing import TYPE_CHECKING, Any
 import msgspec
 import numpy as np
 
+from .labels import run_labels
 from .metrics import SETTLE_TOL_M
 from .robot import ROBOTS
 from .run_json import run_object
 from .runner import RunResult
 from .session import package_versions
+from .strict_json import REASON_SUFFIX
 
 if TYPE_CHECKING:  # plotly is imported where a figure is drawn (a report is optional)
     import plotly.graph_objects as go
@@ -105,6 +107,8 @@ def metric_rows(metrics: dict[str, Any]) -> list[tuple[str, str]]:
     """(name, value with unit) for every metric, lengths in mm; "—" where there is no value."""
     rows = []
     for key, value in metrics.items():
+        if key.endswith(REASON_SUFFIX):  # (strict JSON's note beside a non-finite value, shown as "—")
+            continue
         if key == "error_at_goal_m":
             rows += [(f"error at goal {k + 1}", _unit(_mm(v), "mm")) for k, v in enumerate(value)]
         elif key.endswith("_m"):
@@ -171,7 +175,8 @@ def run_report(result: RunResult, created: str = "") -> str:
 
 def compare_report(results: Sequence[RunResult], created: str = "") -> str:
     """One page for several runs of the same task: a metrics row per run and overlaid errors."""
-    runs = [run_object(r) for r in results]
+    labels = run_labels([r.scenario for r in results])
+    runs = [run_object(r, label) for r, label in zip(results, labels, strict=True)]
     n_goals = max(len(r["metrics"]["error_at_goal_m"]) for r in runs)
     cols = summary_columns(n_goals)
     head = "".join(f'<th class="{"" if c == "label" else "num"}">{html.escape(c)}</th>' for c in cols)

@@ -5,14 +5,15 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from .labels import scenario_label
 from .runner import RunResult
-from .session import scenario_label
 
 
-def run_object(result: RunResult) -> dict[str, Any]:
-    """The CLI's run object: `RunResult.to_json()` plus a "label" (see `scenario_label`),
-    with non-finite numbers as null so it is always valid JSON."""
-    obj = {"label": scenario_label(result.scenario), **result.to_json()}
+def run_object(result: RunResult, label: str | None = None) -> dict[str, Any]:
+    """The CLI's run object: `RunResult.to_json()` plus a "label" (`label`, as
+    `labels.run_labels` gives it among other runs, or the run's own `scenario_label`), with
+    non-finite numbers as null so it is always valid JSON."""
+    obj = {"label": scenario_label(result.scenario) if label is None else label, **result.to_json()}
     return json_safe(obj)
 
 

@@ -16,7 +16,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from . import native
+from . import native, strict_json
 from .budget import check_log_budget
 from .controllers import Controller, GainError, make_controller
 from .engines import CHATTER_S, ENGINE_TYPES, Engine, NativeEngine, TickResult
@@ -403,19 +403,27 @@ class RunResult:
         return self.runner.diverged is not None
 
     def to_json(self) -> dict[str, Any]:
-        """The CLI's run object (docs/cli.md): controller, metrics, diverged, sim_wall_s, …"""
+        """The CLI's run object (docs/cli.md): controller, metrics, diverged, sim_wall_s, …, as
+        strict JSON: a non-finite number (an infinite stability margin) is null with a
+        "<key>_reason" beside it (`strict_json.strict`), so `json.dumps(allow_nan=False)` takes it."""
         d = self.runner.diverged
-        return {"controller": self.scenario.controller, "robot": self.scenario.robot,
+        return strict_json.strict({"controller": self.scenario.controller, "robot": self.scenario.robot,
                 "dt": self.runner.dt, "engine": self.runner.engine,
                 "model": {"rotor_inertia": self.runner.rotor_inertia, "armature": self.runner.robot.armature.tolist(),
                           "controller_model": self.scenario.controller_model}, "metrics": self.metrics, "diverged": d is not None,
                 "diverged_at_s": None if d is None else d.t, "diverged_reason": None if d is None else d.reason,
                 "stopped": d is not None, "stopped_by": None if d is None else self.runner.stopped_by,
-                "warnings": list(self.runner.warnings) + self._flag_warnings(), "sim_wall_s": self.wall_s}
+                "warnings": list(self.runner.warnings) + self._flag_warnings(), "sim_wall_s": self.wall_s})
 
     def _flag_warnings(self) -> list[str]:
         """Sentences for flags a user should not miss in a table of numbers."""
         out = []
+        runner = self.runner
+        late = runner.events[runner._next_event:] if runner.diverged is None and runner.done else []
+        if late:  # the run ended before their tick: say so, a dropped change looks like one that did nothing
+            out.append(f"{len(late)} event{'s' if len(late) > 1 else ''} after the end of the run {'were' if len(late) > 1 else 'was'} "
+                       f"not applied (the first: {late[0].kind} at step {late[0].step}; the run ended after "
+                       f"{runner.ticks} ticks)")
         if self.metrics["joint_limit_time_s"] > 0:
             out.append(f"joints were at their position limits for {self.metrics['joint_limit_time_s']:.3f} s")
         if self.metrics["saturation_time_s"] > 0:

@@ -18,6 +18,7 @@ from typing import Any, Literal
 import msgspec
 import numpy as np
 
+from .budget import INT64_TICKS, ticks_for, too_many_ticks
 from .controllers import CONTROLLERS
 from .errors import KukaLabError
 from .events import (
@@ -111,7 +112,11 @@ def make_event(step: int, kind: str, data: Any = None) -> AnyEvent:
     """The typed event of `kind` at control tick `step` with `data` (a dict, as a session file
     has it, or the kind's data Struct): decoded through its schema, so ScenarioError names the
     field if it does not fit. E.g. `make_event(1200, "gains", {"P": 150.0})`."""
-    raw = {"step": step, "kind": kind, "data": msgspec.to_builtins({} if data is None else data)}
+    try:  # (numpy numbers and arrays, a student's natural input, as the numbers and lists they hold)
+        raw = msgspec.to_builtins({"step": step, "kind": kind, "data": {} if data is None else data},
+                                  enc_hook=_builtin)
+    except TypeError as exc:
+        raise ScenarioError(f"event at step {step} ({kind}): {exc}") from None
     try:
         return msgspec.convert(raw, AnyEvent)
     except msgspec.ValidationError as exc:
@@ -184,41 +189,63 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     def typed(self) -> Scenario:
         """This scenario decoded through its own schema: types checked (a `Scenario(dt="fast")`
         or `goals=[0.7, 0.2, 0.7]` made in Python is refused here with a sentence, as the same
-        in a session file is), events given as dicts become typed events. ScenarioError if not."""
-        raw = msgspec.to_builtins(self)
+        in a session file is), events given as dicts become typed events, numpy arrays and
+        numbers become lists and numbers (checked as those are). ScenarioError if not."""
+        try:
+            raw = msgspec.to_builtins(self, enc_hook=_builtin)
+        except TypeError as exc:  # e.g. a complex number or an object no JSON file can hold
+            raise ScenarioError(f"scenario: {exc} (every value is a number, text, a list or a dict)") from None
         try:
             return msgspec.convert(raw, type(self))
         except msgspec.ValidationError as exc:
             raise ScenarioError(schema_sentence(exc, raw)) from None
 
     def validate(self) -> None:
-        """Raise ValueError with a sentence naming the first bad field."""
-        self.typed()
-        if self.controller not in CONTROLLERS and self.user_controller(self.controller) is None:
-            raise ScenarioError(f"unknown controller {self.controller!r}; choose one of: {', '.join(CONTROLLERS)} "
+        """Raise ValueError with a sentence naming the first bad field (checked on `typed()`,
+        so numpy values get the same verdict as the lists and numbers they hold)."""
+        s = self.typed()
+        if s.controller not in CONTROLLERS and s.user_controller(s.controller) is None:
+            raise ScenarioError(f"unknown controller {s.controller!r}; choose one of: {', '.join(CONTROLLERS)} "
                              f"or a file path/to/controller.py")
-        for code in self.embedded_code():
+        for code in s.embedded_code():
             code.check_hash()
-        if not self.goals:
+        if not s.goals:
             raise ScenarioError("at least one goal is needed")
         try:
-            check_goals(self.goals)
-            check_segment_times(self.segment_time, len(self.goals))
+            check_goals(s.goals)
+            check_segment_times(s.segment_time, len(s.goals))
         except ValueError as exc:
             raise ScenarioError(str(exc)) from None
-        if not (math.isfinite(self.hold_time) and self.hold_time >= 0):
-            raise ScenarioError(f"hold time must be ≥ 0 s, got {self.hold_time}")
-        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
-            raise ScenarioError(f"duration must be a positive number of seconds, got {self.duration}")
-        if self.dt is not None:
-            SimOptions(dt=self.dt).validate()
-        if self.armature is not None and not all(isinstance(a, (int, float)) and math.isfinite(a) and a >= 0
-                                                 for a in self.armature):
-            raise ScenarioError(f"armature must be finite values ≥ 0 [kg·m²], got {self.armature}")
-        if self.controller_model == "course" and not self.robot.startswith("iiwa14"):
+        if not (math.isfinite(s.hold_time) and s.hold_time >= 0):
+            raise ScenarioError(f"hold time must be ≥ 0 s, got {s.hold_time}")
+        if s.duration is not None and not (math.isfinite(s.duration) and s.duration > 0):
+            raise ScenarioError(f"duration must be a positive number of seconds, got {s.duration}")
+        if not math.isfinite(s.total_time()):  # (segments and hold each finite, their sum overflowed)
+            raise ScenarioError(f"the run's segment times and hold time add up to {s.total_time()} s; give finite "
+                                "durations")
+        if s.dt is not None:
+            SimOptions(dt=s.dt).validate()
+        # A tick count past int64 (dt = 1e-320, or 1e300 s) is no run: refused here, not overflowed later.
+        for dt in [d for d in (s.dt,) if d is not None] + [e.data.dt for e in s.events if isinstance(e, DtEvent)]:
+            if ticks_for(s.total_time(), dt) >= INT64_TICKS:
+                raise ScenarioError(f"{too_many_ticks(s.total_time(), dt)}; use a larger control period (dt) or "
+                                    "a shorter run")
+        if s.armature is not None and not all(isinstance(a, (int, float)) and math.isfinite(a) and a >= 0
+                                              for a in s.armature):
+            raise ScenarioError(f"armature must be finite values ≥ 0 [kg·m²], got {s.armature}")
+        if s.controller_model == "course" and not s.robot.startswith("iiwa14"):
             raise ScenarioError(f"controller_model 'course' needs an iiwa14 arm (the course's inertias are the "
-                             f"iiwa's), got robot {self.robot!r}")
-        SimOptions(substeps=self.substeps, integrator=self.integrator, joint_limits=self.joint_limits).validate()
+                             f"iiwa's), got robot {s.robot!r}")
+        SimOptions(substeps=s.substeps, integrator=s.integrator, joint_limits=s.joint_limits).validate()
+
+
+def _builtin(value: Any) -> Any:
+    """msgspec's hook for what it cannot encode: numpy arrays and numbers as lists and numbers."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise NotImplementedError  # (msgspec then raises TypeError naming the type)
 
 
 __all__ = [

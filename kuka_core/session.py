@@ -38,6 +38,7 @@ from .controllers.base import validate_gains
 from .errors import KukaLabError
 from .events import ControllerEvent, Event, GainsEvent, SwitchesEvent
 from .files import write_files
+from .labels import scenario_label  # (re-exported: the label of one run; `labels.run_labels` for several)
 from .robot import ROBOTS, Robot
 from .runner import Runner
 from .scenario import Scenario, schema_sentence
@@ -122,14 +123,6 @@ def resolved_gravity_comp(scenario: Scenario) -> bool:
     if scenario.gravity_comp is not None:
         return scenario.gravity_comp
     return CONTROLLERS[scenario.controller].sim_gravity_comp
-
-
-def scenario_label(scenario: Scenario) -> str:
-    """A row name for tables: the controller name, `impedance_no_damping` for impedance
-    without its joint damping term."""
-    if scenario.controller == "impedance" and scenario.gains.get("joint_damping") is False:
-        return "impedance_no_damping"
-    return scenario.controller
 
 
 def make_session(runner: Runner) -> Session:

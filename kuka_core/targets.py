@@ -12,11 +12,28 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
 ROW_HINT = "each row is three numbers x,y,z in metres"
+MAX_POSITION_M = 10.0
+"""|coordinate| bound for a position an arm is sent to [m] (goals and IK targets alike): the
+arms reach about 1.3 m, so 700 is a unit typo (millimetres for metres), not a target."""
+
+
+def far_coordinate(xyz: Iterable[float]) -> float | None:
+    """The first coordinate of the position `xyz` [m] that is not finite or beyond
+    ±MAX_POSITION_M, else None: the one rule for `run --goal`, scenario and session goals,
+    `ik X Y Z` and targets files."""
+    return next((float(v) for v in xyz if not abs(v) <= MAX_POSITION_M), None)  # (NaN fails ≤ too)
+
+
+def far_sentence(value: float, what: str = "positions") -> str:
+    """Why `value` (from `far_coordinate`) is refused, as the end of a sentence."""
+    return (f"{value:g} m is not a position to send an arm to (each of x y z must be finite, within "
+            f"±{MAX_POSITION_M:g} m; {what} are in metres)")
 _HEADER = ("x", "y", "z")
 _SEPARATORS = re.compile(r"[,;]")
 
@@ -71,6 +88,9 @@ def parse_targets_text(text: str, name: str) -> np.ndarray:
         if len(values) != 3:
             raise TargetsError(f"{where} has {len(values)} value{'s' if len(values) != 1 else ''} "
                                f"({_show(line)}), expected 3: {ROW_HINT}")
+        far = far_coordinate(values)
+        if far is not None:
+            raise TargetsError(f"{where}: {far_sentence(far, 'targets')}")
         rows.append(values)
     if not rows:
         raise TargetsError(f"{name} has no targets ({ROW_HINT})")
@@ -86,10 +106,35 @@ def _decode(data: bytes, name: str) -> str:
                            f"a targets file is .npy or text with {ROW_HINT}") from None
 
 
+NPY_MAGIC = b"\x93NUMPY"  # how every file np.save writes starts (the .npy format, NEP 1)
+SAVE_HINT = "save the targets with np.save(path, np.array(targets, dtype=float))"
+
+
+def _npy_kind(path: Path, name: str) -> None:
+    """Refuse, by its first bytes, a `.npy` file that is not a NumPy array at all: a pickle,
+    text, an empty file (np.load would call them all "pickled data"). A zip is let through:
+    np.load reads it as an .npz archive, refused with its own sentence."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(NPY_MAGIC))
+    except OSError:
+        return  # np.load's own message below says why
+    if head == NPY_MAGIC or head.startswith(b"PK"):
+        return
+    what = ("an empty file" if not head else "a Python pickle" if head[:1] == b"\x80" else
+            "text" if all(32 <= b < 127 or b in b"\t\r\n" for b in head) else "not one")
+    raise TargetsError(f"{name} is not a NumPy .npy file (it is {what}: a .npy starts with the bytes \\x93NUMPY); "
+                       f"{SAVE_HINT}, or name a text file of x,y,z rows .csv")
+
+
 def _from_npy(path: Path, name: str) -> np.ndarray:
+    _npy_kind(path, name)
     try:
         arr = np.load(path, allow_pickle=False)
     except Exception as exc:  # noqa: BLE001 — numpy raises ValueError, OSError, EOFError… for a bad file
+        if "allow_pickle" in str(exc):  # (a .npy header of dtype object: its data is pickled Python objects)
+            raise TargetsError(f"{name} holds Python objects (an object array, stored pickled), not numbers; "
+                               f"{SAVE_HINT}") from None
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise TargetsError(f"{name} is not a readable .npy array ({first})") from None
     if not isinstance(arr, np.ndarray):  # an .npz archive loads as a mapping
@@ -108,6 +153,10 @@ def _from_npy(path: Path, name: str) -> np.ndarray:
     bad = np.where(~np.all(np.isfinite(arr), axis=1))[0]
     if bad.size:
         raise TargetsError(f"{name} target {int(bad[0]) + 1} is not finite: {arr[bad[0]].tolist()}")
+    for k, target in enumerate(arr.tolist(), start=1):
+        far = far_coordinate(target)
+        if far is not None:
+            raise TargetsError(f"{name} target {k}: {far_sentence(far, 'targets')}")
     return arr
 
 
@@ -137,4 +186,4 @@ def read_targets(path: str | Path) -> tuple[np.ndarray, list[str]]:
     return parse_targets_text(_decode(data, name), name), notes
 
 
-__all__ = ["TargetsError", "parse_targets_text", "read_targets"]
+__all__ = ["MAX_POSITION_M", "TargetsError", "far_coordinate", "far_sentence", "parse_targets_text", "read_targets"]

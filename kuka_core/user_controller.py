@@ -455,6 +455,10 @@ class UserController(Controller):
         if (type(out) is np.ndarray and out.dtype == np.float64 and out.shape == self._shape
                 and math.isfinite(float(out @ out))):  # the common case, checked in one dot product
             return out
+        if out is None or isinstance(out, (str, bytes, dict, set)):  # (np.asarray would make NaN, or fail vaguely)
+            what = "None (no return statement, or a bare return?)" if out is None else f"a {type(out).__name__} ({out!r:.40})"
+            raise self._fail(f"{self._line()} {self.code.function} returned {what}; return {n} torques (a list or "
+                             f"an array of shape ({n},) or ({n}, 1))")
         try:
             tau = np.asarray(out, dtype=float)
         except (TypeError, ValueError):

@@ -50,16 +50,12 @@ def obstacle(tmp: Path, *parts: str) -> str:
 EMPTY = "empty"
 
 
-def ik_far(obj) -> None:
-    assert obj["success"] is False and obj["error"] == 1e200 and obj["target"] == [1e200, 0.0, 0.0]
+def ik_far_10(obj) -> None:  # 10 m is out of reach (~1.3 m) but a position: a result, not a refusal
+    assert obj["success"] is False and obj["target"] == [10.0, 0.0, 0.0] and 8.5 < obj["error"] < 9.5
 
 
 def one_result(objs) -> None:
     assert isinstance(objs, list) and len(objs) == 1 and objs[0]["success"] is True
-
-
-def far_in_file(objs) -> None:
-    assert objs[0]["success"] is False and objs[0]["error"] == pytest.approx(1e300)
 
 
 def fk_json(obj) -> None:
@@ -88,9 +84,15 @@ CASES: dict[str, tuple[Callable[[Path], list[str]], int, str | None, object]] = 
         2, r"t\.csv has no targets", EMPTY),
     "targets-exact-header-accepted": (
         lambda t: ["ik", "--targets", write(t, "t.csv", "x,y,z\n0.7,0.2,0.7\n"), "--json"], 0, None, one_result),
-    "targets-far-value-is-a-result": (
-        lambda t: ["ik", "--targets", write(t, "t.csv", "1e300,0,0\n"), "--json"], 0, None, far_in_file),
-    "ik-1e200-is-valid-json-without-warnings": (lambda t: ["ik", "1e200", "0", "0", "--json"], 0, None, ik_far),
+    # ik and run --goal share one rule (targets.far_coordinate): beyond ±10 m is a unit typo (issue 16, item 6)
+    "targets-far-value-is-refused-as-run-goal-is": (
+        lambda t: ["ik", "--targets", write(t, "t.csv", "0.5,0.1,0.6\n1e300,0,0\n"), "--json"], 2,
+        r"t\.csv line 2: 1e\+300 m is not a position to send an arm to \(each of x y z must be finite, within ±10 m; targets",
+        EMPTY),
+    "ik-700-m-is-refused-as-run-goal-is": (
+        lambda t: ["ik", "700", "0", "0", "--json"], 2,
+        r"target X Y Z: 700 m is not a position to send an arm to \(each of x y z must be finite, within ±10 m", EMPTY),
+    "ik-just-inside-10-m-is-a-result": (lambda t: ["ik", "10", "0", "0", "--json"], 0, None, ik_far_10),
     "ik-posture-outside-limits": (
         lambda t: ["ik", "0.7", "0.2", "0.7", "--posture", "4", "0", "0", "0", "0", "0", "0"],
         2, r"--posture: joint 1 value 4 rad is outside its limits \[-2\.967, 2\.967\] rad", EMPTY),

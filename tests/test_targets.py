@@ -14,7 +14,7 @@ from kuka_core.targets import TargetsError, parse_targets_text, read_targets
     ("X ; Y ; Z\r\n0.7;0.2;0.7\r\n", [[0.7, 0.2, 0.7]]),
     ("# course goals\n\n  x, y, z\n\n0.7, 0.2, 0.7\n", [[0.7, 0.2, 0.7]]),
     ("7.0e-01 2.0e-01 7.0e-01\n-1 0 1e-3\n", [[0.7, 0.2, 0.7], [-1.0, 0.0, 1e-3]]),  # np.savetxt's layout
-    ("1e200,0,0\n", [[1e200, 0.0, 0.0]]),
+    ("-10,0,10\n", [[-10.0, 0.0, 10.0]]),  # out of reach, but a position (the 10 m rule is inclusive)
 ])
 def test_accepted_layouts(text, expected):
     np.testing.assert_array_equal(parse_targets_text(text, "t.csv"), expected)
@@ -36,6 +36,8 @@ def test_accepted_layouts(text, expected):
     ("x,y,z\n", "t.csv has no targets"),
     ("\n   \n# nothing\n", "t.csv has no targets"),
     ("0.7,0.2,\x00\n", "t.csv line 1: '\\x00' is not a number"),
+    ("0.7,0.2,0.7\n1e200,0,0\n", "t.csv line 2: 1e+200 m is not a position to send an arm to"),  # run --goal's rule
+    ("700,200,700\n", "t.csv line 1: 700 m is not a position"),  # millimetres for metres
 ])
 def test_refusals_name_line_and_value(text, message):
     with pytest.raises(TargetsError) as info:

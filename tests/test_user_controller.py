@@ -125,7 +125,7 @@ def test_ref_gives_both_plans_the_model_and_dt_and_cannot_be_written(tmp_path, e
      "bad.py:4 RuntimeError in controller(t = 0.1010 s): boom", 0.101),
     ("def controller(t, q, dq):\n    return np.full(7, np.nan)\n", "bad.py:3 controller returned a non-finite torque", 0.0),
     ("def controller(t, q, dq):\n    q[0] = 1.0\n    return np.zeros(7)\n", "bad.py:3 ValueError in controller", 0.0),
-    ("def controller(t, q, dq):\n    return 'torques'\n", "bad.py:3 controller returned str, expected 7 torques", 0.0),
+    ("def controller(t, q, dq):\n    return 'torques'\n", "bad.py:3 controller returned a str ('torques'); return 7 torques", 0.0),
     # several returns: the line of the def (which return gave it is not known after the call)
     ("def controller(t, q, dq):\n    if t > 1.0:\n        return np.zeros(7)\n    return np.zeros(3)\n",
      "bad.py:2 controller returned shape (3,), expected 7 torques", 0.0),

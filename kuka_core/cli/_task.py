@@ -13,13 +13,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 from .. import progress, strict_json
 from ..budget import DEFAULT_MAX_LOG_BYTES, LogBudgetError, check_log_budget
-from ..events import MAX_GOAL_M
+from ..controllers import CONTROLLERS
 from ..export import (
     RUN_FILES,
     ExportError,
@@ -27,10 +29,12 @@ from ..export import (
     export_bundle,
     write_files,
 )
+from ..labels import scenario_label
 from ..runner import Runner, RunResult, _event_dts
 from ..scenario import Scenario
-from ..session import check_scenario, scenario_label
+from ..session import check_scenario
 from ..sim import INTEGRATORS, MAX_SUBSTEPS
+from ..targets import far_coordinate, far_sentence
 from ..user_controller import UserCode, UserCodeError
 from ._common import UsageError, _robot
 
@@ -83,10 +87,12 @@ class RunInterrupted(Exception):
 
 
 # -- run --------------------------------------------------------------------------------------
-def run_json(result: RunResult) -> dict[str, Any]:
-    """The run object for --json: as `export.run_object`, but a non-finite number is null
-    with a "<key>_reason" beside it (`strict_json`)."""
-    return strict_json.strict({"label": scenario_label(result.scenario), **result.to_json()})
+def run_json(result: RunResult, label: str | None = None) -> dict[str, Any]:
+    """The run object for --json: as `export.run_object` (`label`: the run's name among
+    others, from `labels.run_labels`), but a non-finite number is null with a "<key>_reason"
+    beside it (`strict_json`)."""
+    return strict_json.strict({"label": scenario_label(result.scenario) if label is None else label,
+                               **result.to_json()})
 
 
 def _keep_partial(result: RunResult, out: str | None) -> str:
@@ -108,6 +114,12 @@ def _keep_partial(result: RunResult, out: str | None) -> str:
 def user_code_arg(value: str) -> UserCode | None:
     """A --controller value that names a file (`x.py`, `x.py:fn`), read now; None for a name."""
     if not (value.endswith(".py") or ".py:" in value):
+        name = value.partition(":")[0]
+        if value in CONTROLLERS:
+            return None
+        if "/" in name or os.sep in name or Path(name).suffix or Path(name).is_file():  # a path, not a name
+            raise UsageError(f"--controller {value}: a controller file must end in .py (FILE.py or FILE.py:fn); "
+                             f"a built-in controller is one of: {', '.join(CONTROLLERS)}")
         return None
     try:
         return UserCode.from_file(value)
@@ -122,10 +134,9 @@ def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
         changes["robot"] = args.robot
     if args.goal:
         for k, goal in enumerate(args.goal, start=1):
-            far = [v for v in goal if not abs(v) <= MAX_GOAL_M]  # also catches NaN
-            if far:
-                raise UsageError(f"--goal {k}: {far[0]:g} m is not a position to send an arm to (each of x y z "
-                                 f"must be finite, within ±{MAX_GOAL_M:g} m; goals are in metres)")
+            far = far_coordinate(goal)
+            if far is not None:
+                raise UsageError(f"--goal {k}: {far_sentence(far, 'goals')}")
         changes["goals"] = [list(g) for g in args.goal]
     if args.segment_time:
         short = [v for v in args.segment_time if not v >= MIN_SEGMENT_S]
@@ -183,17 +194,22 @@ def _max_log_bytes(args: argparse.Namespace, share: int = 1) -> int:
         return DEFAULT_MAX_LOG_BYTES // share
     if not (math.isfinite(gb) and gb > 0):
         raise UsageError(f"--max-log-gb must be a positive number of gigabytes, got {gb:g}")
-    return int(gb * 1e9) // share
+    # 1e308 GB is a finite cap whose bytes overflow a float: any cap past 2^63 B is no cap
+    # at all (the memory available still is, `budget.check_log_budget`).
+    return int(min(gb * 1e9, 2.0 ** 63)) // share
 
 
-def _check_budget(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb") -> None:
-    """Refuse a run whose log cannot fit in `cap` before any planning: exactly with an explicit
-    --dt, and as a lower bound (dt = 1 ms, the longest automatic period) without one. The
-    Runner checks again once the automatic period is known."""
+def _check_budget(scenario: Scenario, cap: int, cap_name: str = "--max-log-gb", with_files: bool = False,
+                  available: int | None = -1) -> None:
+    """Refuse a run whose log cannot fit in `cap`, or that does not fit in the memory
+    `available` (default: this machine's now; `with_files`: its --out files too), before any
+    planning: exactly with an explicit --dt, and as a lower bound (dt = 1 ms, the longest
+    automatic period) without one. The Runner checks again once the automatic period is known."""
     dt = scenario.dt if scenario.dt is not None else AUTO_DT_MAX
     try:
         check_log_budget(scenario.total_time(), min([dt, *_event_dts(scenario)]), _robot(scenario.robot).nq, cap,
-                         hint=CLI_HINT if scenario.dt is not None else AUTO_DT_HINT, cap_name=cap_name)
+                         hint=CLI_HINT if scenario.dt is not None else AUTO_DT_HINT, cap_name=cap_name,
+                         with_files=with_files, available=available)
     except LogBudgetError as exc:
         raise UsageError(str(exc)) from None
 
@@ -247,7 +263,10 @@ def _event_failure(runner: Runner, exc: ValueError) -> str:
 
 
 def _check_out(out: str | None, names: Iterable[str]) -> None:
-    if out:
+    """Refuse an --out folder the files `names` could not be written to (before simulating)."""
+    if out is not None:
+        if not out.strip():
+            raise UsageError(f"--out needs a folder name, got {out!r}")
         try:
             check_out_dir(out, names)
         except ExportError as exc:

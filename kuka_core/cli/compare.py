@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 from typing import Any
 
+from ..budget import available_memory_bytes
 from ..export import (
     RUN_FILES,
     ExportError,
@@ -13,9 +16,9 @@ from ..export import (
     run_object,
     write_files,
 )
+from ..labels import run_labels
 from ..report import compare_report, summary_cells, summary_columns
 from ..scenario import Scenario
-from ..session import scenario_label
 from ..user_controller import UserCode
 from ._common import EXIT_CODES, EXIT_FAILED, Interrupted, UsageError, emit, emit_json
 from ._task import (
@@ -33,7 +36,7 @@ from ._task import (
 
 EXIT_OK = 0
 
-# compare's rows: (controller, gains); labels come from session.scenario_label.
+# compare's rows: (controller, gains); labels come from labels.run_labels.
 COMPARE_RUNS: list[tuple[str, dict[str, Any]]] = [
     ("pd", {}), ("rrc", {}), ("impedance", {}), ("impedance", {"joint_damping": False}),
     ("computed_torque", {}), ("osc", {})]
@@ -66,9 +69,21 @@ def compare_scenarios(changes: dict[str, Any], user_code: list[UserCode] | None 
     return rows + [_checked(Scenario(controller=c.label, user_code=[c], **changes)) for c in user_code or []]
 
 
-def compare_files(scenarios: list[Scenario]) -> list[str]:
-    """The files compare --out writes: label/<each run file> and compare.html."""
-    return [f"{scenario_label(s)}/{name}" for s in scenarios for name in RUN_FILES] + ["compare.html"]
+def compare_files(labels: list[str]) -> list[str]:
+    """The files compare --out writes: <label>/<each run file> (one folder per row, named by
+    its label from `labels.run_labels`) and compare.html."""
+    return [f"{label}/{name}" for label in labels for name in RUN_FILES] + ["compare.html"]
+
+
+def _check_user_files(codes: list[UserCode]) -> None:
+    """Refuse a file given twice (the same file and function: two identical rows)."""
+    seen: dict[tuple[str, str], str] = {}
+    for code in codes:
+        key = (os.path.normpath(Path(code.filename).absolute()), code.function)
+        if key in seen:
+            raise UsageError(f"compare --controller {code.filename}{'' if code.function == 'controller' else ':' + code.function} "
+                             f"is given twice (also as {seen[key]}); each file is one row")
+        seen[key] = code.filename
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -77,26 +92,32 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if bad:
         raise UsageError(f"compare --controller takes a controller file (FILE.py or FILE.py:fn), got {bad[0]!r}; "
                          f"the built-in controllers are always in the table")
-    scenarios = compare_scenarios(_task_changes(args), [c for c in codes if c is not None])
+    user_code = [c for c in codes if c is not None]
+    _check_user_files(user_code)
+    scenarios = compare_scenarios(_task_changes(args), user_code)
+    labels = run_labels(scenarios)  # the rows' names in the table, the JSON, the folders and compare.html
     # compare holds every run's log until the table and files are made: they share the cap.
     cap = _max_log_bytes(args, share=len(scenarios))
     cap_name = f"--max-log-gb, shared by compare's {len(scenarios)} runs"
+    _check_out(args.out, compare_files(labels))
+    # (and the memory: every run's log, and files with --out, are held at once)
+    free = available_memory_bytes()
     for s in scenarios:
-        _check_budget(s, cap, cap_name)
-    _check_out(args.out, compare_files(scenarios))
+        _check_budget(s, cap, cap_name, with_files=args.out is not None,
+                      available=None if free is None else free // len(scenarios))
     results = []
-    for k, s in enumerate(scenarios, start=1):
+    for k, (s, label) in enumerate(zip(scenarios, labels, strict=True), start=1):
         try:
-            results.append(_simulate(s, cap, args.progress, f"{scenario_label(s)} {k}/{len(scenarios)}", cap_name))
+            results.append(_simulate(s, cap, args.progress, f"{label} {k}/{len(scenarios)}", cap_name))
         except RunInterrupted:
-            raise Interrupted(f"stopped during run {k} of {len(scenarios)} ({scenario_label(s)}); nothing was written"
+            raise Interrupted(f"stopped during run {k} of {len(scenarios)} ({label}); nothing was written"
                               + (f" to {args.out}" if args.out else "")) from None
-    objs = [run_json(r) for r in results]
+    objs = [run_json(r, label) for r, label in zip(results, labels, strict=True)]
     export_error, written = None, []
-    if args.out:
+    if args.out is not None:
         files: dict[str, bytes] = {}
-        for obj, result in zip(objs, results, strict=True):
-            files.update({f"{obj['label']}/{name}": data for name, data in export_bundle(result).items()})
+        for label, result in zip(labels, results, strict=True):
+            files.update({f"{label}/{name}": data for name, data in export_bundle(result).items()})
         files["compare.html"] = compare_report(results).encode()
         try:
             written = write_files(files, args.out)
@@ -111,7 +132,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 obj["export_error"] = export_error
         emit_json(objs)
     else:
-        text_objs = [run_object(r) for r in results]
+        text_objs = [run_object(r, label) for r, label in zip(results, labels, strict=True)]
         emit(format_table(text_objs))
         for obj in text_objs:
             for w in obj["warnings"]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
+from ..targets import far_coordinate, far_sentence
 from ._common import (
     EXIT_OK,
     MAX_IK_STEP,
@@ -41,6 +42,9 @@ def cmd_ik(args: argparse.Namespace) -> int:
         targets = load_targets(args.targets)
     elif args.xyz:
         targets = _floats(args.xyz, "target X Y Z", 3)[None, :]
+        far = far_coordinate(targets[0])
+        if far is not None:
+            raise UsageError(f"target X Y Z: {far_sentence(far, 'targets')}")
     else:
         raise UsageError("give a target X Y Z or --targets FILE")
     results = []

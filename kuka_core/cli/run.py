@@ -10,6 +10,7 @@ import msgspec
 
 from .. import native
 from ..controllers import CONTROLLERS
+from ..events import ControllerEvent
 from ..export import (
     RUN_FILES,
     ExportError,
@@ -75,8 +76,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     scenario = _run_scenario(args)
     cap = _max_log_bytes(args)
-    _check_budget(scenario, cap)
     _check_out(args.out, RUN_FILES)
+    _check_budget(scenario, cap, with_files=args.out is not None)
     try:
         result = _simulate(scenario, cap, args.progress)
     except RunInterrupted as stop:
@@ -112,6 +113,19 @@ def _allow_embedded_code(session_codes: list[UserCode], given: UserCode | None, 
                          f"that code: pass --allow-code if you trust it, or --controller with the same file")
 
 
+def _with_file(raw: Scenario, given: UserCode) -> Scenario:
+    """A session's scenario with the user's file `given` (--controller FILE.py) as its controller:
+    it replaces an embedded file of the same label, and every version of that label the
+    session's events would hot-reload (so the given file runs throughout); embedded files no
+    event switches to any more are dropped (they would never run)."""
+    events = [msgspec.structs.replace(e, data=msgspec.structs.replace(e.data, code=None))
+              if isinstance(e, ControllerEvent) and e.data.name == given.label and e.data.code is not None else e
+              for e in raw.typed().events]
+    named = {e.data.name for e in events if isinstance(e, ControllerEvent)}
+    kept = [c for c in raw.user_code if c.label != given.label and c.label in named]
+    return msgspec.structs.replace(raw, controller=given.label, user_code=[given, *kept], events=events)
+
+
 def _run_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario from --session (if any) with the explicit flags applied over it."""
     given = user_code_arg(args.controller) if args.controller else None
@@ -130,19 +144,22 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
             print("kuka-lab: note: the session ran on the native engine, which is not built here; running it on "
                   "the Python engine (same physics, the log differs in the last bits)", file=sys.stderr)
             session.resolved.engine = "python"
-        raw = session.scenario
-        try:  # the files and every hot-reloaded version in its events
+        recorded = session.scenario.user_controller(given.label) if given is not None else None
+        # A file other than the one recorded under its label (another pd.py) replaces it.
+        override = given is not None and (recorded is None or recorded.sha256 != given.sha256)
+        raw = _with_file(session.scenario, given) if given is not None and override else session.scenario
+        try:  # the files and every hot-reloaded version in its events that would run
             embedded = raw.embedded_code()
         except ScenarioError as exc:
             raise UsageError(f"session {args.session}: {exc}") from None
         _allow_embedded_code(embedded, given, args.allow_code, f"session {args.session}")
-        new_controller = args.controller and args.controller != raw.controller
+        new_controller = bool(args.controller) and (args.controller != session.scenario.controller or override)
         if new_controller or (args.robot and args.robot != raw.robot):
             # Only what the session set itself carries over; defaults and dt are the new choice's.
             base = msgspec.structs.replace(raw, controller=args.controller or raw.controller,
                                            gains={} if new_controller else raw.gains)
         else:
-            base = session.replay_scenario()
+            base = msgspec.structs.replace(session, scenario=raw).replay_scenario()
     elif args.controller:
         base = Scenario(controller=args.controller, user_code=[given] if given is not None else [])
     else:
