@@ -20,8 +20,8 @@ A cap above what this machine has cannot be met, so a second rule applies at the
 every run: the memory it needs must be at most the memory available then
 (`available_memory_bytes`: Linux's MemAvailable, the memory that can be allocated without
 swapping). A run needs its log; a run whose files are built in memory (`--out`) needs
-`EXPORT_BYTES_PER_TICK` more per tick (log.csv, log.npz, report.html as bytes, and the
-peak while log.csv is formatted). Both rules refuse with `LogBudgetError` before allocating.
+`EXPORT_FIXED_BYTES` + `EXPORT_BYTES_PER_TICK` per tick more (log.csv, log.npz, report.html
+as bytes, and the peaks while they are formatted). Both rules refuse with `LogBudgetError` before allocating.
 """
 
 from __future__ import annotations
@@ -38,10 +38,13 @@ LOG_FLOATS_PER_JOINT = 5  # q, dq, q_des, dq_des, tau
 LOG_FLAG_BYTES = 2  # saturated, at_limit
 REFERENCE_FLOATS_PER_JOINT = 3  # tabulated joint reference: position, velocity, acceleration
 EXPORT_BYTES_PER_TICK = 4000
-"""Memory the files of a run need while they are built, per tick [bytes], for 7 joints (an
-upper bound: log.csv's text is 0.86 kB per tick and its formatting peaks at 3.0 kB, log.npz
-0.18 kB, report.html 0.39 kB and its figures peak at 2.9 kB; tests/test_budget.py measures
+"""Memory the files of a run need while they are built, per tick [bytes], for 7 joints: an
+upper bound (the measured growth of `export_bundle`'s peak is 1.0–1.6 kB per tick between
+3 000 and 15 000 ticks, log.csv's text alone 0.86 kB; tests/test_strict_inputs.py measures
 it with tracemalloc)."""
+EXPORT_FIXED_BYTES = 64_000_000
+"""Memory the files of any run need besides the per-tick part [bytes] (the report's figures:
+a peak of 40 MB measured at 3 000 ticks, after plotly is imported)."""
 INT64_TICKS = 2 ** 63  # the most ticks a run can count (a tick index is an int64 in both engines)
 
 
@@ -133,8 +136,10 @@ class MemoryBudgetError(LogBudgetError):
 
     def sentence(self, hint: str = API_HINT, cap_name: str = "max_log_bytes") -> str:
         per_tick = bytes_per_tick(self.n_joints) + (EXPORT_BYTES_PER_TICK if self.with_files else 0)
-        what = f"its log and files, {per_tick} B per tick" if self.with_files else f"its log, {per_tick} B per tick"
-        fit_s = self.available_bytes // per_tick * self.dt
+        fixed = EXPORT_FIXED_BYTES if self.with_files else 0
+        what = (f"its log and files, {format_bytes(fixed)} and {per_tick} B per tick" if self.with_files
+                else f"its log, {per_tick} B per tick")
+        fit_s = max(self.available_bytes - fixed, 0) // per_tick * self.dt
         return (f"this run would need {format_bytes(self.needed_bytes)} of memory ({what}, {self.n_ticks:,} ticks of "
                 f"{self.dt:g} s), more than the {format_bytes(self.available_bytes)} available on this machine now "
                 f"(under the {format_bytes(self.max_bytes)} cap, {cap_name}, but a run must also fit in memory); "
@@ -148,7 +153,7 @@ def check_log_budget(total_time: float, dt: float, n_joints: int, max_bytes: int
     `max_bytes`, and MemoryBudgetError unless the run fits in the memory available now.
 
     needed = round(total_time / dt) × `bytes_per_tick(n_joints)` ≤ cap; returns it [bytes].
-    needed + (`with_files`: ticks × `EXPORT_BYTES_PER_TICK`) ≤ `available` (default: measured
+    needed + (`with_files`: `EXPORT_FIXED_BYTES` + ticks × `EXPORT_BYTES_PER_TICK`) ≤ `available` (default: measured
     now, `available_memory_bytes`; None: not checked). `hint` says how to shorten (the CLI
     names its flags), `cap_name` how to raise the cap. Checked before allocating, so a
     refusal costs nothing.
@@ -158,7 +163,7 @@ def check_log_budget(total_time: float, dt: float, n_joints: int, max_bytes: int
     needed = log_bytes(n_ticks, n_joints)
     if needed > cap or n_ticks >= INT64_TICKS:
         raise LogBudgetError(needed, cap, n_ticks, dt, total_time, int(n_joints), hint, cap_name)
-    memory = needed + (n_ticks * EXPORT_BYTES_PER_TICK if with_files else 0)
+    memory = needed + (EXPORT_FIXED_BYTES + n_ticks * EXPORT_BYTES_PER_TICK if with_files else 0)
     free = available_memory_bytes() if available == -1 else available
     if free is not None and memory > free:
         raise MemoryBudgetError(memory, free, cap, n_ticks, dt, total_time, int(n_joints), with_files, hint,
@@ -166,6 +171,6 @@ def check_log_budget(total_time: float, dt: float, n_joints: int, max_bytes: int
     return needed
 
 
-__all__ = ["API_HINT", "DEFAULT_MAX_LOG_BYTES", "EXPORT_BYTES_PER_TICK", "INT64_TICKS", "LogBudgetError",
+__all__ = ["API_HINT", "DEFAULT_MAX_LOG_BYTES", "EXPORT_BYTES_PER_TICK", "EXPORT_FIXED_BYTES", "INT64_TICKS", "LogBudgetError",
            "MemoryBudgetError", "available_memory_bytes", "bytes_per_tick", "check_log_budget", "format_bytes",
            "log_bytes", "ticks_for", "too_many_ticks"]

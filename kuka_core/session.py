@@ -204,6 +204,7 @@ def check_scenario(scenario: Scenario) -> None:
     Raises ValueError (GainError for gains) with a sentence, before anything runs.
     """
     scenario.validate()
+    scenario = scenario.typed()  # (numpy gains and events as the lists and numbers they hold)
     if scenario.robot not in ROBOTS:
         raise ValueError(f"unknown robot {scenario.robot!r}; choose one of: {', '.join(ROBOTS)}")
     # A user's controller: its gains are checked when its file is loaded (by the Runner,

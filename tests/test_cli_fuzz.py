@@ -176,15 +176,27 @@ npy_array = st.one_of(good_npy, any_npy)
 
 
 @settings(FUZZ, max_examples=450)
-@given(kind=st.sampled_from(["text", "text", "text", "bytes", "npy", "npy"]), text=text_file, data=st.binary(max_size=120),
+@given(kind=st.sampled_from(["text", "text", "text", "bytes", "npy", "npy", "pickle-npy", "object-npy", "text-npy",
+                             "bytes-npy"]),
+       text=text_file, data=st.binary(max_size=120),
        array=npy_array, extra=st.lists(st.sampled_from(["--json", "--progress", "--tol", "1e-2", "0.5"]), max_size=2))
 def test_targets_files(kind, text, data, array, extra):
-    path = fresh("targets.npy" if kind == "npy" else "targets.csv")
+    """Also (issue 16, item 6) .npy files that are no numeric NumPy array: a pickle, an object
+    array, text or bytes named .npy are refused with a sentence that says what they are."""
+    import pickle
+
+    path = fresh("targets.npy" if kind.endswith("npy") else "targets.csv")
     if kind == "npy":
         np.save(path, array)
+    elif kind == "pickle-npy":
+        path.write_bytes(pickle.dumps(array.tolist()))
+    elif kind == "object-npy":
+        np.save(path, np.array([array, None], dtype=object), allow_pickle=True)
     else:
-        path.write_bytes(text.encode("utf-8", "surrogatepass") if kind == "text" else data)
-    check("targets", ["ik", "--targets", str(path), "--max-iters", "10", *extra, "--json"])
+        path.write_bytes(text.encode("utf-8", "surrogatepass") if kind.startswith("text") else data)
+    code = check("targets", ["ik", "--targets", str(path), "--max-iters", "10", *extra, "--json"])
+    if kind in ("pickle-npy", "object-npy"):
+        assert code == 2
     path.unlink()
 
 
@@ -299,3 +311,209 @@ def test_session_files(edits):
     session = fresh("session.json")
     session.write_text(json.dumps(raw))
     check("session", ["run", "--session", str(session), "--json", "--max-log-gb", "0.01"])
+
+
+# -- issue 16: labels, numpy inputs, refusals before the first tick, wrong returns -------------------
+DIRS = st.lists(st.sampled_from(["a", "b", "x", "lab", "a b", "ü"]), min_size=0, max_size=3)
+FILE_NAMES = st.sampled_from(["pd.py", "law.py", "pd.py:law"])
+
+
+def _user_scenario(folders: list[str], name: str):
+    from kuka_core import Scenario
+    from kuka_core.user_controller import UserCode, sha256
+
+    filename, _, function = name.partition(":")
+    source = f"def {function or 'controller'}(t, q, dq):\n    return [0.0] * 7\n"
+    code = UserCode(filename=str(Path(*folders, filename)), function=function or "controller", source=source,
+                    sha256=sha256(source))
+    return Scenario(controller=code.label, user_code=[code])
+
+
+@settings(FUZZ, max_examples=300)
+@given(rows=st.lists(st.one_of(st.sampled_from(["pd", "impedance", "impedance_no_damping"]),
+                               st.tuples(DIRS, FILE_NAMES)), min_size=1, max_size=8))
+def test_run_labels_are_unique_and_name_the_file(rows):
+    """`labels.run_labels` (every view's names): unique; a user file's label is its own label
+    widened by the folders right above it; a built-in keeps its name (numbered when repeated)."""
+    import os
+
+    from kuka_core import Scenario
+    from kuka_core.labels import DUPLICATE_MARK, run_labels, scenario_label
+
+    scenarios = [Scenario(controller="impedance", gains={"joint_damping": False}) if r == "impedance_no_damping"
+                 else Scenario(controller=r) if isinstance(r, str) else _user_scenario(*r) for r in rows]
+    labels = run_labels(scenarios)
+    assert len(labels) == len(set(labels)) == len(scenarios)
+    for s, label in zip(scenarios, labels, strict=True):
+        base = label.split(DUPLICATE_MARK)[0]
+        code = s.user_controller(s.controller)
+        if code is None:
+            assert base == scenario_label(s)
+        else:
+            path = os.path.normpath(Path(code.filename).absolute())
+            assert base.endswith(code.label) and (path + code.label[len(Path(code.filename).name):]).endswith(base)
+        if DUPLICATE_MARK in label:  # numbered only when nothing else tells the two apart
+            assert sum(run_labels([x])[0] == run_labels([s])[0] for x in scenarios) > 1
+    OUTCOMES[("labels", "result")] += 1
+
+
+@settings(FUZZ, max_examples=8)
+@given(files=st.lists(st.tuples(DIRS, st.sampled_from(["pd.py", "law.py"]), st.booleans()), min_size=1, max_size=3))
+def test_compare_user_files_get_their_own_rows_and_folders(files):
+    """compare --controller with same-named files in generated folders: one row and one folder
+    per file, each folder the run of its own file (or one line: a file given twice)."""
+    root = fresh("files")
+    argv = ["compare", "--segment-time", "0.02", "--hold-time", "0.01", "--dt", "0.001", "--out", str(root / "D"),
+            "--json"]
+    sources = {}
+    for k, (folders, name, ones) in enumerate(files):
+        path = root.joinpath(*folders, name)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        source = f"# {k}\ndef controller(t, q, dq):\n    return [{1.0 if ones else 0.0}] * 7\n"
+        if path.exists():
+            source = path.read_text()
+        path.write_text(source)
+        sources[str(path)] = source
+        argv[1:1] = ["--controller", str(path)]
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    if len(sources) < len(files):  # the same file twice
+        assert code == 2 and "is given twice" in err.getvalue() and not (root / "D").exists()
+        OUTCOMES[("compare-files", "refused")] += 1
+        return
+    assert code == 0, err.getvalue()
+    rows = json.loads(out.getvalue())
+    labels = [r["label"] for r in rows]
+    assert len(labels) == len(set(labels)) == 6 + len(files)
+    for label in labels[6:]:
+        session = json.loads((root / "D" / label / "session.json").read_text())
+        embedded = session["scenario"]["user_code"][0]
+        assert sources[embedded["filename"]] == embedded["source"]
+        assert embedded["filename"].endswith(label)
+    shutil.rmtree(root, ignore_errors=True)
+    OUTCOMES[("compare-files", "result")] += 1
+
+
+numbers = st.one_of(st.floats(-3, 3), st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5),
+                    st.sampled_from([700.0, 1e308, -0.0]))
+nested = st.one_of(st.lists(numbers, min_size=0, max_size=8),
+                   st.lists(st.lists(numbers, min_size=3, max_size=3), min_size=0, max_size=3),
+                   st.lists(st.lists(numbers, min_size=0, max_size=4), min_size=1, max_size=3))
+
+
+def _verdict(make):
+    from kuka_core.session import check_scenario
+
+    try:
+        check_scenario(make())
+    except ValueError as exc:  # ScenarioError, GainError
+        return f"refused: {exc}"
+    return "accepted"
+
+
+@settings(FUZZ, max_examples=300)
+@given(field=st.sampled_from(["q0", "goals", "segment_time", "armature", "gains", "event_step", "event_goals"]),
+       value=nested, step=st.integers(-3, 10 ** 6), dtype=st.sampled_from([np.float64, np.float32, np.int64]))
+def test_numpy_inputs_get_the_verdict_of_the_lists_they_hold(field, value, step, dtype):
+    """Issue 16, item 5: a numpy array or number where a list or number goes is accepted or
+    refused exactly as the list or number it holds (the same sentence)."""
+    from kuka_core import Scenario, make_event
+
+    ragged = isinstance(value, list) and value and isinstance(value[0], list) and len({len(v) for v in value}) > 1
+    if ragged:
+        value = value[:1]  # (numpy has no ragged arrays)
+    with np.errstate(all="ignore"):
+        as_array = np.array(value, dtype=dtype) if dtype is not np.int64 else np.nan_to_num(
+            np.clip(np.array(value, dtype=np.float64), -100, 100)).astype(np.int64)
+    as_list = as_array.tolist()
+
+    def make(v):
+        if field == "gains":
+            return lambda: Scenario(controller="pd", gains={"P": v})
+        if field == "event_step":
+            return lambda: Scenario(controller="pd", events=[make_event(np.int64(step) if v is as_array else step,
+                                                                        "gains", {"P": 1.0})])
+        if field == "event_goals":
+            return lambda: Scenario(controller="pd", events=[make_event(3, "goals", {"goals": v})])
+        return lambda: Scenario(controller="pd", **{field: v})
+
+    def verdict(v):
+        try:
+            return _verdict(make(v))
+        except ValueError as exc:  # make_event refuses at once
+            return f"refused: {exc}"
+
+    got, expected = verdict(as_array), verdict(as_list)
+    assert got == expected, (field, as_list)
+    OUTCOMES[("numpy", "result" if expected == "accepted" else "refused")] += 1
+
+
+@settings(FUZZ, max_examples=200)
+@given(duration=st.sampled_from(["0.01", "0.02", "1e3", "1e6", "1e12", "1e300", "1e308"]),
+       dt=st.sampled_from(["1e-3", "5e-4", "1e-9", "1e-300", "1e-320", "5e-324"]),
+       cap=st.sampled_from([None, "1e-6", "0.05", "100", "1e308"]),
+       memory=st.sampled_from([10 ** 6, 10 ** 8]),
+       out=st.sampled_from([None, "<OUT>", "", "<DANGLING>", "<LONG>", "<DEEP>"]),
+       engine=st.sampled_from(["auto", "python"]))
+def test_budget_and_out_refusals_come_before_the_first_tick(duration, dt, cap, memory, out, engine):
+    """Issue 16, item 4: huge tick counts, caps past any float, runs that do not fit in memory,
+    --out names no file system takes: exit 2 with one line before the first tick (never an
+    internal error); what passes is a tiny run and writes its folder."""
+    from unittest import mock
+
+    from kuka_core.runner import Runner
+
+    argv = ["run", "--controller", "pd", "--duration", duration, "--dt", dt, "--engine", engine, "--json"]
+    if cap is not None:
+        argv += ["--max-log-gb", cap]
+    if out is not None:
+        dangling = fresh("dangling")
+        if out == "<DANGLING>":
+            dangling.symlink_to(TMP / "nowhere")
+        argv += ["--out", {"<DANGLING>": str(dangling), "<LONG>": str(TMP / ("x" * 300)),
+                           "<DEEP>": str(TMP / "/".join(["y" * 200] * 25))}.get(out, out)]
+    ticks = {"n": 0}
+    real = Runner.advance
+
+    def advance(self, n):
+        ticks["n"] += 1
+        return real(self, n)
+
+    with mock.patch("kuka_core.budget.available_memory_bytes", lambda: memory), \
+            mock.patch.object(Runner, "advance", advance):
+        code = check("budget", argv)
+    if code == 2:
+        assert ticks["n"] == 0, argv
+    else:
+        assert float(duration) <= 0.02 and out not in ("", "<DANGLING>", "<LONG>", "<DEEP>"), argv
+
+
+RETURNS = ["None", "'abc'", "b'x'", "{}", "{'tau': 0}", "set()", "[0.0] * 7", "[0.0] * 6", "[0.0] * 8", "[]",
+           "np.zeros((7, 1))", "np.zeros((1, 7))", "np.zeros((7, 7))", "np.zeros(7, dtype=bool)", "[[0.0] * 7]",
+           "7", "0.0", "np.full(7, 1e6)", "[float('nan')] * 7", "(0.0,) * 7", "range(7)", "np.zeros(7).tolist()",
+           "np.zeros(7, dtype=np.float32)", "np.arange(7)", "[1] * 7", "['0'] * 7", "[None] * 7", "-q", "dq * 0"]
+
+
+@settings(FUZZ, max_examples=60)
+@given(value=st.sampled_from(RETURNS), at_tick=st.integers(0, 4), engine=st.sampled_from(["python", "auto"]))
+def test_a_controller_returning_anything_runs_or_stops_with_file_line_and_what_to_return(value, at_tick, engine):
+    """Issue 16, item 6: whatever a user's controller returns (at tick k), the run either goes
+    on or stops at that tick with file:line and a sentence that asks for 7 torques; the run's
+    JSON is strict."""
+    from kuka_core import Runner, Scenario
+    from kuka_core.user_controller import UserCode
+
+    path = fresh("law.py")
+    path.write_text("import numpy as np\n\n\ndef controller(t, q, dq):\n"
+                    f"    if t >= {at_tick} * 0.001 - 1e-12:\n        return {value}\n    return [0.0] * 7\n")
+    code = UserCode.from_file(str(path))
+    result = Runner(Scenario(controller=code.label, user_code=[code], dt=1e-3, duration=0.006, engine=engine)).run()
+    obj = result.to_json()
+    json.dumps(obj, allow_nan=False)
+    if obj["stopped"]:
+        assert obj["stopped_by"] == "user_code" and obj["diverged_reason"].startswith(f"{path.name}:"), obj
+        assert "torque" in obj["diverged_reason"], obj["diverged_reason"]
+        assert obj["diverged_at_s"] == pytest.approx(at_tick * 1e-3)
+    OUTCOMES[("returns", "diverged" if obj["stopped"] else "result")] += 1
+    path.unlink()

@@ -43,8 +43,10 @@ COMPARE_RUNS: list[tuple[str, dict[str, Any]]] = [
 
 COMPARE_EPILOG = f"""Rows: pd, rrc, impedance, impedance_no_damping (impedance without its joint damping
 term), computed_torque, osc, each with its default gains on the same task and its own
-automatic control period unless --dt is given. --out DIR writes one folder per run (as
-run --out) and compare.html, all or nothing.
+automatic control period unless --dt is given; then a row per --controller file, labelled
+by its name (pd.py), with as many of its folders as tell two files of the same name apart
+(a/pd.py, b/pd.py). --out DIR writes one folder per row, named by its label (as run --out),
+and compare.html, all or nothing.
 
 {EXIT_CODES}"""
 
