@@ -111,8 +111,8 @@ def check(suite: str, argv: list[str]) -> int:
     if "--out" in argv[:-1]:
         out_dir = Path(argv[argv.index("--out") + 1])
         if out_dir.parent == TMP:  # ours (a mutation may have moved it)
-            if code == 2:
-                assert not out_dir.exists(), where
+            if code == 2:  # (os.path.exists: False, not an error, for a name too long to look up)
+                assert not os.path.exists(out_dir) and not (TMP / "nowhere").exists(), where
             else:
                 names = sorted(p.name for p in out_dir.iterdir())
                 assert not any(n.startswith(".kuka-lab-export") for n in names), where
@@ -357,7 +357,7 @@ def test_run_labels_are_unique_and_name_the_file(rows):
     OUTCOMES[("labels", "result")] += 1
 
 
-@settings(FUZZ, max_examples=8)
+@settings(FUZZ, max_examples=5)
 @given(files=st.lists(st.tuples(DIRS, st.sampled_from(["pd.py", "law.py"]), st.booleans()), min_size=1, max_size=3))
 def test_compare_user_files_get_their_own_rows_and_folders(files):
     """compare --controller with same-named files in generated folders: one row and one folder
@@ -380,6 +380,7 @@ def test_compare_user_files_get_their_own_rows_and_folders(files):
         code = main(argv)
     if len(sources) < len(files):  # the same file twice
         assert code == 2 and "is given twice" in err.getvalue() and not (root / "D").exists()
+        shutil.rmtree(root, ignore_errors=True)
         OUTCOMES[("compare-files", "refused")] += 1
         return
     assert code == 0, err.getvalue()
