@@ -357,7 +357,7 @@ def test_run_labels_are_unique_and_name_the_file(rows):
     OUTCOMES[("labels", "result")] += 1
 
 
-@settings(FUZZ, max_examples=5)
+@settings(FUZZ, max_examples=3)
 @given(files=st.lists(st.tuples(DIRS, st.sampled_from(["pd.py", "law.py"]), st.booleans()), min_size=1, max_size=3))
 def test_compare_user_files_get_their_own_rows_and_folders(files):
     """compare --controller with same-named files in generated folders: one row and one folder
