@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
+from ..budget import available_memory_bytes
 from ..controllers import BUILTINS
 from ..export import (
     ExportError,
@@ -16,10 +19,10 @@ from ..export import (
     write_files,
 )
 from ..interrupt import STOP, finish_writing
+from ..labels import run_labels, scenario_label
 from ..report import compare_report, summary_cells, summary_columns
 from ..runner import Runner, RunResult
 from ..scenario import Scenario
-from ..session import scenario_label
 from ..user_controller import UserCode
 from ._common import EXIT_CODES, EXIT_FAILED, Interrupted, UsageError, emit, emit_json
 from ._task import (
@@ -39,14 +42,16 @@ from ._task import (
 EXIT_OK = 0
 
 # compare's rows: (controller, gains), from the registry (each built-in's `compare_rows`);
-# labels come from session.scenario_label.
+# labels come from labels.run_labels.
 COMPARE_RUNS: list[tuple[str, dict[str, Any]]] = [
     (name, dict(gains)) for name, cls in BUILTINS.items() for gains in cls.compare_rows]
 
 COMPARE_EPILOG = f"""Rows: {", ".join(scenario_label(Scenario(controller=n, gains=g)) for n, g in COMPARE_RUNS)}
 (impedance_no_damping: impedance without its joint damping term), each with its default
-gains on the same task and its own automatic control period unless --dt is given. --out DIR
-writes one folder per run (as run --out) and compare.html, all or nothing.
+gains on the same task and its own automatic control period unless --dt is given; then a row
+per --controller file, labelled by its name (pd.py), with as many of its folders as tell two
+files of the same name apart (a/pd.py, b/pd.py). --out DIR writes one folder per row, named
+by its label (as run --out), and compare.html, all or nothing.
 
 {EXIT_CODES}"""
 
@@ -71,9 +76,21 @@ def compare_scenarios(changes: dict[str, Any], user_code: list[UserCode] | None 
     return rows + [_checked(Scenario(controller=c.label, user_code=[c], **changes)) for c in user_code or []]
 
 
-def compare_files(scenarios: list[Scenario], replay: bool = True) -> list[str]:
-    """The files compare --out writes: label/<each run file> and compare.html."""
-    return [f"{scenario_label(s)}/{name}" for s in scenarios for name in run_files(replay)] + ["compare.html"]
+def compare_files(labels: list[str], replay: bool = True) -> list[str]:
+    """The files compare --out writes: <label>/<each run file> (one folder per row, named by
+    its label from `labels.run_labels`) and compare.html."""
+    return [f"{label}/{name}" for label in labels for name in run_files(replay)] + ["compare.html"]
+
+
+def _check_user_files(codes: list[UserCode]) -> None:
+    """Refuse a file given twice (the same file and function: two identical rows)."""
+    seen: dict[tuple[str, str], str] = {}
+    for code in codes:
+        key = (os.path.normpath(Path(code.filename).absolute()), code.function)
+        if key in seen:
+            raise UsageError(f"compare --controller {code.filename}{'' if code.function == 'controller' else ':' + code.function} "
+                             f"is given twice (also as {seen[key]}); each file is one row")
+        seen[key] = code.filename
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -82,35 +99,42 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if bad:
         raise UsageError(f"compare --controller takes a controller file (FILE.py or FILE.py:fn), got {bad[0]!r}; "
                          f"the built-in controllers are always in the table")
-    scenarios = compare_scenarios(_task_changes(args), [c for c in codes if c is not None])
+    user_code = [c for c in codes if c is not None]
+    _check_user_files(user_code)
+    scenarios = compare_scenarios(_task_changes(args), user_code)
+    labels = run_labels(scenarios)  # the rows' names in the table, the JSON, the folders and compare.html
     # compare holds every run's log until the table and files are made: they share the cap.
     cap = _max_log_bytes(args, share=len(scenarios))
     cap_name = f"--max-log-gb, shared by compare's {len(scenarios)} runs"
+    _check_out(args.out, compare_files(labels, not args.no_replay))
+    # (and the memory: every run's log, and files with --out, are held at once)
+    free = available_memory_bytes()
     for s in scenarios:
-        _check_budget(s, cap, cap_name)
-    _check_out(args.out, compare_files(scenarios, not args.no_replay))
+        _check_budget(s, cap, cap_name, with_files=args.out is not None,
+                      available=None if free is None else free // len(scenarios))
     timeout = _call_timeout(args)
     results: list[RunResult] = []
     stopped = None  # what a Ctrl-C during run k stopped: the finished runs 1…k-1 are kept
     n = len(scenarios)
-    for k, s in enumerate(scenarios, start=1):
+    for k, (s, label) in enumerate(zip(scenarios, labels, strict=True), start=1):
         kept = (f"runs 1–{k - 1} of {n} are kept" if k > 2 else "run 1 is kept" if k == 2 else "no run had finished")
         where = f" and written to {args.out}" if args.out and k > 1 else ""
         try:
-            results.append(_simulate(s, cap, args.progress, f"{scenario_label(s)} {k}/{n}", cap_name, timeout,
+            results.append(_simulate(s, cap, args.progress, f"{label} {k}/{n}", cap_name, timeout,
                                      keeping=_keeping(f"({kept}{where})")))
         except RunInterrupted:
-            stopped = f"stopped during run {k} of {n} ({scenario_label(s)}); {kept}{where}"
+            stopped = f"stopped during run {k} of {n} ({label}); {kept}{where}"
             if not results:
                 raise Interrupted(f"{stopped}; nothing was written") from None
             break
-    objs = [run_json(r) for r in results]
+    labels = labels[:len(results)]
+    objs = [run_json(r, label) for r, label in zip(results, labels, strict=True)]
     export_error, written = None, []
     interrupted = stopped
     if args.out:
         files: dict[str, bytes] = {}
-        for obj, result in zip(objs, results, strict=True):
-            files.update({f"{obj['label']}/{name}": data for name, data in export_bundle(result, replay=not args.no_replay).items()})
+        for label, result in zip(labels, results, strict=True):
+            files.update({f"{label}/{name}": data for name, data in export_bundle(result, replay=not args.no_replay).items()})
         files["compare.html"] = compare_report(results).encode()
         try:
             with finish_writing(f"{len(results)} run folders and compare.html to {args.out}"):
@@ -130,7 +154,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 obj["export_error"] = export_error
         emit_json(objs)
     else:
-        text_objs = [run_object(r) for r in results]
+        text_objs = [run_object(r, label) for r, label in zip(results, labels, strict=True)]
         emit(format_table(text_objs))
         for obj in text_objs:
             for w in obj["warnings"]:
