@@ -23,6 +23,7 @@ a session file check a value the same way:
     controller ControllerChoice(name)   switch now, with the gains remembered for it
     user_code  UserCodeData(code, …)    a controller file's new version loaded
     gains      dict[str, Any]           gain changes for the current controller
+    remember_gains StoredGains(...)     gains for another controller, used when it is selected
     switches   SwitchesData             simulator switches
     goals      GoalsRequest(GoalsData)  the goals shown, and what to do with them (`mode`)
     force      ForceData                a push on the end effector [N]
@@ -113,6 +114,14 @@ class ControllerChoice(msgspec.Struct, forbid_unknown_fields=True):
     """Switch to the controller `name` (a built-in or a user file's label) now."""
 
     name: str
+
+
+class StoredGains(msgspec.Struct, forbid_unknown_fields=True):
+    """Gain changes for `controller`, which is not the one running: remembered in the sim
+    thread's settings and checked when that controller is selected."""
+
+    controller: str
+    gains: dict[str, Any]
 
 
 class UserCodeData(msgspec.Struct, forbid_unknown_fields=True):
@@ -222,6 +231,11 @@ class GainsCommand(Command, tag="gains", kw_only=True):
     data: dict[str, Any] = {}
 
 
+class RememberGainsCommand(Command, tag="remember_gains", kw_only=True):
+    kind: ClassVar[str] = "remember_gains"
+    data: StoredGains
+
+
 class SwitchesCommand(Command, tag="switches", kw_only=True):
     kind: ClassVar[str] = "switches"
     data: SwitchesData = msgspec.field(default_factory=SwitchesData)
@@ -245,13 +259,13 @@ class DefaultsCommand(NoDataCommand, tag="defaults", kw_only=True):
 
 AnyCommand = (PauseCommand | ResumeCommand | TogglePauseCommand | StepCommand | SpeedCommand | RunTaskCommand
               | ResetCommand | RobotCommand | SettingsCommand | ControllerCommand | UserCodeCommand | GainsCommand
-              | SwitchesCommand | GoalsCommand | ForceCommand | DefaultsCommand)
+              | RememberGainsCommand | SwitchesCommand | GoalsCommand | ForceCommand | DefaultsCommand)
 """Every command the dashboard posts."""
 
 COMMAND_TYPES: dict[str, type[Command]] = {
     cls.kind: cls for cls in (PauseCommand, ResumeCommand, TogglePauseCommand, StepCommand, SpeedCommand,
                               RunTaskCommand, ResetCommand, RobotCommand, SettingsCommand, ControllerCommand,
-                              UserCodeCommand, GainsCommand, SwitchesCommand, GoalsCommand, ForceCommand,
+                              UserCodeCommand, GainsCommand, RememberGainsCommand, SwitchesCommand, GoalsCommand, ForceCommand,
                               DefaultsCommand)}
 """The command class of each `kind`."""
 
@@ -310,6 +324,6 @@ def _value_at(raw: Any, path: str) -> Any:
 
 __all__ = ["COMMAND_TYPES", "MAX_STEP_TICKS", "SPEEDS", "AnyCommand", "Command", "CommandError", "ControllerChoice",
            "ControllerCommand", "DefaultsCommand", "ForceCommand", "GainsCommand", "GoalsCommand", "GoalsRequest",
-           "NoData", "NoDataCommand", "PauseCommand", "ResetCommand", "ResumeCommand", "RobotCommand", "RobotData",
-           "RunTaskCommand", "SettingsCommand", "SettingsData", "SpeedCommand", "SpeedData", "StepCommand", "StepData",
+           "NoData", "NoDataCommand", "PauseCommand", "RememberGainsCommand", "ResetCommand", "ResumeCommand", "RobotCommand", "RobotData",
+           "RunTaskCommand", "SettingsCommand", "SettingsData", "SpeedCommand", "SpeedData", "StepCommand", "StepData", "StoredGains",
            "SwitchesCommand", "TogglePauseCommand", "UserCodeCommand", "UserCodeData", "decode_command"]

@@ -22,10 +22,10 @@ import numpy as np
 import viser
 from viser import _messages
 
+from .numbers import parse_number
 from .sanitize import PointLike
 
 FIELD_LABEL = "goal {n} xyz [m]"
-_NUMBER = r"[-+−]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
 # Enter/blur commit for the goal fields (see the module docstring). Installed once per
 # page; new tabs get it too (viser replays the message to every client that connects).
@@ -72,11 +72,13 @@ def format_xyz(p: PointLike) -> str:
 def parse_xyz(text: str, what: str) -> np.ndarray:
     """Three numbers from what a person types ("0.7, 0.2, 0.7", "0.7 0.2 0.7", "[7e-1 …]");
     raises ValueError with one sentence naming `what`, the text and what is allowed."""
-    cleaned = text.strip().strip("()[]").replace("−", "-")
+    cleaned = text.strip().strip("()[]")
     parts = [p for p in re.split(r"[,;\s]+", cleaned) if p]
-    if len(parts) != 3 or not all(re.fullmatch(_NUMBER, p) for p in parts):
-        raise ValueError(f"{what} needs three numbers x, y, z in metres (e.g. 0.7, 0.2, 0.7), got {text.strip()!r}")
-    values = np.array([float(p) for p in parts])
+    numbers = [parse_number(p) for p in parts]  # (numbers.py: the one rule; here a comma separates)
+    if len(parts) != 3 or any(v is None for v in numbers):
+        raise ValueError(f"{what} needs three numbers x, y, z in metres, separated by commas or spaces "
+                         f"(decimals with a point: e.g. 0.7, 0.2, 0.7), got {text.strip()!r}")
+    values = np.array(numbers, dtype=float)
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"{what} must be finite numbers, got {text.strip()!r}")
     return values

@@ -16,6 +16,7 @@ is given (no clock of its own), so it is tested without waiting.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 MAX_LAG_S = 0.1  # wall seconds behind before re-anchoring the pacing clock
 
@@ -48,3 +49,29 @@ class Pacer:
     def wait_s(self, wall: float, sim_t: float, dt: float) -> float:
         """Wall seconds from `wall` until the tick after `sim_t` is due (≤ 0: due now)."""
         return (sim_t + dt - self.anchor_sim) / self.speed + self.anchor_wall - wall
+
+
+class RtfMeter:
+    """The real-time factor: sim seconds per wall second over the last `size` samples (~2 s),
+    one (wall, sim t) sample at most every `every_s` wall seconds."""
+
+    def __init__(self, every_s: float = 0.005, size: int = 400) -> None:
+        self.every_s = every_s
+        self.samples: deque[tuple[float, float]] = deque(maxlen=size)  # (wall s, sim t s)
+        self._last = -math.inf
+
+    def sample(self, wall: float, sim_t: float) -> None:
+        if wall - self._last > self.every_s:
+            self.samples.append((wall, sim_t))
+            self._last = wall
+
+    def clear(self) -> None:
+        self.samples.clear()
+
+    def factor(self) -> float:
+        """(t₁ − t₀)/(w₁ − w₀) over the kept samples (0 with fewer than two)."""
+        s = list(self.samples)
+        if len(s) < 2:
+            return 0.0
+        (w0, t0), (w1, t1) = s[0], s[-1]
+        return float((t1 - t0) / (w1 - w0)) if w1 > w0 else 0.0

@@ -34,6 +34,7 @@ from .push import unmovable_fraction
 from .push_handle import PushHandle, push_offset
 from .scene import RobotScene
 from .theme import GOAL_COLORS, apply_theme
+from .ui_calls import UiCalls
 from .user_code import UserFiles, Watchdog
 from .world import set_initial_camera
 
@@ -123,6 +124,7 @@ class Dashboard:
         apply_theme(self.server)
         set_initial_camera(self.server, position=(2.3, 1.8, 1.45), look_at=(0.3, 0.2, 0.6), fov_deg=50.0)
         self.stats = UiStats()
+        self.ui = UiCalls(self.server, self.stats.errors)  # every call into viser from our threads
         self._ik_robot = self.loop.robot().clone()  # IK in GUI callbacks: own Data
         self.scene = RobotScene(self.server, self.loop.robot())
         self._default_goals = [list(map(float, g)) for g in settings.goals]  # what "Reset goals" restores
@@ -138,15 +140,15 @@ class Dashboard:
         self._push_engaged = False
         self._push_warned = False  # one "cannot move that way" notice per drag
         self._push_robot = self.loop.robot().clone()  # Jacobians on the UI thread: own Data
-        self.push_handle.on_update(self._push_phase)
+        self.push_handle.on_update(self.ui.callback(self._push_phase))
 
         self.plot_panel, self.plots = self._build_plot_panel(self.loop.robot())
 
-        self.panel = ControlPanel(self.server, self.loop, self._export, self._change_robot)
+        self.panel = ControlPanel(self.server, self.loop, self._export, self._change_robot, self.ui)
         self.loop.on_applied = self.panel.on_command_applied  # "Another viewer …" once a command took effect
-        self.panel.push_release.on_click(lambda _e: self._release_push())
-        self.panel.push_enable.on_update(lambda _e: self._push_toggled())
-        self.panel.follow.on_update(lambda e: self._follow_toggled(e.client is not None))
+        self.panel.push_release.on_click(self.ui.callback(lambda _e: self._release_push()))
+        self.panel.push_enable.on_update(self.ui.callback(lambda _e: self._push_toggled()))
+        self.panel.follow.on_update(self.ui.callback(lambda e: self._follow_toggled(e.client is not None)))
         goals_panel = self.panel.goals_panel
         goals_panel.on_submit(self._goal_typed)
         goals_panel.on_reset(self._reset_goals)
@@ -196,11 +198,10 @@ class Dashboard:
     def _user_code_reloaded(self, code: UserCode, gain_names: list[str]) -> None:
         """Watcher thread: a file's new version loaded; the sim thread switches to it, the
         panel rebuilds its gain widgets (GAINS may have changed)."""
-        # The panel builds the widgets from the settings' version before the sim thread has
-        # applied the command: set it here too (one dict item; the command sets the same).
-        self.loop.settings.user_code[code.label] = code
+        # The panel builds the widgets from its own copy of the files (the sim thread's settings
+        # are the sim thread's: the command sets them there).
         self.loop.post("user_code", {"code": code, "gain_names": gain_names}, key=f"user_code:{code.label}")
-        self.panel.user_code_changed(code.label)
+        self.panel.user_code_changed(code)
 
     def _goal_moved(self, k: int, p: np.ndarray) -> None:
         """Gizmo callback (or a typed position): reachability by IK at once, then tell the
@@ -306,7 +307,7 @@ class Dashboard:
                 from kuka_core.export import export_bundle
                 from kuka_core.runner import Runner
 
-                self.panel.export_status.content = "re-running the session headlessly…"
+                self._export_status("re-running the session headlessly…")
                 scenario = self.loop.session_scenario()
                 result = Runner(scenario).run()
                 files = export_bundle(result)
@@ -318,18 +319,21 @@ class Dashboard:
                 stamp = time.strftime("%Y%m%d-%H%M%S")
                 target = client if client is not None and client.client_id in self.server.get_clients() else None
                 if target is None:
-                    self.panel.export_status.content = "the browser that asked left before the export was ready"
+                    self._export_status("the browser that asked left before the export was ready")
                     return
-                target.send_file_download(f"kuka-lab-session-{stamp}.zip", payload, save_immediately=True)
-                self.panel.export_status.content = (f"exported {len(payload) / 1e6:.1f} MB "
-                                                    f"({len(result.log)} rows, {', '.join(files)})")
+                self.ui.call(target.send_file_download, f"kuka-lab-session-{stamp}.zip", payload, True)
+                self._export_status(f"exported {len(payload) / 1e6:.1f} MB ({len(result.log)} rows, {', '.join(files)})")
             except Exception as exc:  # the UI says what happened; the server stays up
                 self.stats.errors.append(traceback.format_exc(limit=4))
-                self.panel.export_status.content = f"export failed: {exc}"
+                self._export_status(f"export failed: {exc}")
                 self.panel.notify("error", f"export failed: {exc}")
             finally:
                 self._export_lock.release()
         threading.Thread(target=work, name="kuka-lab-export", daemon=True).start()
+
+    def _export_status(self, text: str) -> None:
+        """The Export tab's line (from the export worker: through `UiCalls`)."""
+        self.ui.call(setattr, self.panel.export_status, "content", text)
 
     # -- UI thread ---------------------------------------------------------------------------
     def _rebuild_for_robot(self) -> None:
@@ -341,8 +345,7 @@ class Dashboard:
         self._refresh_goals()
         self.plot_panel.remove()
         self.plot_panel, self.plots = self._build_plot_panel(robot)
-        self.panel.sync_model_switches(robot.name)
-        self.panel.rebuild_gains(self.panel._plant_robot(bool(self.panel.rotor_inertia.value)))
+        self.panel.rebuild_for_robot(robot.name)
 
     def _update_push(self, snap: dict[str, np.ndarray]) -> None:
         """The spring force f = k·(anchor − x) [N], anchor = handle − offset, while engaged;
@@ -382,6 +385,9 @@ class Dashboard:
                 "joints feel no torque. Push sideways, or move the arm out of the stretched pose first.")
 
     def _ui_loop(self) -> None:
+        """The UI refresh thread: reads the loop's newest rows at its own rates and hands the
+        writes to viser's event loop (`UiCalls.latest`: a frame not shown yet is replaced by
+        the newer one, never queued behind it)."""
         next_plot = 0.0
         while not self._stop.is_set():
             t0 = time.perf_counter()
@@ -389,29 +395,35 @@ class Dashboard:
                 if self.loop.generation != self._generation:
                     self._generation = self.loop.generation
                     if self.scene.robot.name != self.loop.settings.robot:
-                        self._rebuild_for_robot()
-                    self.scene.trail.clear()
+                        self.ui.call(self._rebuild_for_robot)
+                    self.ui.call(self.scene.trail.clear)
                 snap = self.loop.snapshot()
                 if snap is not None and np.all(np.isfinite(snap["q"])):
-                    with self.server.atomic():
-                        self.scene.set_q(snap["q"])
-                        self.scene.set_desired(snap["x_des"])
-                        self.scene.trail.append(snap["x"])
-                    self._update_push(snap)
-                    self.stats.scene_frames += 1
+                    self.ui.latest("scene", functools.partial(self._show_frame, snap))
                 if t0 >= next_plot:
                     # From the due time, not from now: frames come every 1/SCENE_HZ, so
                     # "now + period" rounds every interval up and the rate drops to ~9 Hz.
                     next_plot = max(next_plot + 1.0 / PLOT_HZ, t0)
-                    st = self.loop.status()
-                    self.panel.update_status(st)
-                    self.plots.update(self.loop.window())
+                    self.panel.update_status(self.loop.status())
+                    window = self.loop.window()
+                    self.ui.latest("plots", functools.partial(self.plots.update, window))
                     self.stats.plot_frames += 1
             except Exception:
                 self.stats.errors.append(traceback.format_exc(limit=4))
                 log.exception("UI refresh failed")
             elapsed = time.perf_counter() - t0
             self._stop.wait(max(0.0, 1.0 / SCENE_HZ - elapsed))
+
+    def _show_frame(self, snap: dict[str, np.ndarray]) -> None:
+        """One scene frame from the newest row (viser's event loop)."""
+        if self.scene.robot.name != self.loop.settings.robot:
+            return  # the arm is being replaced: this row is the new arm's
+        with self.server.atomic():
+            self.scene.set_q(snap["q"])
+            self.scene.set_desired(snap["x_des"])
+            self.scene.trail.append(snap["x"])
+        self._update_push(snap)
+        self.stats.scene_frames += 1
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_seconds: float | None = None,

@@ -73,6 +73,11 @@ class Engine(ABC):
             chatter_ticks: int) -> TickResult:
         """Up to n ticks (no event or margin update is due inside the block)."""
 
+    def set_gains(self, controller: Controller) -> None:
+        """The controller's gains changed (a gains event; its kind, model and the simulator's
+        options did not): the engine takes the new values as data. The Python engine reads
+        them from the controller at each tick, so there is nothing to do."""
+
     def set_plant_armature(self, armature: np.ndarray) -> None:
         """The plant's joint armature (reflected rotor inertia) [kg·m²] from the next tick on."""
         self.sim.set_armature(armature)
@@ -155,6 +160,9 @@ class NativeEngine(Engine):
         native.configure_controller(eng, controller)
         eng.set_state(q=sim.q, dq=sim.dq, t0=sim.t0, steps=sim.steps)
         eng.set_flags(at_limit=sim.flags.at_limit, saturated=sim.flags.saturated, saturated_ticks=self.saturated_ticks)
+
+    def set_gains(self, controller: Controller) -> None:
+        native.update_controller_params(self._eng, controller)  # in place: no new law, no state round trip
 
     def set_plant_armature(self, armature: np.ndarray) -> None:
         super().set_plant_armature(armature)

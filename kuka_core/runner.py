@@ -202,14 +202,17 @@ class Runner:
         """Apply one event now, by the method for its kind (raises ValueError/GainError; the
         state is unchanged on error)."""
         self._APPLY[type(event)](self, event)
-        self.backend.sync(self.controller)
+        if isinstance(event, GainsEvent):  # the same law with new values: to the engine as data
+            self.backend.set_gains(self.controller)
+        else:
+            self.backend.sync(self.controller)
         if isinstance(event, (ControllerEvent, DtEvent, SwitchesEvent)):
             # Gains, goals and forces wait for the periodic update (≤ MARGIN_EVERY_S of sim
             # time): a slider sends one event per tick and the margin costs 2n torque calls.
             self._update_margin()
 
-    def _apply_gains(self, event: GainsEvent) -> None:
-        self.controller.set_gains(event.data)
+    def _apply_gains_event(self, event: GainsEvent) -> None:
+        self.controller.set_gains(event.data)  # (the law validates and sets its gains)
 
     def _apply_switches(self, event: SwitchesEvent) -> None:
         changes = event.data.changes()
@@ -240,7 +243,7 @@ class Runner:
         self.force = np.asarray(event.data.force, dtype=float).reshape(3)
         self._has_force = bool(np.any(self.force != 0))
 
-    _APPLY: ClassVar[dict[type[Event], Any]] = {GainsEvent: _apply_gains, SwitchesEvent: _apply_switches,
+    _APPLY: ClassVar[dict[type[Event], Any]] = {GainsEvent: _apply_gains_event, SwitchesEvent: _apply_switches,
                                       GoalsEvent: _apply_goals, ControllerEvent: _apply_controller,
                                       DtEvent: _apply_dt, ForceEvent: _apply_force}
 

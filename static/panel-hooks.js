@@ -11,6 +11,10 @@
 //    only the newest message, so an immediate submit could overtake (and drop) the field's last
 //    value update.
 // 3. Labels get the ink colour (viser's grey #868e96 is 3.3:1 on white; WCAG AA asks 4.5:1).
+// 4. viser's number box beside each slider is hidden: it shows the slider's raw value (a scale
+//    slider's log10 factor, so typing 3 meant ×1000) and, as a browser number input, reads
+//    "1,5" as 15. The panel puts its own text field under each slider instead, read by the one
+//    number rule of app/numbers.py.
 (() => {
   if (window.__kukaLabHooks) return;
   window.__kukaLabHooks = true;
@@ -46,6 +50,7 @@
   }, true);
 
   const style = document.createElement("style");
-  style.textContent = "label { color: #2b2d31 !important; }";
+  style.textContent = "label { color: #2b2d31 !important; }\n" +
+    ".mantine-Slider-root + .mantine-NumberInput-root { display: none !important; }";
   document.head.appendChild(style);
 })();

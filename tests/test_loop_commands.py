@@ -11,6 +11,7 @@ import pytest
 from kuka_lab_app import commands
 from kuka_lab_app.commands import COMMAND_TYPES, AnyCommand, CommandError, ControllerCommand, decode_command
 from kuka_lab_app.loop import SimLoop, task_due_times
+from kuka_lab_app.loop_commands import CommandHandlers
 from kuka_lab_app.panel import CONTROLLER_MODELS, DT_CHOICES, SPEEDS
 from test_loop import assert_running, start_task, wait_until
 
@@ -85,10 +86,11 @@ def test_what_only_the_sim_thread_can_check_is_one_notification_and_the_thread_g
 
 def test_every_command_kind_is_decodable_and_applied_by_exactly_one_method():
     union = set(typing.get_args(AnyCommand))
-    assert union == set(COMMAND_TYPES.values()) == set(SimLoop._APPLY)
+    assert union == set(COMMAND_TYPES.values()) == set(CommandHandlers.APPLY)
     assert all(cls.kind == kind for kind, cls in COMMAND_TYPES.items())
-    methods = [f.__name__ for f in SimLoop._APPLY.values()]
-    assert sorted(methods) == sorted(f"_apply_{kind}" for kind in COMMAND_TYPES)
+    methods = [f.__name__ for f in CommandHandlers.APPLY.values()]
+    # (the loop applies commands, the Runner applies events, a law sets gains: one name each)
+    assert sorted(methods) == sorted(f"apply_{kind}_command" for kind in COMMAND_TYPES)
 
 
 def test_every_choice_the_panel_offers_decodes():

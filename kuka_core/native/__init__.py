@@ -19,7 +19,7 @@ import numpy as np
 from ..controllers import BUILTINS, Controller
 from ..robot import Robot
 
-API_VERSION = 2
+API_VERSION = 3
 """The bindings this wrapper calls (engine.cpp's API_VERSION): an extension built from older
 sources (a checkout updated without a rebuild) is reported as such and not used."""
 
@@ -131,6 +131,14 @@ def configure_controller(engine: Any, controller: Controller) -> None:
     engine.set_user_controller(fn=fn, check=check, joint_space=controller.space == "joint")
 
 
+def update_controller_params(engine: Any, controller: Controller) -> None:
+    """A gains event: give a compiled law its new parameter values in place (the law's kind,
+    its plan rows and any state it keeps stay); a callback law reads its gains from Python
+    at each call, so nothing is sent."""
+    if is_builtin(controller):
+        engine.set_controller_params(params=controller_params(controller)[1])
+
+
 def controller_params(controller: Controller) -> tuple[int, dict[str, Any]]:
     """(kind, parameters) of a compiled law, for Engine.set_controller.
 
@@ -155,4 +163,4 @@ def controller_params(controller: Controller) -> tuple[int, dict[str, Any]]:
 
 
 __all__ = ["BUILTIN_KINDS", "ENGINES", "GUARD_NAMES", "IMPORT_ERROR", "LAWS", "STATUS_NAMES", "available", "configure_controller", "controller_params",
-           "is_builtin", "make_engine", "set_controller_model", "unsupported_reason"]
+           "is_builtin", "make_engine", "set_controller_model", "unsupported_reason", "update_controller_params"]

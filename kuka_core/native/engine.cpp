@@ -33,6 +33,8 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
+#include <utility>
 #include <variant>
 #include <vector>
 
@@ -58,6 +60,12 @@ py::handle &run_result_type() {
   static py::handle type;  // leaked on purpose: a Python type must not be freed after the interpreter
   return type;
 }
+
+// Whether a compiled law keeps state between ticks in a member named `state` (kept across gain events).
+template <typename Law, typename = void>
+struct has_state_member : std::false_type {};
+template <typename Law>
+struct has_state_member<Law, std::void_t<decltype(std::declval<Law &>().state)>> : std::true_type {};
 
 class Engine {
  public:
@@ -101,6 +109,22 @@ class Engine {
     law_ = make_builtin_law(kind, params, n_);  // (built first: a bad parameter leaves the old law)
     user_.reset();
     use_plan_rows(is_joint_space(*law_));
+  }
+
+  // A gains event: new parameter values for the compiled law in use, read into it in place.
+  // Its kind, plan rows and the engine's state are untouched (no set_options / set_state
+  // round trip), and a law that keeps state between ticks (a member named `state`) keeps it:
+  // gains change the law's coefficients, not what it has accumulated.
+  void set_controller_params(const py::dict &params) {
+    if (!law_) throw std::logic_error("set_controller_params() changes a compiled law's parameters: set_controller() first");
+    std::visit(
+        [&](auto &law) {
+          using Law = std::decay_t<decltype(law)>;
+          Law updated = Law::from_params(Params(params, Law::name, n_));  // (first: a bad value leaves the law as it was)
+          if constexpr (has_state_member<Law>::value) updated.state = std::move(law.state);
+          law = std::move(updated);
+        },
+        *law_);
   }
 
   void set_user_controller(py::function fn, py::function check, bool joint_space) {
@@ -390,6 +414,9 @@ PYBIND11_MODULE(_engine, m) {
       .def("set_controller", &Engine::set_controller, py::arg("kind"), py::arg("params"),
            "Use the compiled law of `kind` (KINDS[name]) with its parameters, a dict of the names LAWS[name]"
            "['params'] lists (arrays one value per joint or per task axis, SI units of the Python gains).")
+      .def("set_controller_params", &Engine::set_controller_params, py::arg("params"),
+           "New parameter values for the compiled law in use (a gains event): same names as set_controller's; "
+           "the law's kind, the plan rows and the state are kept.")
       .def("set_user_controller", &Engine::set_user_controller, py::arg("fn"), py::arg("check"),
            py::arg("joint_space"),
            "Use a Python callable fn(t, q, dq, p, v, a) -> n torques [N m] as the controller (called once per "
@@ -440,7 +467,7 @@ PYBIND11_MODULE(_engine, m) {
 
   // What kuka_core/native/__init__.py expects of this module (bumped when a binding changes):
   // a stale build from older sources is then reported as "rebuild", not as a TypeError.
-  m.attr("API_VERSION") = 2;
+  m.attr("API_VERSION") = 3;  // 3: set_controller_params (gains as data)
   auto [kinds, laws] = kuka::describe_builtin_laws();
   m.attr("KINDS") = kinds;  // {name: kind} of the compiled laws
   m.attr("LAWS") = laws;    // {name: {"kind", "space", "params"}}
