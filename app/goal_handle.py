@@ -22,6 +22,7 @@ from . import theme
 from .markers import dash_segments
 from .sanitize import PointLike, finite_point, node_name
 from .theme import Rgb
+from .ui_calls import on_event_loop
 from .world import NO_LIMITS, Box, clamp_to_box
 
 log = logging.getLogger(__name__)
@@ -90,7 +91,7 @@ class GoalHandle:
         self._reachable = True
         self._closest: np.ndarray | None = None
         self._callbacks: list[tuple[Callable[[np.ndarray], None], bool]] = []
-        self._controls.on_update(self._on_gizmo)
+        self._controls.on_update(on_event_loop(self._on_gizmo))  # (ui_calls: viser writes on its loop)
 
     @property
     def position(self) -> np.ndarray:
@@ -132,7 +133,7 @@ class GoalHandle:
     def on_move(self, callback: Callable[[np.ndarray], None], *, final_only: bool = False) -> Callable[[np.ndarray], None]:
         """Call `callback(position)` while the user drags the gizmo (every pose update and
         the release), or only on release with `final_only=True`. Returns `callback`, so it
-        works as a decorator. Runs on viser's thread pool: post a command, don't compute."""
+        works as a decorator. Runs on viser's event loop (`ui_calls`): post a command, compute little."""
         self._callbacks.append((callback, final_only))
         return callback
 

@@ -24,6 +24,7 @@ from viser import _messages
 
 from .numbers import parse_number
 from .sanitize import PointLike
+from .ui_calls import on_event_loop
 
 FIELD_LABEL = "goal {n} xyz [m]"
 
@@ -103,8 +104,8 @@ class GoalsPanel:
         for k, field in enumerate(self.fields):
             def typed(e: viser.GuiEvent[viser.GuiTextHandle], k: int = k) -> None:
                 self._typed(k, e.client is not None)
-            field.on_update(typed)
-        self.reset_button.on_click(lambda _e: self._reset() if self._reset is not None else None)
+            field.on_update(on_event_loop(typed))  # (ui_calls: viser writes on its loop)
+        self.reset_button.on_click(on_event_loop(lambda _e: self._reset() if self._reset is not None else None))
 
     def on_submit(self, callback: Callable[[int, np.ndarray], str | None]) -> None:
         """`callback(k, xyz)` for a position typed into goal k's field (0-based); it

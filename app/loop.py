@@ -73,8 +73,7 @@ class SimLoop:
     the poster's thread when `post` refuses a command). `on_applied(command)`: called in the
     sim thread after a command took effect (never for a refused one); `command.viewer` says
     which tab sent it, so the dashboard can tell the others what changed. `clock`: wall time
-    [s] (monotonic), a parameter so tests can drive `_cycle()` without waiting. The commands'
-    methods are `loop_commands.CommandHandlers`, the robots `robot_cache.RobotCache`."""
+    [s] (monotonic), so tests can drive `_cycle()` without waiting. Commands: `CommandHandlers`."""
 
     def __init__(self, settings: Settings | None = None, window_s: float = 10.0,
                  on_event: Callable[[str, str], None] | None = None,
@@ -236,7 +235,7 @@ class SimLoop:
         return ctrl
 
     def reanchor(self) -> None:
-        self._idle = True
+        self._idle = True  # the wall-clock pacing restarts from the next cycle
 
     def _apply(self, cmd: AnyCommand) -> None:
         """Apply one command in the sim thread (`CommandHandlers`); what the running

@@ -41,6 +41,17 @@ def viewer_id(client: viser.ClientHandle | None) -> int | None:
     return None if client is None else client.client_id
 
 
+def on_event_loop(fn: Callable[[E], Any]) -> Callable[[E], Coroutine[Any, Any, None]]:
+    """`fn` as a coroutine function, for a viser callback: viser awaits it on its event loop
+    (a plain function it runs on its thread pool), so what `fn` writes into viser is safe.
+    For widgets built where no `UiCalls` is at hand (the goal gizmos, the goal fields); an
+    error propagates to viser, which logs it, as it did from its thread pool."""
+    @functools.wraps(fn)
+    async def on_loop(event: E) -> None:
+        fn(event)
+    return on_loop
+
+
 class UiCalls:
     """Runs calls into viser on the server's event loop (see the module docstring)."""
 
@@ -101,4 +112,4 @@ class UiCalls:
             log.exception("UI call failed")
 
 
-__all__ = ["UiCalls", "viewer_id"]
+__all__ = ["UiCalls", "on_event_loop", "viewer_id"]
