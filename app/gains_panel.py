@@ -32,7 +32,7 @@ from kuka_core.user_controller import UserCode, UserController
 
 from .loop import SimLoop
 from .numbers import NUMBER_EXAMPLES, format_number, parse_in_range, parse_number
-from .ui_calls import viewer_id
+from .ui_calls import on_event_loop, viewer_id
 from .user_code import make_any_controller, user_gain_specs
 
 SCALE_STEP = 0.05  # log10 step of a scale slider: ×1.12 per step, 40 steps from ×0.1 to ×10
@@ -79,12 +79,16 @@ class GainsPanel:
     """The gain widgets of every controller in the Gains tab (`tab`), for the loop `loop`.
 
     `shown()`: the controller the panel's dropdown shows; `codes`: the user's files by label
-    (the UI's copy); `tell(client, level, message)`: a notification in one tab."""
+    (the UI's copy); `tell(client, level, message)`: a notification in one tab; `on_restore`:
+    what a *Restore defaults* button does (default: `restore_defaults`). Every callback runs
+    on viser's event loop (`ui_calls.on_event_loop`)."""
 
     def __init__(self, gui: viser.GuiApi, tab: Any, loop: SimLoop, shown: Callable[[], str],
-                 codes: dict[str, UserCode], tell: Tell) -> None:
+                 codes: dict[str, UserCode], tell: Tell,
+                 on_restore: Callable[[str, viser.ClientHandle | None], None] | None = None) -> None:
         self.gui, self.tab, self.loop = gui, tab, loop
         self._shown, self.codes, self._tell = shown, codes, tell
+        self._restore_clicked = on_restore or self.restore_defaults  # (the panel says what was loaded)
         with tab:
             self.note = gui.add_markdown("")
         self.widgets: dict[str, GainWidgets] = {}
@@ -160,16 +164,18 @@ class GainsPanel:
                     gw.fields[key] = [gui.add_text(spec.component_name(i) if size > 1 else "value",
                                                    format_number(values[i]), hint=hint) for i in range(size)]
                 gw.forms.append(form)
-                form.on_submit(functools.partial(self._submit, name=name, gw=gw, key=key))
+                form.on_submit(on_event_loop(functools.partial(self._submit, name=name, gw=gw, key=key)))
             if not specs:
                 gui.add_markdown(f"<small>{name} declares no GAINS.</small>")
             gw.restore = gui.add_button("Restore defaults", color=SECONDARY, icon=viser.Icon.ARROW_BACK_UP,
                                         hint=f"{name}'s default gains on {robot.name}")
         for key, box in gw.switches.items():
-            box.on_update(functools.partial(self._switch, name=name, key=key))
+            box.on_update(on_event_loop(functools.partial(self._switch, name=name, key=key)))
         for group, slider in gw.scales.items():
-            slider.on_update(functools.partial(self._scale_moved, name=name, gw=gw, group=group))
-        gw.restore.on_click(lambda e: self.restore_defaults(name, e.client))
+            slider.on_update(on_event_loop(functools.partial(self._scale_moved, name=name, gw=gw, group=group)))
+        def restore_clicked(e: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+            self._restore_clicked(name, e.client)
+        gw.restore.on_click(on_event_loop(restore_clicked))
         return gw
 
     def _add_scale(self, gw: GainWidgets, group: str, factor: float) -> None:
@@ -184,7 +190,7 @@ class GainsPanel:
         with gui.add_form(None) as form:
             gw.factors[group] = gui.add_text(f"{group} factor (×{lo:g} … ×{hi:g})", format_number(factor),
                                              hint=f"the factor the slider above shows: {lo:g} … {hi:g}; Enter applies")
-        form.on_submit(functools.partial(self._factor_typed, gw=gw, group=group))
+        form.on_submit(on_event_loop(functools.partial(self._factor_typed, gw=gw, group=group)))
 
     # -- what a user does --------------------------------------------------------------------
     def _switch(self, e: viser.GuiEvent[viser.GuiCheckboxHandle], *, name: str, key: str) -> None:

@@ -80,7 +80,8 @@ class ControlPanel:
             self._build_run_tab(gui)
         with tabs.add_tab("Gains", viser.Icon.ADJUSTMENTS) as gains_tab:
             pass
-        self.gains = GainsPanel(gui, gains_tab, loop, lambda: self.controller.value, self.codes, self.notices.tell)
+        self.gains = GainsPanel(gui, gains_tab, loop, lambda: self.controller.value, self.codes, self.notices.tell,
+                                on_restore=self.restore_defaults)
         self.gains.rebuild(loop.robot())
         with tabs.add_tab("Switches", viser.Icon.TOGGLE_LEFT):
             self.switches = SwitchesPanel(gui, loop, self.ui, s.controller, self._course_gravity,
