@@ -93,7 +93,8 @@ def test_the_factor_box_beside_p_x_default_shows_and_takes_the_factor_bounded_li
     p_factor.fill("3")
     p_factor.press("Enter")
     wait_until(lambda: np.allclose(gains_of(gdash, "P"), 3.0 * P0), pg, what="P = 3 × its defaults (not ×1e3)")
-    assert pg.locator("label", has_text="P × default: ×3").count() == 1
+    wait_until(lambda: pg.locator("label", has_text="P × default: ×3").count() == 1, pg, timeout=10.0,
+               what="the slider's label at ×3")
     wait_until(lambda: form_field(pg, "P (joint stiffness)", "joint 1").input_value() == f"{3 * P0[0]:.6g}", pg,
                timeout=10.0, what="joint 1's field showing 3 × its default")
     d_factor = text_field(pg, "D factor (×0.1 … ×10)")
