@@ -406,13 +406,21 @@ class Dashboard:
                     next_plot = max(next_plot + 1.0 / PLOT_HZ, t0)
                     self.panel.update_status(self.loop.status())
                     window = self.loop.window()
-                    self.ui.latest("plots", functools.partial(self.plots.update, window))
+                    self.ui.latest("plots", functools.partial(self._show_plots, window))
                     self.stats.plot_frames += 1
             except Exception:
                 self.stats.errors.append(traceback.format_exc(limit=4))
                 log.exception("UI refresh failed")
             elapsed = time.perf_counter() - t0
             self._stop.wait(max(0.0, 1.0 / SCENE_HZ - elapsed))
+
+    def _show_plots(self, window: dict[str, np.ndarray]) -> None:
+        """The plots from a log window (viser's event loop); a window of the arm being
+        replaced is dropped (its plots may already be gone, or have another joint count)."""
+        robot = self.scene.robot
+        if robot.name != self.loop.settings.robot or (window and window["q"].shape[1] != robot.nq):
+            return
+        self.plots.update(window)
 
     def _show_frame(self, snap: dict[str, np.ndarray]) -> None:
         """One scene frame from the newest row (viser's event loop)."""

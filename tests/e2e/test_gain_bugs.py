@@ -158,7 +158,9 @@ def test_reset_and_stop_messages_say_what_was_done_and_what_caused_the_stop(pg, 
     notification(pg, r"Reset runs with pd's default gains for iiwa14: stable at dt = [\d.]+ ms").wait_for()
     assert "kept" not in pg.locator(".mantine-Notification-root").last.inner_text()
     wait_until(lambda: not restore_button.is_visible(), pg, timeout=10.0, what="the restore button hidden")
-    assert pg.get_by_text(re.compile(r"^Reset runs with pd's default gains")).locator("visible=true").count() == 1
+    close_notifications(pg)  # (the notification says it too; the note under Reset stays)
+    wait_until(lambda: pg.get_by_text(re.compile(r"^Reset runs with pd's default gains")).locator("visible=true")
+               .count() == 1, pg, timeout=10.0, what="the note under Reset")
     choose(pg, "Controller", "impedance")  # the note was about pd's run: it goes
     wait_until(lambda: pg.get_by_text(re.compile(r"^Reset runs with")).locator("visible=true").count() == 0, pg,
                timeout=10.0, what="the Reset note gone after a controller switch")
