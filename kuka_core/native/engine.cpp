@@ -34,6 +34,8 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
+#include <utility>
 #include <variant>
 #include <vector>
 
@@ -111,6 +113,21 @@ class Engine {
     kuka::set_law_state(*law_, state);
   }
   Vec get_law_state() const { return law_ ? kuka::law_state(*law_) : Vec(); }
+  // A gains event: new parameter values for the compiled law in use, read into it in place.
+  // Its kind, plan rows and the engine's state are untouched (no set_options / set_state
+  // round trip), and a law that keeps state between ticks (a member named `state`) keeps it:
+  // gains change the law's coefficients, not what it has accumulated.
+  void set_controller_params(const py::dict &params) {
+    if (!law_) throw std::logic_error("set_controller_params() changes a compiled law's parameters: set_controller() first");
+    std::visit(
+        [&](auto &law) {
+          using Law = std::decay_t<decltype(law)>;
+          Law updated = Law::from_params(Params(params, Law::name, n_));  // (first: a bad value leaves the law as it was)
+          if constexpr (kuka::has_state<Law>::value) updated.state = std::move(law.state);
+          law = std::move(updated);
+        },
+        *law_);
+  }
 
   void set_user_controller(py::function fn, py::function check, bool joint_space) {
     user_ = UserLaw{std::move(fn), std::move(check), joint_space};
@@ -420,6 +437,9 @@ PYBIND11_MODULE(_engine, m) {
       .def("set_law_state", &Engine::set_law_state, py::arg("state"),
            "Set the compiled law's state (Controller.state: as many values as the law has, none for a pure "
            "law); set_controller starts it at zero, so call it after each set_controller to keep it.")
+      .def("set_controller_params", &Engine::set_controller_params, py::arg("params"),
+           "New parameter values for the compiled law in use (a gains event): same names as set_controller's; "
+           "the law's kind, the plan rows and the state are kept.")
       .def("set_user_controller", &Engine::set_user_controller, py::arg("fn"), py::arg("check"),
            py::arg("joint_space"),
            "Use a Python callable fn(t, q, dq, p, v, a) -> n torques [N m] as the controller (called once per "
@@ -473,7 +493,7 @@ PYBIND11_MODULE(_engine, m) {
 
   // What kuka_core/native/__init__.py expects of this module (bumped when a binding changes):
   // a stale build from older sources is then reported as "rebuild", not as a TypeError.
-  m.attr("API_VERSION") = 3;
+  m.attr("API_VERSION") = 4;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data)
   auto [kinds, laws] = kuka::describe_builtin_laws();
   m.attr("KINDS") = kinds;  // {name: kind} of the compiled laws
   m.attr("LAWS") = laws;    // {name: {"kind", "space", "params", "stateful"}}
