@@ -295,7 +295,7 @@ class LoadedFunction(LoadedFile):
         where = UserCode(filename=place(co.co_filename) if co is not None else code.filename,
                          function=getattr(fn, "__name__", code.function))
         self.real = getattr(fn, "__globals__", {})
-        self.probe = {}
+        self._probe_ns: dict[str, Any] | None = {}  # (a function probes a copy of itself, `function("probe")`)
         self.controller_class = None
         self.n_args = _arity(fn, where)
         self.gains = _declared_gains(dict(spec.gains), where)

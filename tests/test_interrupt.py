@@ -16,6 +16,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -54,7 +55,7 @@ def pressing_file(folder: Path, press_at: int = -1, started: str = "") -> Path:
     return path
 
 
-def full_log(path: Path, engine: str, duration: float) -> dict[str, np.ndarray]:
+def full_log(path: Path, engine: Literal["auto", "native", "python"], duration: float) -> dict[str, np.ndarray]:
     """The uninterrupted run's log: the same law and scenario as the CLI's, from a twin of
     the file that does not press Ctrl-C (the same name, in a folder of its own)."""
     twin = path.parent / "uninterrupted"
