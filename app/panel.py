@@ -162,7 +162,11 @@ class ControlPanel:
     def user_code_changed(self, code: Any) -> None:
         """A user file was reloaded (watcher thread): its widgets and help, on viser's loop."""
         def on_loop() -> None:
+            new = code.label not in self.codes
             self.codes[code.label] = code
+            if new:  # a function added from Python (kuka_lab.Lab): into the dropdown
+                self.controller.options = (*CONTROLLERS, *self.codes)
+                self.probe_margin.visible = True
             self.gains.rebuild_one(code.label)
             if self.controller.value == code.label:
                 self.controller_help.content = self._controller_help(code.label)

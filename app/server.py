@@ -195,6 +195,11 @@ class Dashboard:
     def _on_loop_event(self, level: str, message: str) -> None:
         self.panel.notify(level, message)
 
+    def add_user_code(self, code: UserCode, gain_names: list[str]) -> None:
+        """A controller's new code from Python (`kuka_lab.Lab`: a function, recorded as a
+        module): as a file's reload, and a new label joins the dropdown."""
+        self._user_code_reloaded(code, gain_names)
+
     def _user_code_reloaded(self, code: UserCode, gain_names: list[str]) -> None:
         """Watcher thread: a file's new version loaded; the sim thread switches to it, the
         panel rebuilds its gain widgets (GAINS may have changed)."""

@@ -350,8 +350,10 @@ class Runner:
     def may_probe(self, controller: Controller) -> bool:
         """Whether the margin's finite differences may call `controller`: always for a built-in
         law (a pure function of t, q, q̇), for anything else (a user's file or class) only
-        with `probe_user_code` (Scenario.probe_margin)."""
-        return self.probe_user_code or is_builtin_law(controller)
+        with `probe_user_code` (Scenario.probe_margin) or, for a function passed from Python,
+        when its `FunctionSpec` asks for it (`probe=True`: it probes a copy of itself)."""
+        asked = bool(getattr(getattr(controller, "spec", None), "probe", False))
+        return self.probe_user_code or asked or is_builtin_law(controller)
 
     @property
     def margin_probed(self) -> bool:

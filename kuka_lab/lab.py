@@ -88,8 +88,7 @@ class Lab:
         is the one running, it takes over at the next tick."""
         code = self._record(fn, gains)
         d = self.dashboard
-        d._user_code_reloaded(code, list(self.functions[code.label].gains))  # the file-reload path
-        d.panel.controller.options = d.panel._controller_names()
+        d.add_user_code(code, list(self.functions[code.label].gains))  # the file-reload path
         return code.label
 
     def set_controller(self, fn: Callable[..., Any] | FunctionSpec, gains: dict[str, Any] | None = None) -> str:
