@@ -174,7 +174,8 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     probe_margin: bool = False
 
     def __post_init__(self) -> None:
-        if not self.goals:  # (an unknown robot gets the course's: validation names the robot)
+        # (len(), not truth: goals may be a numpy array, checked like the list it holds by typed())
+        if len(self.goals) == 0:  # (an unknown robot gets the course's: validation names the robot)
             spec = ROBOTS.get(self.robot)
             self.goals = [list(g) for g in (spec.goals if spec is not None else _COURSE_GOALS)]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import shutil
 import zipfile
 from pathlib import Path
@@ -42,6 +43,8 @@ def folder(tmp_path, files) -> Path:
 def assert_same_metrics(opened, result, keys=SAME):
     for key in keys:
         want = result.metrics[key]
+        if isinstance(want, float) and math.isnan(want):  # (a user law's unprobed margin: null in run.json)
+            want = None
         assert opened.metrics[key] == (want if want is None else pytest.approx(want, rel=1e-12, abs=1e-15)), key
 
 
