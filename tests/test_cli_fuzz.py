@@ -28,7 +28,8 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from kuka_core.cli import main
-from kuka_core.export import RUN_FILES
+from kuka_core.cli.compare import COMPARE_RUNS
+from kuka_core.export import run_files
 
 OUTCOMES: Counter = Counter()
 FUZZ = settings(database=None, deadline=None, print_blob=True,
@@ -117,7 +118,7 @@ def check(suite: str, argv: list[str]) -> int:
                 names = sorted(p.name for p in out_dir.iterdir())
                 assert not any(n.startswith(".kuka-lab-export") for n in names), where
                 if argv[0] == "run":
-                    assert names == sorted(RUN_FILES), where
+                    assert names == sorted(run_files(replay=False)), where
             shutil.rmtree(out_dir, ignore_errors=True)
     OUTCOMES[(suite, {0: "result", 2: "refused", 3: "diverged"}[code])] += 1
     return code
@@ -236,8 +237,8 @@ RUN_BASES = [["run", "--controller", "pd", *TASK, "--json"],
              ["run", "--controller", "rrc", "--gains", '{"P": 20, "D": 20}', *TASK, "--engine", "python"],
              ["run", "--controller", "computed_torque", "--integrator", "rk4", "--substeps", "2", *TASK, "--json"],
              ["run", "--controller", "osc", "--duration", "0.05", "--dt", "0.001", "--max-log-gb", "0.05", "--json"],
-             ["run", "--controller", "pd", *TASK, "--out", "<OUT>", "--json"]]
-COMPARE_BASES = [["compare", "--goal", "0.5", "0.2", "0.6", *TASK, "--json"], ["compare", *TASK, "--out", "<OUT>"]]
+             ["run", "--controller", "pd", *TASK, "--out", "<OUT>", "--no-replay", "--json"]]
+COMPARE_BASES = [["compare", "--goal", "0.5", "0.2", "0.6", *TASK, "--json"], ["compare", *TASK, "--out", "<OUT>", "--no-replay"]]
 
 
 @settings(FUZZ, max_examples=250)
@@ -364,7 +365,7 @@ def test_compare_user_files_get_their_own_rows_and_folders(files):
     per file, each folder the run of its own file (or one line: a file given twice)."""
     root = fresh("files")
     argv = ["compare", "--segment-time", "0.02", "--hold-time", "0.01", "--dt", "0.001", "--out", str(root / "D"),
-            "--json"]
+            "--no-replay", "--json"]  # (replay.html has tests of its own: seconds per run here)
     sources = {}
     for k, (folders, name, ones) in enumerate(files):
         path = root.joinpath(*folders, name)
@@ -386,8 +387,8 @@ def test_compare_user_files_get_their_own_rows_and_folders(files):
     assert code == 0, err.getvalue()
     rows = json.loads(out.getvalue())
     labels = [r["label"] for r in rows]
-    assert len(labels) == len(set(labels)) == 6 + len(files)
-    for label in labels[6:]:
+    assert len(labels) == len(set(labels)) == len(COMPARE_RUNS) + len(files)
+    for label in labels[len(COMPARE_RUNS):]:
         session = json.loads((root / "D" / label / "session.json").read_text())
         embedded = session["scenario"]["user_code"][0]
         assert sources[embedded["filename"]] == embedded["source"]
