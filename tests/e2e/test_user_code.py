@@ -95,6 +95,8 @@ def test_saving_the_file_switches_the_running_controller_and_records_the_new_sou
     # (How soon is a figure for bench/, not an assertion: under load the watcher's wake-up
     # alone has taken seconds.)
     loop = user_dash.loop
+    loop.post("run_task")  # a reload is recorded in the session of a task run (a hold records nothing)
+    wait_until(lambda: loop.task_running, pg, what="the task run")
     save(files, PD_HALF)
     wait_until(lambda: loop.runner.controller.code.source == PD_HALF, pg, what="the reload")
     notification(pg, r"reloaded student_pd\.py").wait_for()
