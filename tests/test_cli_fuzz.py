@@ -474,7 +474,8 @@ def test_budget_and_out_refusals_come_before_the_first_tick(duration, dt, cap, m
         if out == "<DANGLING>":
             dangling.symlink_to(TMP / "nowhere")
         argv += ["--out", {"<DANGLING>": str(dangling), "<LONG>": str(TMP / ("x" * 300)),
-                           "<DEEP>": str(TMP / "/".join(["y" * 200] * 25))}.get(out, out)]
+                           "<DEEP>": str(TMP / "/".join(["y" * 200] * 25))}.get(out, out),
+                 "--no-replay"]  # (replay.html is tested on its own: seconds per accepted run here)
     ticks = {"n": 0}
     real = Runner.advance
 
