@@ -193,7 +193,7 @@ def test_compare_interrupted_in_run_3_of_6_keeps_runs_1_and_2_and_says_so(tmp_pa
     assert code == 130
     rows = json.loads(stdout)
     assert [r["label"] for r in rows] == ["pd", "rrc"]
-    assert f"stopped during run 3 of 6 ({third}); runs 1–2 of 6 are kept and written to {out}" in err
+    assert f"stopped during run 3 of {len(compare.COMPARE_RUNS)} ({third}); runs 1–2 of {len(compare.COMPARE_RUNS)} are kept and written to {out}" in err
     assert (out / "pd" / "log.npz").exists() and (out / "rrc" / "log.npz").exists() and (out / "compare.html").exists()
     assert not (out / third).exists()
 

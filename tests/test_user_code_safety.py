@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from kuka_core import Runner, Scenario, native
 from kuka_core.cli import main
+from kuka_core.export import RUN_FILES
 from kuka_core.user_controller import UserCode, UserCodeError
 
 ENGINES = ["python", "native"] if native.available() else ["python"]
@@ -370,4 +371,4 @@ def test_a_run_that_ends_normally_replaces_the_streamed_log_by_its_files(tmp_pat
     path = write(tmp_path, "fine.py", "def controller(t, q, dq):\n    return [0.0] * 7\n")
     code, _, err = run_cli(capfd, "run", "--controller", str(path), *SHORT, "--out", str(tmp_path / "o"))
     assert code == 0, err
-    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["log.csv", "log.npz", "report.html", "session.json"]
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == sorted(RUN_FILES)
