@@ -162,6 +162,8 @@ class SimLoop:
                       diverged=None if d is None else d.reason, diverged_at=None if d is None else float(d.t),
                       stopped_by=r.stopped_by, dt_auto=self.settings.dt is None,
                       controller_model=r.scenario.controller_model,
+                      growth_rate=(float(r.growth_rate) if r.controller.state.size and math.isfinite(r.growth_rate)
+                                   else None),  # (a pure law: the margin covers it)
                       warnings=list(r.warnings[-5:]), generation=self.generation, ticks=int(r.ticks),
                       task_end=float(r.goal_times[-1]) if self.task_running and r.goal_times else None)
 

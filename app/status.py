@@ -31,6 +31,9 @@ class Status(msgspec.Struct):
     stopped_by: str = "diverged"  # why `diverged` is set: "diverged" (a guard) or "user_code" (a user file failed)
     dt_auto: bool = True  # the control period is "auto (stable)"
     controller_model: str = "plant"  # the controller's model in the running run (Scenario.controller_model)
+    # ln ρ(A)/dt of the linearised tick over (q, q̇, law state) [1/s] for a law with state
+    # (stability.growth_rate; > 0.02 grows); None for a pure law, which the margin covers.
+    growth_rate: float | None = None
 
 
 class ResetReport(msgspec.Struct, frozen=True):

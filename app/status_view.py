@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import re
 
+from kuka_core.stability import GROWTH_UNSTABLE
+
 from .status import Status
 
 STATUS_ROWS = 5  # fixed: a longer state never wraps and moves the tabs below
@@ -57,7 +59,10 @@ def status_rows(st: Status, viewers: int) -> list[str]:
         (f"<b>stability margin</b> <span style='color:{color};font-weight:bold'>{m:.2f}</span>"
          f" (unstable ≥ 2) = dt·λmax(M⁻¹(D+dt·K/2))" if m >= 0 else
          "<b>stability margin</b> not probed (your code is called once per tick only; tick "
-         "<i>Probe my controller's margin</i> in Code, then Reset)"),
+         "<i>Probe my controller's margin</i> in Code, then Reset)")
+        + ("" if st.growth_rate is None else
+           f" · <b>growth</b> <span style='color:{'#c00000' if st.growth_rate > GROWTH_UNSTABLE else '#1a7f37'};"
+           f"font-weight:bold'>{st.growth_rate:.3g}/s</span> (law state; grows &gt; {GROWTH_UNSTABLE:g})"),
         f"<b>viewers</b> {viewers} · {st.model}" + (" · " + " · ".join(flags) if flags else ""),
     ]
     if st.diverged is not None and st.stopped_by == "user_code":  # nothing is lost: the failing tick did nothing

@@ -405,3 +405,27 @@ def test_robot_cache_keeps_the_current_and_the_last_robot_only():
     assert lp.cached_robots == ["iiwa14", "iiwa14-course"]
     lp.robot("panda")
     assert lp.cached_robots == ["iiwa14-course", "panda"]  # the current robot is never evicted
+
+
+def test_the_status_line_names_the_growth_rate_of_a_law_with_state_and_not_of_a_pure_law():
+    from kuka_lab_app.settings import Settings
+    from kuka_lab_app.status_view import status_rows
+
+    lp = SimLoop(Settings(robot="iiwa14-course", controller="pid"))
+    lp.start()
+    try:
+        end = time.perf_counter() + 10.0
+        while lp.status().growth_rate is None:  # the first margin update (at t = 0) computes it
+            assert time.perf_counter() < end, "no growth rate for pid"
+            time.sleep(0.01)
+        st = lp.status()
+        assert st.growth_rate < 0.02  # the default pid is stable on the course's arm
+        assert f"{st.growth_rate:.3g}/s" in status_rows(st, 1)[2]
+        lp.post("controller", {"name": "pd"})
+        while lp.status().controller != "pd":
+            assert time.perf_counter() < end + 10.0, "the switch to pd"
+            time.sleep(0.01)
+        st = lp.status()
+        assert st.growth_rate is None and "growth" not in status_rows(st, 1)[2]
+    finally:
+        lp.stop()
