@@ -266,7 +266,11 @@ class GainsPanel:
                 return
             values.append(v)
         for box, v in zip(gw.fields[key], values, strict=False):
-            box.value = format_number(v)
+            # Only a field whose text changes ("1e3" → "1000") is written back: a write to an
+            # unchanged neighbour would reach the browser later and overwrite what the user
+            # has started typing there since.
+            if box.value != format_number(v):
+                box.value = format_number(v)
         if spec.scalable:  # the label says what the group is now (×1 when typed back to the defaults)
             self._set_factor(gw, spec.group, factor_of(values, expand(gw.defaults[key], spec, self.robot.nq)))
         self.post(name, {key: values[0] if spec.kind == "scalar" else values}, e.client)

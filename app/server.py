@@ -326,7 +326,9 @@ class Dashboard:
                 if target is None:
                     self._export_status("the browser that asked left before the export was ready")
                     return
-                self.ui.call(target.send_file_download, f"kuka-lab-session-{stamp}.zip", payload, True)
+                # save_immediately by keyword: the third positional parameter is chunk_size (True = 1-byte parts)
+                self.ui.call(functools.partial(target.send_file_download, f"kuka-lab-session-{stamp}.zip", payload,
+                                               save_immediately=True))
                 self._export_status(f"exported {len(payload) / 1e6:.1f} MB ({len(result.log)} rows, {', '.join(files)})")
             except Exception as exc:  # the UI says what happened; the server stays up
                 self.stats.errors.append(traceback.format_exc(limit=4))

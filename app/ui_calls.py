@@ -79,6 +79,20 @@ class UiCalls:
         with contextlib.suppress(RuntimeError):  # the loop is closed: the server stopped, nobody to show it to
             self._loop.call_soon_threadsafe(self._run, fn, args)
 
+    def wait(self, timeout: float = 5.0) -> bool:
+        """Block until every call queued so far has run (a barrier: the queue is FIFO), for a
+        caller from Python that must see its writes applied, such as `kuka_lab.Lab` adding a
+        controller to the dropdown before it selects it. Returns False if `timeout` seconds
+        passed first (a stopped or busy loop); on the loop itself or without one, at once."""
+        if self._loop is None or self.on_loop():
+            return True
+        done = threading.Event()
+        try:
+            self._loop.call_soon_threadsafe(done.set)
+        except RuntimeError:  # the loop is closed: nothing queued will run
+            return False
+        return done.wait(timeout)
+
     def latest(self, key: str, fn: Callable[[], Any]) -> None:
         """As `call`, but only the newest pending call for `key` runs (older ones are dropped)."""
         if self._loop is None or self.on_loop():

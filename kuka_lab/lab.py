@@ -89,6 +89,7 @@ class Lab:
         code = self._record(fn, gains)
         d = self.dashboard
         d.add_user_code(code, list(self.functions[code.label].gains))  # the file-reload path
+        d.ui.wait()  # the dropdown has the label when this returns (the panel writes on viser's loop)
         return code.label
 
     def set_controller(self, fn: Callable[..., Any] | FunctionSpec, gains: dict[str, Any] | None = None) -> str:
@@ -97,7 +98,8 @@ class Lab:
         label = self.add_controller(fn, gains)
         if self.dashboard.loop.runner.controller.name != label:
             self.dashboard.loop.post("controller", {"name": label})
-            self.dashboard.panel.controller.value = label
+            self.dashboard.ui.call(setattr, self.dashboard.panel.controller, "value", label)
+            self.dashboard.ui.wait()
         return label
 
 

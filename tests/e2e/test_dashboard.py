@@ -18,7 +18,6 @@ import time
 import zipfile
 
 import numpy as np
-import pytest
 from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
     choose,
     close_notifications,
@@ -111,9 +110,6 @@ def test_run_task_reaches_goal_1_at_5_s_and_screenshot(page, dash, screenshot_pa
     assert np.all(np.isfinite(w["q"])) and np.all(np.isfinite(w["tau"]))
 
 
-@pytest.mark.xfail(reason="known regression of this round's merges, not yet found: after a recorded gain change the "
-                          "Export button's download never reaches the page (120 s); the same re-run and bundle from a "
-                          "thread of the dashboard's process take ~1 s. Open in issue 18's note.", strict=False)
 def test_export_downloads_a_session_that_loads(page, dash):
     from kuka_core.session import parse_session
 

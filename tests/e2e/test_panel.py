@@ -149,6 +149,7 @@ def test_typed_numbers_apply_on_enter_or_blur_only_and_errors_are_in_words(pg, c
     assert np.allclose(gains_of(course_dash, "P"), 100.0), "a keystroke applied a gain"
     field.press("Enter")
     wait_until(lambda: math.isclose(gains_of(course_dash, "P")[0], 1000.0), pg, what="P of joint 1 = 1e3")
+    wait_until(lambda: field.input_value() == "1000", pg, what="the field rewritten as 1000")
 
     other = form_field(pg, "P (joint stiffness)", "joint 2")
     other.fill("-0.5")
