@@ -24,7 +24,7 @@ import numpy as np
 import viser
 
 from kuka_core.ik import solve_ik
-from kuka_core.robot import Robot
+from kuka_core.robot import Robot, default_goals
 from kuka_core.user_controller import UserCode, set_call_guard
 
 from .loop import Settings, SimLoop
@@ -236,7 +236,8 @@ class Dashboard:
         return None
 
     def _reset_goals(self) -> None:
-        """Put every goal back where the dashboard started (the course's goals)."""
+        """Put every goal back to its default: where the dashboard started (the arm's own
+        task, `RobotSpec.goals`, unless it was given goals), after an arm switch that arm's."""
         for k, g in enumerate(self._default_goals[:len(self.goals)]):
             self.goals[k].position = g
             res = solve_ik(self._ik_robot, self.goals[k].position, q_init=None, tol=1e-3, max_iters=100, restarts=2)
@@ -349,6 +350,13 @@ class Dashboard:
         self._push_robot = robot.clone()
         self.scene.set_robot(robot)
         self.scene.trail.clear()
+        # Goals the user has not moved become the new arm's own default task (another arm's
+        # may be out of its reach); moved ones stay where the user put them.
+        untouched = all(np.allclose(g.position, d) for g, d in zip(self.goals, self._default_goals, strict=False))
+        self._default_goals = default_goals(robot.name)
+        if untouched:
+            for goal, g in zip(self.goals, self._default_goals, strict=False):
+                goal.position = np.asarray(g, dtype=float)
         self._refresh_goals()
         self.plot_panel.remove()
         self.plot_panel, self.plots = self._build_plot_panel(robot)

@@ -18,10 +18,10 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from kuka_core.robot import default_goals
 from kuka_core.scenario import Scenario
 from kuka_core.user_controller import UserCode
 
-DEFAULT_GOALS: tuple[tuple[float, float, float], ...] = ((0.7, 0.2, 0.7), (0.3, 0.5, 0.9))
 """The course's two goals [m] (what the dashboard starts with)."""
 
 
@@ -90,7 +90,7 @@ class Settings:
     robot: str = "iiwa14"
     controller: str = "pd"
     gains: OwnedGains = field(default_factory=OwnedGains)  # per controller: the user's overrides
-    goals: list[list[float]] = field(default_factory=lambda: [list(g) for g in DEFAULT_GOALS])
+    goals: list[list[float]] = field(default_factory=list)  # []: the robot's own (RobotSpec.goals)
     segment_time: float = 5.0
     dt: float | None = None  # None: auto (stable period for the controller)
     gravity_comp: bool | None = None
@@ -106,6 +106,8 @@ class Settings:
     def __post_init__(self) -> None:
         if not isinstance(self.gains, OwnedGains):  # (a plain dict given by a caller)
             self.gains = OwnedGains(self.gains)
+        if len(self.goals) == 0:
+            self.goals = default_goals(self.robot)
 
     def scenario(self) -> Scenario:
         """The scenario a Run task / Reset builds from these choices (a live hold of an hour)."""
@@ -118,4 +120,4 @@ class Settings:
                         user_code=list(self.user_code.values()), probe_margin=self.probe_margin, hold_time=3600.0)
 
 
-__all__ = ["DEFAULT_GOALS", "OwnedGains", "OwnershipError", "Settings"]
+__all__ = ["OwnedGains", "OwnershipError", "Settings"]

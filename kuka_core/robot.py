@@ -93,6 +93,13 @@ ROBOTS: dict[str, RobotSpec] = {
 }
 
 
+def default_goals(robot: str) -> list[list[float]]:
+    """The default task's goals [m] (world frame) of `robot`: its `RobotSpec.goals`, the
+    course's for an arm without a spec (a URDF path: validation names it elsewhere)."""
+    spec = ROBOTS.get(robot)
+    return [list(map(float, g)) for g in (spec.goals if spec is not None else COURSE_GOALS)]
+
+
 def symmetrize_upper(A: np.ndarray) -> np.ndarray:
     """A full symmetric matrix from one whose upper triangle is filled (CRBA, Minverse).
 

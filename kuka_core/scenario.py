@@ -40,7 +40,7 @@ from .events import (
     check_segment_times,
 )
 from .robot import COURSE_GOALS as _COURSE_GOALS
-from .robot import ROBOTS
+from .robot import default_goals
 from .sim import SimOptions
 from .user_controller import UserCode
 
@@ -176,8 +176,7 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     def __post_init__(self) -> None:
         # (len(), not truth: goals may be a numpy array, checked like the list it holds by typed())
         if len(self.goals) == 0:  # (an unknown robot gets the course's: validation names the robot)
-            spec = ROBOTS.get(self.robot)
-            self.goals = [list(g) for g in (spec.goals if spec is not None else _COURSE_GOALS)]
+            self.goals = default_goals(self.robot)
 
     def user_controller(self, label: str) -> UserCode | None:
         """The embedded user controller named `label`, if any."""

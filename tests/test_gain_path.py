@@ -196,3 +196,33 @@ def test_reset_says_whose_gains_it_runs_with():
     assert "Restore default gains and reset" in mine and "kept" not in mine
     assert msgspec.json.decode(msgspec.json.encode(ResetReport(defaults=True, changed=(), margin=0.1, **base)),
                                type=ResetReport).defaults
+
+
+# -- each arm's own default task -----------------------------------------------------------------
+
+def test_the_dashboard_starts_on_the_arms_own_goals_and_a_switch_moves_only_untouched_goals():
+    from kuka_lab_app.server import Dashboard
+
+    from kuka_core.robot import ROBOTS
+
+    dash = Dashboard(host="127.0.0.1", port=free_port(), robot="ur5")
+    dash.start()
+    try:
+        ur5 = np.array(ROBOTS["ur5"].goals)
+        assert np.allclose([g.position for g in dash.goals], ur5)
+        assert np.allclose(dash.loop.settings.goals, ur5)  # what the next Run task runs
+        dash._change_robot("z1")
+        z1 = np.array(ROBOTS["z1"].goals)
+        wait_until(lambda: dash.loop.robot().name == "z1" and np.allclose([g.position for g in dash.goals], z1),
+                   timeout=60, what="the z1's goals after the switch")
+        wait_until(lambda: np.allclose(dash.loop.settings.goals, z1), timeout=30, what="the goals sent to the loop")
+        moved = np.array([0.2, 0.1, 0.35])
+        dash.goals[0].position = moved
+        dash._goal_moved(0, moved)
+        dash._change_robot("xarm7")
+        wait_until(lambda: dash.loop.robot().name == "xarm7"
+                   and np.allclose(dash.loop.settings.goals, [moved, z1[1]]), timeout=60,
+                   what="the moved goal kept on the xarm7")
+    finally:
+        dash.stop()
+    assert dash.stats.errors == []
