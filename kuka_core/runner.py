@@ -91,6 +91,10 @@ class Runner:
         self.options = SimOptions(dt=self.dt, substeps=scenario.substeps, integrator=scenario.integrator,
                                   gravity_comp=gravity_comp, joint_damping=scenario.joint_damping,
                                   saturate=scenario.saturate, joint_limits=scenario.joint_limits)
+        if scenario.max_velocity is not None:
+            self.options.max_velocity = float(scenario.max_velocity)
+        if scenario.max_acceleration is not None:
+            self.options.max_acceleration = float(scenario.max_acceleration)
         self.sim = Simulator(self.robot, self.options, self.q_start)
         self.plan = self.controller.plan(0.0, self.q_start, goals, scenario.segment_times())
         self.warnings: list[str] = self.plan.warnings()

@@ -172,6 +172,12 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # prints discarded). Off by default: user code is called exactly once per tick. Built-in
     # laws are always probed. (Optional, so sessions without it read as before.)
     probe_margin: bool = False
+    # The divergence guard's bounds: a run stops when |q̇| > max_velocity [rad/s] or |q̈| >
+    # max_acceleration [rad/s²] (or a value is non-finite). None: the simulator's defaults
+    # (SimOptions: 100 rad/s, 1e6 rad/s²). kuka_lab.course widens them to a runaway-only
+    # guard, as its loop has none; the session records them so a re-run stops where it did.
+    max_velocity: float | None = None
+    max_acceleration: float | None = None
 
     def __post_init__(self) -> None:
         # (len(), not truth: goals may be a numpy array, checked like the list it holds by typed())
@@ -250,6 +256,10 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             raise ScenarioError(f"controller_model 'course' needs an iiwa14 arm (the course's inertias are the "
                              f"iiwa's), got robot {s.robot!r}")
         SimOptions(substeps=s.substeps, integrator=s.integrator, joint_limits=s.joint_limits).validate()
+        for name, bound, unit in (("max_velocity", s.max_velocity, "rad/s"), ("max_acceleration", s.max_acceleration,
+                                                                              "rad/s²")):
+            if bound is not None and not (math.isfinite(bound) and bound > 0):
+                raise ScenarioError(f"{name} (the divergence guard) must be a finite number > 0 {unit}, got {bound}")
 
 
 def _builtin(value: Any) -> Any:

@@ -114,15 +114,6 @@ class Simulator:
         self.robot.set_armature(armature)
         self.model, self.data = self.robot.model, self.robot.data
 
-    def set_guard(self, max_velocity: float, max_acceleration: float) -> None:
-        """The guard's bounds [rad/s, rad/s²] from the next step on (an engine reads them at
-        its next `sync`): kuka_lab.course widens them so only a runaway state stops its run."""
-        if not (max_velocity > 0 and max_acceleration > 0):
-            raise ValueError(f"the guard's bounds must be > 0, got {max_velocity}, {max_acceleration}")
-        self.options.max_velocity, self.options.max_acceleration = float(max_velocity), float(max_acceleration)
-        self._v2_max = self.options.max_velocity ** 2
-        self._a2_max = self.options.max_acceleration ** 2
-
     def reset(self, q0: np.ndarray | None = None, dq0: np.ndarray | None = None, t0: float = 0.0) -> None:
         """Back to (q0, dq0) at t0 (default: home at rest)."""
         self.q = self.robot.home() if q0 is None else self.robot.check_q(q0, "q0").copy()

@@ -389,15 +389,16 @@ def simulate_robot(robot_controller: Callable[..., Any], T: float = 10., gravity
     home = [float(v) for v in _robot().ee_position(np.zeros(7))]
     scenario = Scenario(robot=ROBOT, controller=code.label, user_code=[code], dt=DT, duration=n * DT,
                         goals=[home], segment_time=n * DT, hold_time=0.0, saturate=False, joint_limits="ignore",
-                        gravity_comp=gravity_comp, rotor_inertia=False)
+                        gravity_comp=gravity_comp, rotor_inertia=False,
+                        # The course's loop has no guard: stop only a runaway state, far past any
+                        # arm's motion (recorded in the session: its re-run stops where this did).
+                        max_velocity=RUNAWAY_VELOCITY, max_acceleration=RUNAWAY_ACCELERATION)
     try:
         runner = Runner(scenario, functions={code.label: spec})
     except UserCodeError as exc:
         raise CourseError(str(exc)) from None
     except (ScenarioError, LogBudgetError) as exc:
         raise CourseError(f"simulate_robot(T = {T!r}): {exc}") from None
-    # The course's loop has no guard: stop only a runaway state, far past any arm's motion.
-    runner.sim.set_guard(RUNAWAY_VELOCITY, RUNAWAY_ACCELERATION)
     ctrl = runner.controller
     assert isinstance(ctrl, FunctionController)
     runner.backend.sync(ctrl)

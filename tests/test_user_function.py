@@ -142,6 +142,24 @@ def test_course_export_re_runs_bit_for_bit(tmp_path, fast):
         np.testing.assert_array_equal(log[k], result.log.column(k), err_msg=k)
 
 
+def spins_the_wrist(t, joint_positions, joint_velocities):
+    tau = 100.0 * (0.0 - joint_positions) - 5.0 * joint_velocities  # the arm held …
+    tau[6, 0] = 0.05 * (200.0 - joint_velocities[6, 0])  # … the last link spun up to 200 rad/s
+    return tau
+
+
+def test_a_course_run_past_the_default_guard_re_runs_from_its_session_without_stopping(tmp_path, fast):
+    result = course.simulate_robot(spins_the_wrist, T=0.5)
+    dq = result.log.column("dq")
+    assert not result.diverged and np.abs(dq[:, 6]).max() > 100.0  # past kuka-lab's default 100 rad/s guard
+    assert result.scenario.max_velocity == course.RUNAWAY_VELOCITY  # the course's runaway-only guard, recorded
+    path = course.export(tmp_path / "spin.session.json")
+    out = tmp_path / "rerun"
+    assert main(["run", "--session", str(path), "--allow-code", "--no-replay", "--out", str(out)]) == 0
+    log = np.load(out / "log.npz")
+    np.testing.assert_array_equal(log["dq"], dq)  # every tick, none stopped by a narrower guard
+
+
 MODEL = pin.buildModelFromUrdf(str(Path(course.__file__).resolve().parents[1] / "kuka_core" / "models"
                                      / "course-iiwa.urdf"))
 
