@@ -27,11 +27,10 @@ from kuka_core.sim import SimOptions, Simulator
 
 # The bundled URDFs (MuJoCo loads these files as they are; the energy bounds are theirs);
 # the checks that need no bound per arm run on every available robot (`any_robot`).
-# iiwa14-course-exact (the course's own file, `proxy`: limits and meshes borrowed from
-# iiwa14-course) is left out: it has no energy bounds of its own yet, and its damping check at
-# the hanging pose (past the borrowed joint-2 limit) fails — an open item; its dynamics are
-# checked against the course's own loop, tick by tick, in tests/test_course.py.
-ROBOT_NAMES = [name for name, spec in ROBOTS.items() if spec.bundled and spec.proxy is None]
+# iiwa14-course-exact is the course's own file (`proxy`: limits and meshes borrowed from
+# iiwa14-course); it declares no joint damping, so the damping check runs on the others and
+# `test_the_damping_switch_changes_nothing_on_an_arm_without_damping` covers it.
+ROBOT_NAMES = [name for name, spec in ROBOTS.items() if spec.bundled]
 # (robot, rotor inertia): the iiwa14 as shipped (rotor inertia on), links only, the course's arm.
 MODEL_CASES = [("iiwa14", True), ("iiwa14", False), ("iiwa14-course", False)]
 # MuJoCo's URDF importer: keep every link as its own body and the inertias as written.
@@ -200,7 +199,9 @@ def test_external_force_torque_is_jacobian_transpose_like_mujoco_apply_ft(engine
 
 # max|E − E0| [J] over 5 s at 1 ms for semi-implicit Euler, ~2.5× the measured value.
 EULER_ENERGY_BOUND_J = {("iiwa14", "zero_g"): 5e-4, ("iiwa14-course", "zero_g"): 2e-4,
-                        ("iiwa14", "hanging"): 7e-4, ("iiwa14-course", "hanging"): 3e-2}
+                        ("iiwa14", "hanging"): 7e-4, ("iiwa14-course", "hanging"): 3e-2,
+                        # measured 6.2e-5 and 1.3e-2 J (the course's file: iiwa14-course's links, its CoM unrounded)
+                        ("iiwa14-course-exact", "zero_g"): 1.5e-4, ("iiwa14-course-exact", "hanging"): 3e-2}
 RK4_ENERGY_BOUND_J = 1e-9
 
 
@@ -237,6 +238,8 @@ def test_semi_implicit_euler_energy_error_is_first_order_in_dt(robot):
 @pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
 def test_viscous_damping_dissipates_energy_monotonically_as_much_as_it_removes(robot, integrator):
     """dE/dt = −q̇ᵀDq̇ with zero torque: E never rises, and the drop equals ∫q̇ᵀDq̇ dt."""
+    if not robot.damping.any():
+        pytest.skip(f"{robot.name}'s URDF declares no joint damping (checked by the test after this one)")
     dt = 1e-3
     sim = free_sim(robot, Q_HANGING, np.full(robot.nq, 0.5), integrator, dt=dt, joint_damping=True)
     energies, dissipated, dq_prev = [sim.energy()], 0.0, sim.dq.copy()
@@ -251,6 +254,19 @@ def test_viscous_damping_dissipates_energy_monotonically_as_much_as_it_removes(r
     assert energies[0] - energies[-1] > 0.1
     rel = abs((energies[0] - energies[-1]) - dissipated) / dissipated
     assert rel < (1e-3 if integrator == "rk4" else 1e-2), rel  # measured 8e-5 / 2.4e-3
+
+
+def test_the_damping_switch_changes_nothing_on_an_arm_without_damping():
+    """The course's own URDF declares damping 0 on every joint: the switch must add nothing
+    (and the arm, unforced, keeps its energy to the integrator's error, as in the test above)."""
+    robot = load_robot("iiwa14-course-exact", with_visuals=False)
+    assert not robot.damping.any()
+    damped, free = (free_sim(robot, Q_HANGING, np.full(robot.nq, 0.5), "rk4", joint_damping=on) for on in (True, False))
+    for _ in range(2000):
+        damped.step(np.zeros(robot.nq))
+        free.step(np.zeros(robot.nq))
+    np.testing.assert_array_equal(damped.dq, free.dq)
+    assert np.abs(damped.dq).max() > 0.1 and abs(damped.energy() - free_sim(robot, Q_HANGING, np.full(robot.nq, 0.5)).energy()) < 1e-8
 
 
 def test_work_of_a_constant_torque_is_the_energy_gained(robot):
