@@ -178,6 +178,20 @@ def scale_thumb(page, group: str):
     return page.locator(f'[id="{label.get_attribute("for")}"]').get_by_role("slider")
 
 
+def form_field(page, form_label: str, field_label: str):
+    """The text input `field_label` inside the visible form headed `form_label`."""
+    form = page.locator("form").filter(has_text=form_label).locator("visible=true").first
+    return text_field(form, field_label)
+
+
+def gains_of(dash, key: str):
+    """The running controller's gain `key`, one value per joint (a scalar gain broadcast)."""
+    import numpy as np
+
+    r = dash.loop.runner
+    return np.broadcast_to(np.asarray(getattr(r.controller.gains, key), dtype=float), (r.robot.nq,))
+
+
 def notification(page, pattern: str):
     return page.locator(".mantine-Notification-root").filter(has_text=re.compile(pattern)).first
 

@@ -1,7 +1,6 @@
 """The dashboard's gain bugs of issue 17 (item 5), each as a student met it, in real Chromium.
 
-One dashboard on iiwa14 (its own, not the session's) and one tab for the module; each test
-leaves pd selected with its default gains, the period on auto and the arm on iiwa14.
+A fresh dashboard on iiwa14 and a fresh tab for each test (conftest.py says why).
 """
 
 from __future__ import annotations
@@ -12,11 +11,10 @@ import re
 import numpy as np
 import pytest
 from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
-    TIMEOUT_MS,
-    VIEWPORT,
     choose,
     close_notifications,
-    free_port,
+    form_field,
+    gains_of,
     notification,
     open_tab,
     text_field,
@@ -27,41 +25,17 @@ from kuka_core.controllers import make_controller
 from kuka_core.robot import load_robot
 
 
-@pytest.fixture(scope="module")
-def gdash():
-    from kuka_lab_app.server import Dashboard
-
-    dashboard = Dashboard(host="127.0.0.1", port=free_port(), robot="iiwa14")
-    dashboard.start()
-    yield dashboard
-    dashboard.stop()
-
-
-@pytest.fixture(scope="module")
-def gtab(browser, gdash):
-    page = browser.new_page(viewport=VIEWPORT)
-    page.set_default_timeout(TIMEOUT_MS)
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.goto(gdash.url)
-    page.get_by_role("button", name="Run task").wait_for()
-    yield page, errors
-    page.close()
+@pytest.fixture
+def gdash(dash):
+    """conftest's fresh dashboard, on iiwa14 (the default arm)."""
+    assert dash.loop.runner.robot.name == "iiwa14"
+    return dash
 
 
 @pytest.fixture
-def pg(gtab, gdash):
-    page, errors = gtab
-    n = len(errors)
-    yield page
-    assert errors[n:] == []
-    assert gdash.stats.errors == [] and list(gdash.loop.errors) == []
-    assert gdash.loop.alive
-
-
-def gains_of(dash, key: str) -> np.ndarray:
-    r = dash.loop.runner
-    return np.broadcast_to(np.asarray(getattr(r.controller.gains, key), dtype=float), (r.robot.nq,))
+def pg(page):
+    """conftest's checked tab (no page errors, no server-side errors after the test)."""
+    return page
 
 
 def defaults(robot: str, key: str, rotor_inertia: bool = True) -> np.ndarray:
@@ -69,9 +43,6 @@ def defaults(robot: str, key: str, rotor_inertia: bool = True) -> np.ndarray:
     return np.asarray(getattr(make_controller("pd", arm, {}).gains, key), dtype=float)
 
 
-def form_field(page, form_label: str, field_label: str):
-    form = page.locator("form").filter(has_text=form_label).locator("visible=true").first
-    return text_field(form, field_label)
 
 
 def restore(page, dash) -> None:

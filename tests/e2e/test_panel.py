@@ -13,11 +13,11 @@ import re
 import numpy as np
 import pytest
 from conftest import (  # tests/e2e/conftest.py (rootdir-relative import)
-    TIMEOUT_MS,
-    VIEWPORT,
     choose,
     close_notifications,
+    form_field,
     free_port,
+    gains_of,
     notification,
     open_tab,
     scale_thumb,
@@ -33,7 +33,8 @@ def is_orange(css_rgb: str) -> bool:
 
 
 @pytest.fixture
-def course_dash():
+def dash():
+    """The test's dashboard (conftest's `page` opens it): on iiwa14-course."""
     from kuka_lab_app.server import Dashboard
 
     dashboard = Dashboard(host="127.0.0.1", port=free_port(), robot="iiwa14-course")
@@ -42,41 +43,15 @@ def course_dash():
     dashboard.stop()
 
 
-def new_page(browser, dash):
-    page = browser.new_page(viewport=VIEWPORT)
-    page.set_default_timeout(TIMEOUT_MS)
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.goto(dash.url)
-    page.get_by_role("button", name="Run task").wait_for()
-    return page, errors
+@pytest.fixture
+def course_dash(dash):
+    return dash
 
 
 @pytest.fixture
-def tab(browser, course_dash):
-    page, errors = new_page(browser, course_dash)
-    yield page, errors
-    page.close()
-
-
-@pytest.fixture
-def pg(tab, course_dash):
-    page, errors = tab
-    n = len(errors)
-    yield page
-    assert errors[n:] == []
-    assert course_dash.stats.errors == [] and list(course_dash.loop.errors) == []
-    assert course_dash.loop.alive
-
-
-def form_field(page, form_label: str, field_label: str):
-    """The text input `field_label` inside the visible form headed `form_label`."""
-    form = page.locator("form").filter(has_text=form_label).locator("visible=true").first
-    return text_field(form, field_label)
-
-
-def gains_of(dash, key: str) -> np.ndarray:
-    return np.broadcast_to(np.asarray(getattr(dash.loop.runner.controller.gains, key), dtype=float), (7,))
+def pg(page):
+    """conftest's checked tab (no page errors, no server-side errors after the test)."""
+    return page
 
 
 def restore_pd_defaults(page, dash) -> None:
@@ -269,8 +244,8 @@ def test_status_keeps_its_height_one_primary_button_distinct_damping_names_and_r
 
 # -- item 10: a shared session is announced -----------------------------------------------------
 
-def test_another_viewers_change_is_named_and_the_viewers_are_counted(pg, browser, course_dash):
-    other, errors = new_page(browser, course_dash)
+def test_another_viewers_change_is_named_and_the_viewers_are_counted(pg, open_page, course_dash):
+    other, errors = open_page()
     try:
         status = pg.locator("[data-testid=kuka-status]")
         wait_until(lambda: "viewers 2" in status.inner_text(), pg, what="two viewers in the status line")
