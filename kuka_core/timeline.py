@@ -11,12 +11,13 @@ an event past the last row never happened (the run stopped before).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from itertools import pairwise
 
 import numpy as np
 
-from .events import ControllerEvent, ForceEvent, GoalsEvent
+from .events import AnyEvent, ControllerEvent, ForceEvent, GoalsEvent
 from .scenario import Scenario
 
 MIN_SEGMENT_AFTER_CHANGE_S = 0.5  # the Runner's shortest re-planned segment [s] (Runner._plan_remaining)
@@ -79,41 +80,34 @@ def goal_schedules(scenario: Scenario, t: np.ndarray) -> list[tuple[float, GoalS
     return out
 
 
-def goal_positions(scenario: Scenario, t: np.ndarray) -> list[tuple[float, np.ndarray]]:
-    """(time [s], goals shown (K, 3) [m]) whenever the goals move: t = 0 and each goals
-    event inside the log (a controller switch keeps them where they are)."""
-    out = [(0.0, np.asarray(scenario.goals, dtype=float))]
+def events_in_log(scenario: Scenario, t: np.ndarray) -> Iterator[tuple[float, AnyEvent]]:
+    """(time [s], event) for the scenario's events in step order, up to the log's last row
+    (a run that stopped early logged none of the later ones)."""
     for event in sorted(scenario.typed().events, key=lambda e: e.step):
         at = event_time(event.step, t)
         if at is None:
-            break
-        if isinstance(event, GoalsEvent):
-            out.append((at, np.asarray(event.data.goals, dtype=float)))
-    return out
+            return
+        yield at, event
+
+
+def goal_positions(scenario: Scenario, t: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """(time [s], goals shown (K, 3) [m]) whenever the goals move: t = 0 and each goals
+    event inside the log (a controller switch keeps them where they are)."""
+    return [(0.0, np.asarray(scenario.goals, dtype=float))] + [
+        (at, np.asarray(e.data.goals, dtype=float)) for at, e in events_in_log(scenario, t) if isinstance(e, GoalsEvent)]
 
 
 def forces(scenario: Scenario, t: np.ndarray) -> list[tuple[float, np.ndarray]]:
     """(time [s], push on the end effector [N]) at each force event inside the log."""
-    out: list[tuple[float, np.ndarray]] = []
-    for event in sorted(scenario.typed().events, key=lambda e: e.step):
-        at = event_time(event.step, t)
-        if at is None:
-            break
-        if isinstance(event, ForceEvent):
-            out.append((at, np.asarray(event.data.force, dtype=float)))
-    return out
+    return [(at, np.asarray(e.data.force, dtype=float)) for at, e in events_in_log(scenario, t)
+            if isinstance(e, ForceEvent)]
 
 
 def final_controller(scenario: Scenario, t: np.ndarray) -> str:
     """The name of the controller in force at the end of the log."""
-    name = scenario.controller
-    for event in sorted(scenario.typed().events, key=lambda e: e.step):
-        if event_time(event.step, t) is None:
-            break
-        if isinstance(event, ControllerEvent):
-            name = event.data.name
-    return name
+    names = [e.data.name for _, e in events_in_log(scenario, t) if isinstance(e, ControllerEvent)]
+    return names[-1] if names else scenario.controller
 
 
-__all__ = ["GoalSchedule", "event_time", "final_controller", "forces", "goal_positions", "goal_schedules",
+__all__ = ["GoalSchedule", "event_time", "events_in_log", "final_controller", "forces", "goal_positions", "goal_schedules",
            "initial_schedule"]

@@ -151,6 +151,25 @@ def user_code_arg(value: str) -> UserCode | None:
         raise UsageError(str(exc)) from None
 
 
+def _add_plant_args(p: argparse.ArgumentParser) -> None:
+    """The plant's switches shared by run and sweep (compare runs every law on the default plant)."""
+    p.add_argument("--no-gravity-comp", action="store_true", help="the simulator adds no g(q) (default: on for pd/rrc/computed_torque)")
+    p.add_argument("--no-saturate", action="store_true", help="do not clip torques at the effort limits")
+    p.add_argument("--joint-limits", choices=["clamp", "ignore"], help="at a joint limit: inelastic stop (default) or ignore")
+
+
+def _plant_changes(args: argparse.Namespace) -> dict[str, Any]:
+    """Scenario fields set by `_add_plant_args`' flags (only those given)."""
+    changes: dict[str, Any] = {}
+    if args.no_gravity_comp:
+        changes["gravity_comp"] = False
+    if args.no_saturate:
+        changes["saturate"] = False
+    if args.joint_limits:
+        changes["joint_limits"] = args.joint_limits
+    return changes
+
+
 def _task_changes(args: argparse.Namespace) -> dict[str, Any]:
     """Scenario fields given explicitly by the task flags shared by run and compare."""
     changes: dict[str, Any] = {}

@@ -27,6 +27,7 @@ from ..user_controller import UserCode
 from ._common import EXIT_CODES, EXIT_FAILED, Interrupted, UsageError, emit, emit_json, note
 from ._task import (
     RunInterrupted,
+    _add_plant_args,
     _add_task_args,
     _call_timeout,
     _check_budget,
@@ -35,6 +36,7 @@ from ._task import (
     _keep_partial,
     _max_log_bytes,
     _parse_gains,
+    _plant_changes,
     _simulate,
     _task_changes,
     keeping_rows,
@@ -68,9 +70,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                      help="run a session that embeds a user's controller source (that is executing its code)")
     run.add_argument("--gains", metavar="JSON", help='gain overrides as a JSON object, e.g. \'{"P": 100, "D": [2, 2, 2, 2, 2, 2, 2]}\'')
     run.add_argument("--no-damping", action="store_true", help="no joint damping: impedance without -D*dq (see below)")
-    run.add_argument("--no-gravity-comp", action="store_true", help="the simulator adds no g(q) (default: on for pd/rrc/computed_torque)")
-    run.add_argument("--no-saturate", action="store_true", help="do not clip torques at the effort limits")
-    run.add_argument("--joint-limits", choices=["clamp", "ignore"], help="at a joint limit: inelastic stop (default) or ignore")
+    _add_plant_args(run)
     run.add_argument("--session", metavar="FILE", help="re-run a session.json (flags given too override it)")
     _add_task_args(run, "write session.json, log.csv, log.npz, run.json, report.html and replay.html there")
     run.set_defaults(func=cmd_run)
@@ -188,12 +188,7 @@ def _run_scenario(args: argparse.Namespace) -> Scenario:
         changes["joint_damping"] = False
         if (changes.get("controller") or base.controller) == "impedance":
             gains["joint_damping"] = False
-    if args.no_gravity_comp:
-        changes["gravity_comp"] = False
-    if args.no_saturate:
-        changes["saturate"] = False
-    if args.joint_limits:
-        changes["joint_limits"] = args.joint_limits
+    changes.update(_plant_changes(args))
     return _checked(msgspec.structs.replace(base, gains=gains, **changes))
 
 

@@ -14,7 +14,7 @@ from ..sweep.grid import Axis, parse_axis
 from ..sweep.spec import make_study, read_study_file, study_parts
 from ..sweep.study import CONFIRM_ABOVE, Study
 from ._common import EXIT_FAILED, EXIT_OK, Interrupted, UsageError, emit, emit_json
-from ._task import _add_task_args, _max_log_bytes, _parse_gains, _task_changes
+from ._task import _add_plant_args, _add_task_args, _max_log_bytes, _parse_gains, _plant_changes, _task_changes
 
 BEST_SHOWN = 5
 
@@ -59,9 +59,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--samples", type=int, metavar="N", help="N random runs from the axes instead of the grid")
     p.add_argument("--seed", type=int, metavar="S", help="seed of --samples (default 0)")
     p.add_argument("--gains", metavar="JSON", help='fixed gains for every run, e.g. \'{"P": 100}\'')
-    p.add_argument("--no-gravity-comp", action="store_true", help="the simulator adds no g(q)")
-    p.add_argument("--no-saturate", action="store_true", help="do not clip torques at the effort limits")
-    p.add_argument("--joint-limits", choices=["clamp", "ignore"], help="at a joint limit: inelastic stop or ignore")
+    _add_plant_args(p)
     p.add_argument("--workers", type=int, metavar="N", help="processes (default: every core; 0: in this process)")
     p.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="local process pool (default) or Ray (pip install 'kuka-lab[cluster]')")
@@ -87,12 +85,7 @@ def study_from_args(args: argparse.Namespace) -> Study:
     except SweepError as exc:
         raise UsageError(str(exc)) from None
     changes = _task_changes(args)
-    if args.no_gravity_comp:
-        changes["gravity_comp"] = False
-    if args.no_saturate:
-        changes["saturate"] = False
-    if args.joint_limits:
-        changes["joint_limits"] = args.joint_limits
+    changes.update(_plant_changes(args))
     if len(args.controller) == 1:
         changes["controller"] = args.controller[0]
     elif args.controller:
