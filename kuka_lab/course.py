@@ -179,7 +179,10 @@ class Viewer:
         import viser
         from kuka_lab_app.scene import RobotScene
         from kuka_lab_app.theme import apply_theme
+        from kuka_lab_app.ui_calls import UiCalls
         from kuka_lab_app.world import set_initial_camera
+
+        from .course_replay import ReplayControls
 
         self.host = "127.0.0.1"
         self.server = viser.ViserServer(host=self.host, port=free_port(self.host), verbose=False)
@@ -187,24 +190,38 @@ class Viewer:
         apply_theme(self.server)
         set_initial_camera(self.server, position=(2.3, 1.8, 1.45), look_at=(0.3, 0.2, 0.6), fov_deg=50.0)
         self.scene = RobotScene(self.server, load_robot(VIEW_ROBOT, rotor_inertia=False))
-        self._lock = threading.Lock()
         self.balls: dict[str, Any] = {}
+        # Calls into viser from the notebook's thread go to viser's event loop (its writes are
+        # not thread-safe); the arm's pose keeps only the newest pending frame.
+        self.ui = UiCalls(self.server)
+        self.replay = ReplayControls(self.server, self._pose, self.ui)
 
     @property
     def url(self) -> str:
         return f"http://{self.host}:{self.port}"
 
     def show_q(self, q: np.ndarray) -> None:
-        self.scene.set_q(q)
+        """Pose the arm at q [rad] (a running simulation or display_robot: a replay pauses)."""
+        if self.replay.playing:
+            self.replay.pause()
+        self._pose(q)
+
+    def _pose(self, q: np.ndarray) -> None:
+        q = np.array(q, dtype=float)
+        self.ui.latest("q", lambda: self.scene.set_q(q))
 
     def ball(self, name: str, position: np.ndarray, color: tuple[int, int, int]) -> None:
-        with self._lock:
+        p = np.array(position, dtype=float)
+
+        def draw() -> None:
             handle = self.balls.get(name)
             if handle is None:
-                self.balls[name] = self.server.scene.add_icosphere(
-                    f"/course/{name}", radius=BALL_RADIUS, color=color, position=np.array(position, dtype=float))
+                self.balls[name] = self.server.scene.add_icosphere(f"/course/{name}", radius=BALL_RADIUS, color=color,
+                                                                   position=p)
             else:
-                handle.position = np.array(position, dtype=float)
+                handle.position = p
+        self.ui.call(draw)
+        self.ui.wait()  # drawn when display_ball returns
 
     def stop(self) -> None:
         self.server.stop()
@@ -252,7 +269,9 @@ def stop() -> None:
 
 def display_robot(q: Any) -> None:
     """Pose the arm at joint angles q [rad]: shape (7,), (7, 1) or a list of 7."""
-    viewer().show_q(_vector(q, "q", 7))
+    view = viewer()
+    view.show_q(_vector(q, "q", 7))
+    view.ui.wait()  # drawn when it returns (a notebook cell reads the viewer as it left it)
 
 
 def display_ball(pos: Any) -> None:
@@ -408,6 +427,8 @@ def simulate_robot(robot_controller: Callable[..., Any], T: float = 10., gravity
         _loop(runner, view, rate, wall0)
     result = RunResult(runner, time.perf_counter() - wall0)
     view.show_q(runner.sim.q)
+    if len(runner.log):  # the viewer's timeline replays what ran (also a run that stopped)
+        view.replay.load(runner.log.column("t"), runner.log.column("q"), name)
     interrupted = hit[0] and runner.stopped_by == "user_code"
     _last = CourseRun(result, spec, source, source_error, interrupted)
     d = runner.diverged

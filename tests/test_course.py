@@ -326,3 +326,59 @@ def test_speed_is_checked():
     os.environ["KUKA_LAB_SPEED"] = "fast"
     with pytest.raises(course.CourseError, match="KUKA_LAB_SPEED must be a number"):
         course.simulate_robot(lambda t, q, dq: np.zeros(7), T=0.01)
+
+
+# -- the viewer's replay of the last run ---------------------------------------------------------
+
+def wait_for(predicate, timeout: float = 20.0) -> bool:
+    import time
+
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def test_the_viewer_replays_the_last_run_from_its_log_scrubbed_stepped_and_played():
+    from kuka_lab.course_replay import STEP_TICKS, row_at
+
+    pd, _ = make_pd(1001, Q_DES)
+    result = course.simulate_robot(pd, T=1.0)
+    t, q = result.log.column("t"), result.log.column("q")
+    view = course.viewer()
+    replay, scene = view.replay, view.scene
+    assert replay.folder.visible and math.isclose(replay.end, t[-1])
+    assert wait_for(lambda: np.array_equal(scene.q, result.runner.sim.q))  # the arm as the run ended
+
+    shown = replay.show(0.25)  # scrub: the row at or before t = 0.25 s, as the run had it
+    k = row_at(t, 0.25)
+    assert t[k] <= 0.25 < t[k + 1] and np.array_equal(shown, q[k]) and not np.allclose(q[k], q[-1])
+    assert wait_for(lambda: np.array_equal(scene.q, q[k]) and math.isclose(replay.slider.value, 0.25))
+    stepped = replay.step(+1)  # one displayed frame: 10 ticks
+    assert np.array_equal(stepped, q[k + STEP_TICKS])
+    assert np.array_equal(replay.step(-2), q[k - STEP_TICKS])
+
+    replay.show(0.0)
+    replay.play(speed=4.0)  # 1 s of run in ~0.25 s of wall time, to the end, then it stops
+    assert replay.playing
+    assert wait_for(lambda: not replay.playing, timeout=30.0)
+    assert math.isclose(replay.time, t[-1]) and wait_for(lambda: np.array_equal(scene.q, q[-1]))
+
+    replay.show(0.0)
+    replay.play(speed=0.1)
+    replay.pause()  # a pause ends the play: the time stays where it was
+    paused_at = replay.time
+    assert not replay.playing
+    import time
+
+    time.sleep(0.2)
+    assert replay.time == paused_at < 0.1
+
+
+def test_row_at_is_the_last_row_at_or_before_the_time_clamped_to_the_run():
+    from kuka_lab.course_replay import row_at
+
+    t = np.array([0.0, 0.001, 0.002, 0.003])
+    assert [row_at(t, x) for x in (-1.0, 0.0, 0.0005, 0.001, 0.0029, 0.003, 9.0)] == [0, 0, 0, 1, 2, 3, 3]
