@@ -11,10 +11,20 @@
     defaults (gains and auto control period) on iiwa14, on both engines. Issue target: ≥ 50×.
 (c) Memory of a 60 s log at 1 kHz: `Log.nbytes` and the process RSS growth, for 30/60/120 s
     runs (each in a fresh process) to show it is proportional.
+(mujoco) The compiled tick against MuJoCo's (issue 20, item 6; target ratio ≤ 0.5), side by side
+    in this process, interleaved: `Runner(Scenario(controller="pd", robot="iiwa14", dt=0.001,
+    hold_time=…)).run()` (built-in pd on the native engine, logging every row; its loop wall
+    time per tick, margin updates and block overhead included) against `mujoco.rollout` of the
+    same arm: the bundled iiwa14 URDF loaded by MuJoCo, armature = the rotor inertia, gravcomp = 1
+    on every body, contacts and constraints (joint limits) disabled, Euler at 1 ms, per joint a
+    position actuator (kp = P) and a velocity actuator (kv = D) with pd's gains, the controls
+    = the kuka run's logged plan rows (q_des, q̇_des), one thread, the state of every step
+    returned (its log). Both trajectories are printed against each other (the same physics).
+    Also the engine alone: the same ticks as one `NativeEngine.run` block (no margin updates).
 
 The machine may be shared: the load average is printed with every section.
 
-    python bench/bench_sim.py [--repeats 3] [--sections whole,rtf,memory] [--profile] [--json]
+    python bench/bench_sim.py [--repeats 3] [--sections whole,rtf,memory,mujoco] [--profile] [--json]
 """
 
 from __future__ import annotations
@@ -28,6 +38,9 @@ import sys
 import time
 from itertools import pairwise
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 URDF = ROOT / "kuka_core" / "models" / "iiwa14-course.urdf"
@@ -171,6 +184,89 @@ def bench_memory() -> dict:
     return {"rows": rows, "load_before": load_before, "load_after": load()}
 
 
+MUJOCO_COMPILER = '<mujoco><compiler discardvisual="true" balanceinertia="false" fusestatic="false"/></mujoco>'
+MUJOCO_HOLD_S = 10.0  # the pd run: 2 × 5 s segments + this hold = 20 000 ticks at 1 ms
+
+
+def mujoco_pd_model(P: np.ndarray, D: np.ndarray, armature: np.ndarray, dt: float) -> Any:
+    """MuJoCo's model of the issue's reference: the bundled iiwa14 URDF, `armature` [kg·m²]
+    on every dof, gravcomp on every body, contacts and constraints (limits) off, no damping
+    or friction loss, Euler at `dt` [s], per joint a position actuator (kp = P [N·m/rad]) and
+    a velocity actuator (kv = D [N·m·s/rad]); controls: q_des (7) then q̇_des (7)."""
+    import mujoco
+
+    from kuka_core.robot import MODELS_DIR, ROBOTS
+
+    text = (MODELS_DIR / ROBOTS["iiwa14"].urdf).read_text()
+    head = text.index(">", text.index("<robot")) + 1
+    spec = mujoco.MjSpec.from_string(text[:head] + MUJOCO_COMPILER + text[head:])
+    spec.option.timestep = dt
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT | mujoco.mjtDisableBit.mjDSBL_CONTACT
+    for body in spec.bodies:
+        body.gravcomp = 1.0
+    joints = list(spec.joints)
+    for j, joint in enumerate(joints):
+        spec.add_actuator(name=f"kp{j}", target=joint.name, trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_position(kp=float(P[j]))
+    for j, joint in enumerate(joints):
+        spec.add_actuator(name=f"kv{j}", target=joint.name, trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_velocity(kv=float(D[j]))
+    model = spec.compile()
+    model.dof_damping[:] = 0.0  # (the URDF's <dynamics damping>: kuka-lab applies it only when asked)
+    model.dof_frictionloss[:] = 0.0
+    model.dof_armature[:] = armature
+    return model
+
+
+def bench_mujoco(repeats: int) -> dict:
+    """(mujoco): µs per tick of the compiled pd tick with logging (Runner.run, and the engine
+    alone) against mujoco.rollout's µs per step on the same arm; interleaved, medians."""
+    import mujoco
+    from mujoco import rollout
+
+    from kuka_core import Runner, Scenario
+    from kuka_core.engines import NativeEngine
+
+    load_before = load()
+    scenario = Scenario(controller="pd", robot="iiwa14", dt=0.001, hold_time=MUJOCO_HOLD_S, engine="native")
+    first = Runner(scenario)
+    res = first.run()
+    ticks = len(res.log)
+    P, D = np.asarray(first.controller.P, dtype=float), np.asarray(first.controller.D, dtype=float)
+    model = mujoco_pd_model(P, D, first.robot.armature, 0.001)
+    data = mujoco.MjData(model)
+    spec_full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.empty(mujoco.mj_stateSize(model, spec_full))
+    mujoco.mj_getState(model, data, state0, spec_full)
+    control = np.concatenate([res.log.column("q_des"), res.log.column("dq_des")], axis=1)[None]
+    kuka_us, engine_us, mj_us = [], [], []
+    states = None
+    for _ in range(repeats):
+        runner = Runner(scenario)
+        kuka_us.append(runner.run().wall_s / ticks * 1e6)
+        # The engine alone: the same ticks in one block (no margin updates, no Python between blocks).
+        runner = Runner(scenario)
+        backend = runner.backend
+        assert isinstance(backend, NativeEngine)
+        t0 = time.perf_counter()
+        backend.run(ticks, runner.controller, None, 0.0, 1 << 30)
+        engine_us.append((time.perf_counter() - t0) / ticks * 1e6)
+        t0 = time.perf_counter()  # (rollout allocates its state output, as the Runner its log)
+        states, _ = rollout.rollout(model, data, state0[None], control, nstep=ticks)
+        mj_us.append((time.perf_counter() - t0) / ticks * 1e6)
+    assert states is not None
+    q_mj = states[0, :, 1:1 + model.nq]  # (FULLPHYSICS: time, qpos, qvel, …) after each step
+    q_kuka = res.log.column("q")
+    result = {"ticks": ticks, "repeats": repeats, "P": P.tolist(), "D": D.tolist(),
+              "kuka_us_per_tick": kuka_us, "engine_us_per_tick": engine_us, "mujoco_us_per_step": mj_us,
+              "kuka_median_us": statistics.median(kuka_us), "engine_median_us": statistics.median(engine_us),
+              "mujoco_median_us": statistics.median(mj_us),
+              "max_abs_q_difference_rad": float(np.abs(q_mj[:-1] - q_kuka[1:]).max()),
+              "mujoco_version": mujoco.__version__, "load_before": load_before, "load_after": load()}
+    result["ratio"] = result["kuka_median_us"] / result["mujoco_median_us"]
+    result["engine_ratio"] = result["engine_median_us"] / result["mujoco_median_us"]
+    return result
+
+
 def profile_tick(top: int = 18) -> str:
     """cProfile of the 60 s PD run's tick path (in this process), sorted by own time."""
     import cProfile
@@ -224,6 +320,16 @@ def print_report(report: dict) -> None:
                   f"{row['rss_delta_bytes'] / 1e6:10.2f}{row['rss_delta_bytes_per_tick']:8.0f}")
         steps = [f"{a['seconds']:.0f}→{b['seconds']:.0f} s: {b['rss_marginal_bytes_per_tick']:.0f}" for a, b in pairwise(m["rows"])]
         print(f"    RSS growth per extra tick (B): {', '.join(steps)}  (log 386 + tabulated reference 168)")
+    if "mujoco" in report:
+        m = report["mujoco"]
+        print(f"(mujoco) pd on iiwa14 at 1 ms, {m['ticks']} ticks, {m['repeats']} interleaved repeats, "
+              f"mujoco {m['mujoco_version']}; load {m['load_before']} → {m['load_after']}")
+        for label, key in (("kuka-lab Runner.run (logged)", "kuka"), ("kuka-lab engine alone", "engine"),
+                           ("mujoco.rollout", "mujoco")):
+            runs = m[f"{key}_us_per_tick" if key != "mujoco" else "mujoco_us_per_step"]
+            print(f"    {label:30}{m[key + '_median_us']:7.2f} µs/tick   runs: {' '.join(f'{v:.2f}' for v in runs)}")
+        print(f"    ratio kuka-lab / mujoco: {m['ratio']:.2f} (target ≤ 0.5); engine alone {m['engine_ratio']:.2f}; "
+              f"max |q_mujoco − q_kuka| {m['max_abs_q_difference_rad']:.1e} rad (same physics)")
     if "profile" in report:
         print("(profile) pd, iiwa14-course, 60 s at 1 kHz, by own time:")
         print(report["profile"])
@@ -232,12 +338,13 @@ def print_report(report: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats for (a), best-of for (b)")
-    parser.add_argument("--sections", default="whole,rtf,memory", help="comma list of: whole, rtf, memory")
+    parser.add_argument("--sections", default="whole,rtf,memory,mujoco",
+                        help="comma list of: whole, rtf, memory, mujoco")
     parser.add_argument("--profile", action="store_true", help="also cProfile the PD tick path")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args(argv)
     sections = {s.strip() for s in args.sections.split(",") if s.strip()}
-    unknown = sections - {"whole", "rtf", "memory"}
+    unknown = sections - {"whole", "rtf", "memory", "mujoco"}
     if unknown or args.repeats < 1:
         parser.error(f"unknown section(s) {sorted(unknown)}" if unknown else "--repeats must be ≥ 1")
     report: dict = {"python": sys.version.split()[0], "cpus": os.cpu_count(), "load_start": load()}
@@ -247,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
         report["rtf"] = bench_rtf(args.repeats)
     if "memory" in sections:
         report["memory"] = bench_memory()
+    if "mujoco" in sections:
+        report["mujoco"] = bench_mujoco(args.repeats)
     if args.profile:
         report["profile"] = profile_tick()
     if args.json:

@@ -31,7 +31,14 @@ from .interrupt import STOP
 from .log import Log
 from .robot import Robot
 from .sim import Diverged, Simulator
-from .stability import DAMPING_FD_EPS, STIFFNESS_FD_EPS, damping_matrix, forward_feedback_matrices, stiffness_matrix
+from .stability import (
+    DAMPING_FD_EPS,
+    STIFFNESS_FD_EPS,
+    damping_matrix,
+    feedback_margin,
+    forward_feedback_matrices,
+    stiffness_matrix,
+)
 from .user_controller import UserCodeError, discarded_prints
 
 CHATTER_S = 0.2  # margin ≥ 2 and torques saturated this long ⇒ stopped as unstable [s]
@@ -97,6 +104,13 @@ class Engine(ABC):
             with discarded_prints():
                 return forward_feedback_matrices(probe, t, q, dq, gravity)
         return stiffness_matrix(probe, t, q, dq, gravity), damping_matrix(probe, t, q, dq)
+
+
+    def margin(self, controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, dt: float) -> float:
+        """The stability margin dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) at (t, q, q̇) (stability.py),
+        M the plant's; raises numpy's LinAlgError for an M that is not positive definite."""
+        K, D = self.feedback_matrices(controller, t, q, dq)
+        return feedback_margin(K, D, self.sim.robot.mass_matrix(q), dt)
 
 
 class PythonEngine(Engine):
@@ -187,6 +201,16 @@ class NativeEngine(Engine):
         p, v, a = controller.schedule.sample(t)
         return (self._eng.stiffness_matrix(q=q, dq=dq, p=p, v=v, a=a, eps=STIFFNESS_FD_EPS),
                 self._eng.damping_matrix(q=q, dq=dq, p=p, v=v, a=a, eps=DAMPING_FD_EPS))
+
+    def margin(self, controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, dt: float) -> float:
+        """A compiled law's margin in one compiled call (M, K_eff, D_eff and the eigenvalues:
+        a few µs instead of ~100 µs of numpy calls; equal to the Python's to ~1e-15 relative);
+        a callback law's as the Python engine takes it."""
+        if not native.is_builtin(controller):
+            return super().margin(controller, t, q, dq, dt)
+        assert controller.schedule is not None, "plan() or hold() first"
+        p, v, a = controller.schedule.sample(t)
+        return float(self._eng.margin(q=q, dq=dq, p=p, v=v, a=a, dt=dt, eps_q=STIFFNESS_FD_EPS, eps_dq=DAMPING_FD_EPS))
 
     def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
             chatter_ticks: int) -> TickResult:

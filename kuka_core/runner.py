@@ -372,14 +372,17 @@ class Runner:
             self.margin_skipped = True
             return
         try:
-            M = sim.robot.mass_matrix(sim.q)
-            K, D = self.backend.feedback_matrices(self.controller, sim.t, sim.q, sim.dq)
-            self.margin = feedback_margin(K, D, M, self.dt)
             # Laws with state only, which the margin cannot see (a pure law's loop is the margin's
             # business; a frozen linearisation of a task-space law along its motion is not a
             # stability test). Their state Jacobians by differences of a built-in only (user
             # code is never probed for them).
-            if self.controller.state.size and native.is_builtin(self.controller):
+            stateful = bool(self.controller.state.size) and native.is_builtin(self.controller)
+            if not stateful:  # the margin alone: one call (compiled for a compiled law)
+                self.margin = self.backend.margin(self.controller, sim.t, sim.q, sim.dq, self.dt)
+            else:
+                M = sim.robot.mass_matrix(sim.q)
+                K, D = self.backend.feedback_matrices(self.controller, sim.t, sim.q, sim.dq)
+                self.margin = feedback_margin(K, D, M, self.dt)
                 state = state_jacobians(self.controller, sim.t, sim.q, sim.dq, self.dt)
                 self.growth_rate = growth_rate(K, D, M, self.dt, state, self._plant_derivatives())
         except np.linalg.LinAlgError:

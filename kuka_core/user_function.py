@@ -359,6 +359,10 @@ class FunctionController(UserController):
         self.calls = 0  # calls of the real function (a probe copy's are not counted)
         self._clock_t = 0.0
         self._accumulate = spec.clock == "accumulated" and not probing
+        # How the compiled loop calls it (native.configure_controller; set by native_callbacks):
+        # q, dq as (n, 1) columns, and whether it is given the plan row.
+        self.native_columns = False
+        self.native_plan_rows = True
         super().__init__(robot, code, gains, loaded if loaded is not None else LoadedFunction(code, spec), probing)
         self._column = (robot.nq, 1)
 
@@ -411,10 +415,15 @@ class FunctionController(UserController):
         compiled loop calls the function through one Python frame, not three (what per-tick
         time a notebook's function costs beyond its own body is mostly these frames)."""
         fn, check = super().native_callbacks()
+        self.native_columns = self.native_plan_rows = False
         if self.file.n_args != 3 or self._probing:
+            self.native_plan_rows = True
             return fn, check
+        # The compiled loop gives q, dq as fresh (n, 1) columns, no plan row (the function
+        # reads none), and takes an (n, 1) float64 result itself: no reshapes here.
+        self.native_columns = True
         user = self._invoke
-        n, column, f64 = self.n, self._column, np.float64
+        n = self.n
         failed = object()
         accumulate = self._accumulate
 
@@ -425,7 +434,7 @@ class FunctionController(UserController):
             if accumulate:
                 t = self._clock_t
             try:
-                out = user(t, q.reshape(n, 1), dq.reshape(n, 1))
+                out = user(t, q, dq)
             except Exception as exc:  # noqa: BLE001 — the user's function may raise anything: one sentence
                 self._fail(f"{self._where_line(exc.__traceback__)}: {type(exc).__name__} in "
                            f"{self.code.function}(t = {t:.4f} s): {exc}")
@@ -436,9 +445,7 @@ class FunctionController(UserController):
             self.calls += 1
             if accumulate:
                 self._clock_t = t + self.dt  # the course's `t += dt`
-            if type(out) is np.ndarray and out.shape == column and out.dtype == f64:
-                return out.reshape(n)  # (the compiled loop's fast path takes (n,) only)
-            return out
+            return out  # (an (n, 1) float64 column: the compiled loop's fast path)
 
         def checked(t: float, out: Any) -> np.ndarray:
             return np.full(n, np.nan) if out is failed else check(t, out)

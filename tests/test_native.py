@@ -215,7 +215,9 @@ def test_guard_trip_without_saturation_matches_python():
     assert py.diverged is not None and nat.diverged is not None
     assert nat.diverged.t == pytest.approx(py.diverged.t, abs=0.05)
     assert "exceeds the guard" in nat.diverged.reason
-    assert len(nat.log) == len(py.log)
+    # An unstable loop amplifies rounding exponentially: the guard trips within the same few
+    # ticks on both engines (here 1254 and 1255 rows since the fused tick), not on the same one.
+    assert abs(len(nat.log) - len(py.log)) <= 50
     assert np.all(np.isfinite(nat.log.column("dq")))
 
 
@@ -330,3 +332,50 @@ def test_native_gravity_compensation_holds_the_arm_still_for_10_s(robot_name):
     log = _free_native_log(robot, COURSE_POSTURE, np.zeros(7), "semi_implicit_euler", 10.0, gravity_comp=True)
     assert np.abs(log.arrays["q"] - COURSE_POSTURE).max() < 1e-6
     assert np.abs(log.arrays["dq"]).max() < 1e-6
+
+
+@needs_native
+@pytest.mark.parametrize("joint_damping", [False, True])
+def test_the_fused_tick_matches_pinocchio_s_separate_calls(joint_damping):
+    """The common tick (semi-implicit Euler, one step, no push) runs one kinematics pass for
+    g(q), the ee state and ABA (sim.hpp: begin_tick / finish_tick, world-convention ABA); a
+    push takes the general step (computeGeneralizedGravity, forwardKinematics, local ABA as
+    separate calls). A zero push adds exactly nothing, so both paths must log the same run
+    to rounding, from the first row on."""
+    from kuka_core.engines import NativeEngine
+
+    logs = []
+    for force in (None, np.zeros(3)):
+        runner = Runner(Scenario(controller="pd", robot="iiwa14", goals=[[0.6, 0.2, 0.7]], segment_time=0.5,
+                                 duration=0.8, engine="native", joint_damping=joint_damping))
+        backend = runner.backend
+        assert isinstance(backend, NativeEngine)
+        result = backend.run(800, runner.controller, force, 0.0, 1 << 30)
+        assert result.status == "ok" and result.rows == 800
+        logs.append(runner.log)
+    fused, general = logs
+    for k in FIELDS:
+        a, b = np.asarray(fused.column(k), float), np.asarray(general.column(k), float)
+        assert np.abs(a - b).max() <= 1e-9 * max(1.0, np.abs(b).max()), k
+    # The first row: the same state, so g(q) in τ, x and ẋ agree to a few ulps.
+    for k in ("tau", "x", "dx"):
+        np.testing.assert_allclose(fused.column(k)[:2], general.column(k)[:2], rtol=1e-13, atol=1e-13, err_msg=k)
+
+
+@needs_native
+@pytest.mark.parametrize("controller", [c for c in native.BUILTIN_KINDS if not native.LAWS[c]["stateful"]])
+def test_the_compiled_margin_equals_numpy_s(controller):
+    """NativeEngine.margin (M, K_eff, D_eff and the eigenvalues in one compiled call) against
+    the same K_eff and D_eff through numpy's Cholesky and eigvalsh (Engine.margin)."""
+    from kuka_core.engines import Engine
+
+    runner = Runner(Scenario(controller=controller, robot="iiwa14", engine="native"))
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        q = 0.3 * rng.standard_normal(7) + np.array([0.0, 0.5, 0.0, -1.0, 0.0, 0.5, 0.0])
+        dq = 0.5 * rng.standard_normal(7)
+        for dt in (1e-3, 5e-3):
+            fast = runner.backend.margin(runner.controller, 0.1, q, dq, dt)
+            slow = Engine.margin(runner.backend, runner.controller, 0.1, q, dq, dt)
+            assert 0 < fast < math.inf
+            assert fast == pytest.approx(slow, rel=1e-11)

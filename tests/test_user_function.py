@@ -214,3 +214,20 @@ def test_lab_adds_a_function_to_the_dashboard_and_hot_swaps_it():
         lab.stop()
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))
+
+
+def strided_column(t, joint_positions, joint_velocities):
+    out = np.zeros((7, 3))  # the torque in column 1 of a (7, 3) array: a (7, 1) view with a row stride of 24 B
+    out[:, 1:2] = P_GAIN * (np.zeros((7, 1)) - joint_positions) - 2.0 * joint_velocities
+    return out[:, 1:2]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_column_result_of_any_layout_is_read_as_it_is(engine):
+    """A course function's (7, 1) result goes to the compiled loop as it is (no reshape): a
+    column view into a wider array must be read with its own strides."""
+    TICKS.clear()
+    mine = run_scenario(Scenario(duration=0.3, engine=engine, **COURSE), controller=strided_column)
+    ref = run_scenario(Scenario(duration=0.3, engine=engine, **COURSE), controller=course_style)
+    assert len(mine.log) == len(ref.log) == 300 and not mine.diverged
+    assert np.array_equal(mine.log.column("tau"), ref.log.column("tau"))

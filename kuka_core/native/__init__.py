@@ -19,7 +19,7 @@ import numpy as np
 from ..controllers import BUILTINS, Controller
 from ..robot import Robot
 
-API_VERSION = 4
+API_VERSION = 5
 """The bindings this wrapper calls (engine.cpp's API_VERSION): an extension built from older
 sources (a checkout updated without a rebuild) is reported as such and not used."""
 
@@ -131,7 +131,10 @@ def configure_controller(engine: Any, controller: Controller) -> None:
 
         def check(t: float, out: Any) -> np.ndarray:
             return np.asarray(out, dtype=float).reshape(-1)
-    engine.set_user_controller(fn=fn, check=check, joint_space=controller.space == "joint")
+    # A course notebook function takes (n, 1) columns and reads no plan row (user_function.py).
+    engine.set_user_controller(fn=fn, check=check, joint_space=controller.space == "joint",
+                               columns=bool(getattr(controller, "native_columns", False)),
+                               plan_rows=bool(getattr(controller, "native_plan_rows", True)))
 
 
 def update_controller_params(engine: Any, controller: Controller) -> None:

@@ -39,6 +39,8 @@
 #include <variant>
 #include <vector>
 
+#include <pinocchio/algorithm/crba.hpp>
+
 #include "controllers/registry.hpp"
 #include "kinematics.hpp"
 #include "log.hpp"
@@ -129,8 +131,8 @@ class Engine {
         *law_);
   }
 
-  void set_user_controller(py::function fn, py::function check, bool joint_space) {
-    user_ = UserLaw{std::move(fn), std::move(check), joint_space};
+  void set_user_controller(py::function fn, py::function check, bool joint_space, bool columns, bool plan_rows) {
+    user_ = UserLaw{std::move(fn), std::move(check), joint_space, columns, plan_rows};
     law_.reset();
     use_plan_rows(joint_space);
   }
@@ -191,13 +193,18 @@ class Engine {
       // GUI threads and the sim thread then waits up to a switch interval to get it back.
       std::optional<py::gil_scoped_release> release;
       if (n >= 64 || user_) release.emplace();  // a user law re-takes it for each call only
+      // One kinematics pass per tick (Simulator::begin_tick) unless a push, RK4 or substeps
+      // need the general step.
+      const bool fused = push == nullptr && sim_.fused();
       for (long i = 0; i < n; ++i) {
         const double t = sim_.time();
         const Reference ref{P + i * d, V + i * d, A + i * d};
+        if (fused) sim_.begin_tick();
         Vec tau = control_torque(t, sim_.q, sim_.dq, ref);
         // Checked before saturation, which would clip an inf to the limit unnoticed.
         // Element by element: tau.dot(tau) overflows for finite |tau| > 1.3e154 (saturated, not "non-finite").
         if (!tau.allFinite()) {
+          sim_.cancel_tick();
           status = NONFINITE_TORQUE;
           t_stop = t;
           break;
@@ -210,7 +217,7 @@ class Engine {
           q_start = sim_.q;
           dq_start = sim_.dq;
         }
-        guard_code = sim_.advance(tau, push);
+        guard_code = fused ? sim_.finish_tick(tau) : sim_.advance(tau, push);
         if (guard_code != NONE) {
           status = GUARD;
           t_stop = sim_.time() + sim_.options.dt;  // Simulator._guard: self.t + dt
@@ -252,6 +259,18 @@ class Engine {
           return tau;
         },
         q, dq, eps);
+  }
+
+  // Runner._update_margin for a compiled law, in one call: the plant's M(q) (CRBA), K_eff and
+  // D_eff as above, and stability.feedback_margin. What took ~100 µs of numpy calls per
+  // update (every 0.1 s: ~1 µs per tick at 1 kHz) takes a few µs.
+  double margin(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a, double dt,
+                double eps_q, double eps_dq) {
+    const Mat K = stiffness_matrix(q, dq, p, v, a, eps_q);
+    const Mat D = damping_matrix(q, dq, p, v, a, eps_dq);
+    Mat M = pin::crba(sim_.model, sim_.data, q);
+    symmetrize_upper(M);
+    return kuka::feedback_margin(K, D, M, dt);
   }
 
   Vec torque(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a) {
@@ -441,11 +460,12 @@ PYBIND11_MODULE(_engine, m) {
            "New parameter values for the compiled law in use (a gains event): same names as set_controller's; "
            "the law's kind, the plan rows and the state are kept.")
       .def("set_user_controller", &Engine::set_user_controller, py::arg("fn"), py::arg("check"),
-           py::arg("joint_space"),
+           py::arg("joint_space"), py::arg("columns") = false, py::arg("plan_rows") = true,
            "Use a Python callable fn(t, q, dq, p, v, a) -> n torques [N m] as the controller (called once per "
            "tick, with the GIL taken for the call only; every argument a fresh read-only float64 array, p, v, a "
            "the plan row, n wide if joint_space else 3). A result that is not n finite float64 values goes "
-           "to check(t, out) -> n torques (NaN to stop the run).")
+           "to check(t, out) -> n torques (NaN to stop the run). columns: q and dq as (n, 1) columns, and an "
+           "(n, 1) float64 result taken as n values; plan_rows=False: p, v, a are None (fn reads no plan).")
       .def("set_state", &Engine::set_state, py::arg("q"), py::arg("dq"), py::arg("t0"), py::arg("steps"),
            "Set the state: joint positions q [rad] and velocities dq [rad/s] at t = t0 + steps * dt [s].")
       .def("set_flags", &Engine::set_flags, py::arg("at_limit"), py::arg("saturated"), py::arg("saturated_ticks"),
@@ -472,6 +492,12 @@ PYBIND11_MODULE(_engine, m) {
            py::arg("v"), py::arg("a"), py::arg("eps"),
            "K_eff = -d tau_motor / d q [N m/rad] (with the simulator's g(q) when gravity_comp is on) at q [rad], "
            "dq [rad/s] on plan row p, v, a, by central differences with step eps [rad].")
+      .def("margin", &Engine::margin, py::arg("q"), py::arg("dq"), py::arg("p"), py::arg("v"), py::arg("a"),
+           py::arg("dt"), py::arg("eps_q"), py::arg("eps_dq"),
+           "The stability margin dt * lambda_max(M^-1 (D_eff + dt/2 K_eff)) at q [rad], dq [rad/s] on plan row p, v, "
+           "a with control period dt [s]: the plant's M (CRBA), K_eff and D_eff by central differences with steps "
+           "eps_q [rad] and eps_dq [rad/s] (stiffness_matrix, damping_matrix); inf when K or D is not finite or M "
+           "not positive definite.")
       .def("torque", &Engine::torque, py::arg("q"), py::arg("dq"), py::arg("p"), py::arg("v"), py::arg("a"),
            "The controller's torque [N m] at q [rad], dq [rad/s] on plan row p, v, a (without the simulator's "
            "gravity compensation and saturation).")
@@ -493,7 +519,7 @@ PYBIND11_MODULE(_engine, m) {
 
   // What kuka_core/native/__init__.py expects of this module (bumped when a binding changes):
   // a stale build from older sources is then reported as "rebuild", not as a TypeError.
-  m.attr("API_VERSION") = 4;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data)
+  m.attr("API_VERSION") = 5;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data); 5: margin
   auto [kinds, laws] = kuka::describe_builtin_laws();
   m.attr("KINDS") = kinds;  // {name: kind} of the compiled laws
   m.attr("LAWS") = laws;    // {name: {"kind", "space", "params", "stateful"}}

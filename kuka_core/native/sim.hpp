@@ -23,6 +23,7 @@
 #include <limits>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 #include "kinematics.hpp"
 #include "model.hpp"
@@ -65,6 +66,10 @@ class Simulator {
     dq = Vec::Zero(n);
     ddq = Vec::Zero(n);
     tau_applied = Vec::Zero(n);
+    g_ = Vec::Zero(n);
+    q_next_ = Vec::Zero(n);
+    dq_next_ = Vec::Zero(n);
+    fg_.assign(static_cast<size_t>(this->model.njoints), pin::Force::Zero());
   }
 
   // The control period and switches (sim.SimOptions); the integrator by name.
@@ -94,9 +99,9 @@ class Simulator {
   Vec gravity(const Vec &at) { return pin::computeGeneralizedGravity(model, data, at); }
 
   // Simulator.command_torque: sat(τ_ctrl + g(q)·[gravity_comp]) at the current q [N·m];
-  // sets `saturated`.
+  // sets `saturated`. After begin_tick() g(q) is the one that pass computed (no new pass).
   Vec command_torque(Vec tau) {
-    if (options.gravity_comp) tau += pin::computeGeneralizedGravity(model, data, q);
+    if (options.gravity_comp) tau += tick_begun_ ? g_ : pin::computeGeneralizedGravity(model, data, q);
     bool sat = false;
     if (options.saturate && (tau.cwiseAbs().cwiseProduct(inv_tau_max_)).maxCoeff() > 1.0) {
       sat = true;
@@ -114,6 +119,14 @@ class Simulator {
 
   // Simulator.ee_state: x [m] and ẋ [m/s] of the ee point at the current state (world frame).
   void ee_state(Vec3 &x, Vec3 &dx) {
+    if (tick_begun_) {  // begin_tick's pass: oMf = oMi·placement as updateFramePlacement forms it;
+      // ẋ of the frame's origin from the world-frame spatial velocity: v_O + ω × x.
+      const auto &frame = model.frames[ee];
+      const pin::Motion &v = data.ov[frame.parentJoint];
+      x = (data.oMi[frame.parentJoint] * frame.placement).translation();
+      dx = v.linear() + v.angular().cross(x);
+      return;
+    }
     pin::forwardKinematics(model, data, q, dq);
     x = pin::updateFramePlacement(model, data, ee).translation();
     dx = pin::getFrameVelocity(model, data, ee, pin::LOCAL_WORLD_ALIGNED).linear();
@@ -176,6 +189,84 @@ class Simulator {
     return NONE;
   }
 
+  // -- the fused tick: one kinematics pass for the whole tick -------------------------------
+  // With semi-implicit Euler, one physics step per tick and no push (the common case), a
+  // tick needs, at the same (q, q̇): g(q) for the command, the ee point's x and ẋ for the log,
+  // and q̈ = ABA(q, q̇, τ). Each of computeGeneralizedGravity, forwardKinematics and ABA
+  // starts with the same joint pass (sin/cos, placements, world poses): three passes where
+  // one does. So the tick runs Pinocchio's world-convention ABA (its own passes, the
+  // pinocchio::impl steps of the pinned headers, the driver of abaWorldConvention split
+  // after the first pass, which reads q and q̇ but not τ):
+  //   begin_tick():  pass 1 at (q, q̇)  → oMi, ov, world inertias oI_i, J (world columns);
+  //                  g(q) = Jᵢᵀ Σ_{k ⪰ i} oI_k·(−g)   (RNEA's gravity term, one backward sum);
+  //                  x = (oMi·placement).translation, ẋ = v_O + ω × x  (the ee frame's).
+  //   finish_tick(τ): passes 2 and 3 with u = τ − D·q̇·[joint_damping] → q̈, then the step.
+  // The numbers agree with the separate calls to rounding (≤ 1e-15 relative; the world
+  // convention sums in another order than the local one), not bit for bit.
+  bool fused() const { return !options.rk4 && options.substeps == 1; }
+
+  void begin_tick() {
+    using Pass1 = pin::impl::AbaWorldConventionForwardStep1<double, 0, JointCollectionRevoluteTpl, Vec, Vec>;
+    data.oa_gf[0] = -model.gravity;
+    data.of[0].setZero();
+    const auto njoints = static_cast<pin::JointIndex>(model.njoints);
+    for (pin::JointIndex i = 1; i < njoints; ++i)
+      Pass1::run(model.joints[i], data.joints[i], typename Pass1::ArgsType(model, data, q, dq));
+    if (options.gravity_comp) {
+      const pin::Motion a0 = -model.gravity;  // the base's acceleration that stands for gravity
+      for (pin::JointIndex i = 1; i < njoints; ++i) fg_[i] = data.oinertias[i] * a0;
+      for (pin::JointIndex i = njoints - 1; i > 0; --i) {
+        const auto &jm = model.joints[i];
+        g_[jm.idx_v()] = data.J.col(jm.idx_v()).dot(fg_[i].toVector());  // (one DOF per joint)
+        if (model.parents[i] > 0) fg_[model.parents[i]] += fg_[i];
+      }
+    }
+    tick_begun_ = true;
+  }
+
+  // A begun tick that will not be finished (the controller's torque was not finite).
+  void cancel_tick() { tick_begun_ = false; }
+
+  // The rest of the fused tick with `tau_motor` held (advance's semi-implicit Euler step,
+  // guard and limits). Returns the guard code; on a trip the state is left untouched.
+  Guard finish_tick(const Vec &tau_motor) {
+    using Pass2 = pin::impl::AbaWorldConventionBackwardStep<double, 0, JointCollectionRevoluteTpl>;
+    using Pass3 = pin::impl::AbaWorldConventionForwardStep2<double, 0, JointCollectionRevoluteTpl>;
+    tick_begun_ = false;
+    tau_applied = tau_motor;
+    if (options.joint_damping) data.u = tau_motor - damping_.cwiseProduct(dq);
+    else data.u = tau_motor;
+    const auto njoints = static_cast<pin::JointIndex>(model.njoints);
+    for (pin::JointIndex i = njoints - 1; i > 0; --i)
+      Pass2::run(model.joints[i], data.joints[i], typename Pass2::ArgsType(model, data));
+    for (pin::JointIndex i = 1; i < njoints; ++i)
+      Pass3::run(model.joints[i], data.joints[i], typename Pass3::ArgsType(model, data));
+    const double h = options.dt;
+    dq_next_ = dq + h * data.ddq;
+    q_next_ = q + h * dq_next_;
+    if (!(dq_next_.squaredNorm() <= options.v2_max && data.ddq.squaredNorm() <= options.a2_max)) {
+      const Guard g = guard(q_next_, dq_next_, data.ddq);
+      if (g != NONE) return g;
+    }
+    bool hit_limit = false;
+    if (((q_next_ - q_mid_).cwiseAbs() - q_half_).maxCoeff() > 0.0) {
+      if (options.clamp_joint_limits) {
+        for (Eigen::Index j = 0; j < q_next_.size(); ++j) {
+          if (q_next_[j] < q_lower_[j] && dq_next_[j] < 0) dq_next_[j] = 0.0;
+          if (q_next_[j] > q_upper_[j] && dq_next_[j] > 0) dq_next_[j] = 0.0;
+        }
+        q_next_ = q_next_.cwiseMax(q_lower_).cwiseMin(q_upper_);
+      }
+      hit_limit = true;
+    }
+    q.swap(q_next_);  // (swaps buffers: no allocation per tick)
+    dq.swap(dq_next_);
+    ddq = data.ddq;
+    steps += 1;
+    at_limit = hit_limit;
+    return NONE;
+  }
+
   // Simulator._guard: which check a rejected step failed, with the joint (0-based) and value.
   Guard guard(const Vec &at_q, const Vec &at_dq, const Vec &at_ddq) {
     if (!(at_q.allFinite() && at_dq.allFinite() && at_ddq.allFinite())) {
@@ -214,6 +305,10 @@ class Simulator {
 
  private:
   Vec tau_max_, inv_tau_max_, q_lower_, q_upper_, q_mid_, q_half_, damping_;
+  // the fused tick's: g(q) and the subtree gravity forces of begin_tick, the next state
+  bool tick_begun_ = false;
+  Vec g_, q_next_, dq_next_;
+  std::vector<pin::Force> fg_;
 };
 
 }  // namespace kuka

@@ -9,6 +9,12 @@
 // ε: q̇ step [rad/s] or q step [rad] (stability.DAMPING_FD_EPS, STIFFNESS_FD_EPS).
 #pragma once
 
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+
+#include <algorithm>
+#include <limits>
+
 #include "model.hpp"
 
 namespace kuka {
@@ -37,6 +43,24 @@ Mat damping_matrix(Torque &&torque, const Vec &q, const Vec &dq, double eps) {
 template <typename Torque>
 Mat stiffness_matrix(Torque &&torque, const Vec &q, const Vec &dq, double eps) {
   return negative_central_jacobian([&](const Vec &p) { return torque(p, dq); }, q, eps);
+}
+
+// stability.feedback_margin: dt·λmax(M⁻¹(D + (dt/2)·K)) (dimensionless) for K [N·m/rad],
+// D [N·m·s/rad] (their symmetric part), M [kg·m²], dt [s], as L⁻¹ D_s L⁻ᵀ with M = LLᵀ
+// (a symmetric eigenproblem with M⁻¹D_s's eigenvalues). Non-finite K or D, or an M that is
+// not positive definite: inf (the Python's inf for both). Eigen's eigensolver rounds
+// otherwise than LAPACK's: the margins agree to ~1e-15 relative, not bit for bit.
+inline double feedback_margin(const Mat &K, const Mat &D, const Mat &M, double dt) {
+  if (!(K.allFinite() && D.allFinite())) return std::numeric_limits<double>::infinity();
+  Mat Ds = D + 0.5 * dt * K;
+  Ds = 0.5 * (Ds + Ds.transpose()).eval();
+  const Eigen::LLT<Mat> llt(M);
+  if (llt.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
+  Mat A = llt.matrixL().solve(Ds);                           // L⁻¹ D_s
+  A = llt.matrixL().solve(A.transpose()).transpose().eval();  // L⁻¹ D_s L⁻ᵀ
+  const Eigen::SelfAdjointEigenSolver<Mat> eig(A, Eigen::EigenvaluesOnly);
+  if (eig.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
+  return dt * std::max(eig.eigenvalues().maxCoeff(), 0.0);
 }
 
 }  // namespace kuka

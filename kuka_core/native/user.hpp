@@ -29,9 +29,10 @@ namespace kuka {
 
 namespace py = pybind11;
 
-// A fresh read-only numpy copy of x[0..n).
-inline py::array_t<double> frozen_copy(const double *x, Eigen::Index n) {
-  py::array_t<double> a(static_cast<py::ssize_t>(n), x);
+// A fresh read-only numpy copy of x[0..n): shape (n,), or (n, 1) when `column`.
+inline py::array_t<double> frozen_copy(const double *x, Eigen::Index n, bool column = false) {
+  const auto rows = static_cast<py::ssize_t>(n);
+  py::array_t<double> a = column ? py::array_t<double>({rows, py::ssize_t{1}}, x) : py::array_t<double>(rows, x);
   py::detail::array_proxy(a.ptr())->flags &= ~py::detail::npy_api::NPY_ARRAY_WRITEABLE_;
   return a;
 }
@@ -40,6 +41,11 @@ struct UserLaw {
   py::object fn;     // fn(t, q, dq, p, v, a) -> torques
   py::object check;  // check(t, out) -> n float64 torques (NaN to stop the run)
   bool joint_space;  // the plan rows are n wide (joint) or 3 wide (task)
+  // The course's notebook function (user_function.py): q and dq as (n, 1) columns, its (n, 1)
+  // column result taken on the fast path, and no plan row (it reads none: p, v, a are None).
+  // Per tick that is three array copies and three reshapes fewer (~1.5 µs of 7).
+  bool columns = false;
+  bool plan_rows = true;
 
   // τ at t. Called without the GIL (the loop releases it for user laws): it is taken for
   // the Python calls only. `ref_dim`: the width of the plan row.
@@ -47,13 +53,20 @@ struct UserLaw {
     const Eigen::Index n = q.size();
     py::gil_scoped_acquire gil;
     try {
-      py::object out = fn(t, frozen_copy(q.data(), n), frozen_copy(dq.data(), n), frozen_copy(ref.p, ref_dim),
-                          frozen_copy(ref.v, ref_dim), frozen_copy(ref.a, ref_dim));
+      py::object out = plan_rows ? fn(t, frozen_copy(q.data(), n, columns), frozen_copy(dq.data(), n, columns),
+                                      frozen_copy(ref.p, ref_dim), frozen_copy(ref.v, ref_dim),
+                                      frozen_copy(ref.a, ref_dim))
+                                 : fn(t, frozen_copy(q.data(), n, columns), frozen_copy(dq.data(), n, columns),
+                                      py::none(), py::none(), py::none());
       if (py::isinstance<py::array_t<double>>(out)) {
         auto arr = py::reinterpret_borrow<py::array>(out);
-        if (arr.ndim() == 1 && arr.shape(0) == n) {
+        // (n,) values, or an (n, 1) column where the function is given columns: read with
+        // the first axis's stride (any layout; a (1, n) row or a list goes to check).
+        if (arr.shape(0) == n && (arr.ndim() == 1 || (columns && arr.ndim() == 2 && arr.shape(1) == 1))) {
+          const char *base = static_cast<const char *>(arr.data());
+          const py::ssize_t stride = arr.strides(0);
           Vec tau(n);
-          for (Eigen::Index i = 0; i < n; ++i) tau[i] = *static_cast<const double *>(arr.data(i));
+          for (Eigen::Index i = 0; i < n; ++i) tau[i] = *reinterpret_cast<const double *>(base + i * stride);
           if (tau.allFinite()) return tau;
         }
       }
