@@ -231,7 +231,8 @@ def bench_mujoco(repeats: int) -> dict:
     first = Runner(scenario)
     res = first.run()
     ticks = len(res.log)
-    P, D = np.asarray(first.controller.P, dtype=float), np.asarray(first.controller.D, dtype=float)
+    pd = first.controller  # (the built-in PD: its per-joint gains, as the compiled law reads them)
+    P, D = np.array(getattr(pd, "P"), dtype=np.float64), np.array(getattr(pd, "D"), dtype=np.float64)  # noqa: B009
     model = mujoco_pd_model(P, D, first.robot.armature, 0.001)
     data = mujoco.MjData(model)
     spec_full = mujoco.mjtState.mjSTATE_FULLPHYSICS
