@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from kuka_core.ik import COURSE_POSTURE, damped_pinv, solve_ik, solve_ik_nullspace
+from kuka_core.robot import load_robot
 
 GOAL_1 = np.array([0.7, 0.2, 0.7])
 GOAL_2 = np.array([0.3, 0.5, 0.9])
@@ -145,3 +146,36 @@ def test_result_json_has_the_cli_keys(iiwa):
     assert set(out) == {"target", "q", "success", "error", "iterations", "closest", "time_ms"}
     assert len(out["q"]) == 7 and len(out["closest"]) == 3
     assert out["target"] == GOAL_2.tolist()
+
+
+def test_plan_goals_keeps_its_ik_solutions_and_gives_them_back_bit_for_bit(monkeypatch):
+    """A sweep's runs on one arm and one task solve the goals' IK once per process: the
+    second plan is the first's, bit for bit, without an IK call; another goal, start or
+    joint limit solves again."""
+    from kuka_core.controllers import base
+
+    robot = load_robot("iiwa14", with_visuals=False)
+    goals = np.array([[0.6, 0.2, 0.7], [0.3, 0.5, 0.9]])
+    base._IK_CACHE.clear()
+    first = base.plan_goals(robot, np.zeros(7), goals, np.array([0.0, 5.0, 10.0]))
+    calls = []
+    real = base.solve_ik_nullspace
+
+    def counted(*args, **kwargs):
+        calls.append(args[1])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(base, "solve_ik_nullspace", counted)
+    again = base.plan_goals(robot.clone(), np.zeros(7), goals.copy(), np.array([0.0, 2.0, 4.0]))
+    assert calls == []
+    assert np.array_equal(again.q_goals, first.q_goals) and np.array_equal(again.targets, first.targets)
+    assert np.array_equal(again.times, [0.0, 2.0, 4.0])  # (the times are the new plan's own)
+    again.q_goals[0, 0] += 1.0  # a plan's arrays are its own: the kept solution is unchanged
+    assert np.array_equal(base.plan_goals(robot, np.zeros(7), goals, np.array([0.0, 5.0, 10.0])).q_goals,
+                          first.q_goals)
+    base.plan_goals(robot, np.zeros(7), goals + [0.0, 0.0, 0.01], np.array([0.0, 5.0, 10.0]))
+    assert len(calls) == 2
+    narrower = robot.clone()
+    narrower.q_upper = narrower.q_upper - 0.1
+    base.plan_goals(narrower, np.zeros(7), goals, np.array([0.0, 5.0, 10.0]))
+    assert len(calls) == 4

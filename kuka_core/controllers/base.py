@@ -114,23 +114,56 @@ class GoalPlan:
                 for k in range(len(self.reachable)) if not self.reachable[k]]
 
 
+_IK_CACHE: dict[bytes, tuple[np.ndarray, np.ndarray, list[bool], list[float]]] = {}
+_IK_CACHE_SIZE = 64  # distinct (arm, start, goals, posture) plans kept per process
+
+
+def _ik_key(robot: Robot, q_start: np.ndarray, goals: np.ndarray, posture: np.ndarray | None, ik_tol: float) -> bytes:
+    """Everything the goals' IK solutions depend on, as bytes: the arm's kinematics (joint
+    placements and types, the ee frame) and limits (the IK clamps to them and restarts from
+    seeded random poses between them), the start, the goals, the posture and the tolerance.
+    (Not the inertias, gravity or the rotor: IK is kinematics only.)"""
+    m = robot.model
+    frame = m.frames[robot.ee_id]
+    parts = [np.asarray(q_start, dtype=float).tobytes(), goals.tobytes(),
+             b"-" if posture is None else np.asarray(posture, dtype=float).tobytes(), repr(float(ik_tol)).encode(),
+             robot.name.encode(), robot.q_lower.tobytes(), robot.q_upper.tobytes(),
+             np.asarray(frame.placement.homogeneous).tobytes(), str(int(frame.parentJoint)).encode()]
+    for i in range(1, m.njoints):
+        parts += [m.joints[i].shortname().encode(), str(int(m.parents[i])).encode(),
+                  np.asarray(m.jointPlacements[i].homogeneous).tobytes()]
+    return b"|".join(parts)
+
+
 def plan_goals(robot: Robot, q_start: np.ndarray, goals: np.ndarray, times: np.ndarray,
                posture: np.ndarray | None = None, ik_tol: float = 1e-4) -> GoalPlan:
     """Null-space IK for each goal (each from the previous solution, for continuity).
 
-    `times` holds K+1 waypoint times: the start and the time each goal is reached.
+    `times` holds K+1 waypoint times: the start and the time each goal is reached. The
+    solutions are kept per process by everything they depend on (`_ik_key`): a sweep's runs
+    that differ in gains, dt or switches only (the same arm, start and goals) solve the same
+    IK once per worker instead of once per run (a few ms each); IK is deterministic (its
+    restarts are seeded), so a kept solution is the one a new solve would give, bit for bit.
     """
     goals = np.atleast_2d(np.asarray(goals, dtype=float))
     q_prev = np.asarray(q_start, dtype=float)
-    q_goals, targets, ok, dist = [], [], [], []
-    for goal in goals:
-        res = solve_ik_nullspace(robot, goal, posture=posture, q_init=q_prev, tol=ik_tol)
-        q_goals.append(res.q)
-        targets.append(goal if res.success else res.closest)
-        ok.append(res.success)
-        dist.append(0.0 if res.success else res.error)
-        q_prev = res.q
-    return GoalPlan(goals, np.array(targets), ok, dist, np.array(q_goals), np.asarray(times, dtype=float))
+    key = _ik_key(robot, q_prev, goals, posture, ik_tol)
+    kept = _IK_CACHE.get(key)
+    if kept is None:
+        q_goals, targets, ok, dist = [], [], [], []
+        for goal in goals:
+            res = solve_ik_nullspace(robot, goal, posture=posture, q_init=q_prev, tol=ik_tol)
+            q_goals.append(res.q)
+            targets.append(goal if res.success else res.closest)
+            ok.append(res.success)
+            dist.append(0.0 if res.success else res.error)
+            q_prev = res.q
+        kept = (np.array(targets), np.array(q_goals), ok, dist)
+        if len(_IK_CACHE) >= _IK_CACHE_SIZE:
+            _IK_CACHE.pop(next(iter(_IK_CACHE)))  # the oldest
+        _IK_CACHE[key] = kept
+    targets_a, q_goals_a, ok_l, dist_l = kept
+    return GoalPlan(goals, targets_a.copy(), list(ok_l), list(dist_l), q_goals_a.copy(), np.asarray(times, dtype=float))
 
 
 @dataclass
