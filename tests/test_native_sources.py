@@ -45,7 +45,8 @@ def test_setup_py_compiles_and_depends_on_exactly_the_keyed_files(monkeypatch):
         return
     (ext,) = exts
     built = {(ROOT / f).resolve() for f in [*ext.sources, *ext.depends]}
-    key = {(ROOT / f).resolve() for f in ns["native_sources"]() if f.startswith("kuka_core")}
+    # (setup.py and pyproject.toml are in `depends` too: a change of the build's flags rebuilds)
+    key = {(ROOT / f).resolve() for f in ns["native_sources"]()}
     assert built == key
 
 
