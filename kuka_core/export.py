@@ -7,7 +7,9 @@ leaves a half-written file and changes nothing when it fails.
 
 log.csv: a header row `t,q0,…,q{n-1},dq0,…,q_des0,…,dq_des0,…,tau0,…,x,y,z,x_des,y_des,z_des,
 dx,dy,dz,dx_des,dy_des,dz_des,saturated,at_limit` (n joints of the robot; the documented header
-then extra columns), one row per control tick: the state at t and the torque held over
+then extra columns: state0… for a law with state, then `margin`, the stability margin
+dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) in force at that tick, `nan` where it is not computed),
+one row per control tick: the state at t and the torque held over
 [t, t + dt). Floats are written as Python's repr (the shortest text that reads back to the
 same double), flags as 0/1, so the same run gives the same bytes.
 
@@ -35,30 +37,39 @@ from .session import session_bytes
 RUN_FILES = ("session.json", "log.csv", "log.npz", "run.json", "report.html", "replay.html")
 REPLAY_FILE = "replay.html"
 _XYZ = ("x", "y", "z")
+MARGIN_COLUMN = "margin"  # the stability margin at each tick (Log.mark_margin), the last column
 
 
-def log_columns(n: int, n_state: int = 0) -> list[str]:
-    """The CSV header for an arm with n joints (and a law's state: state0… after the flags)."""
+def log_columns(n: int, n_state: int = 0, margin: bool = True) -> list[str]:
+    """The CSV header for an arm with n joints: the fixed columns, then the extra ones — a
+    law's state (state0…, after the flags) and the stability margin (`margin`, last; a log
+    written before it existed has none: `margin=False`)."""
     cols = ["t"]
     for name in ("q", "dq", "q_des", "dq_des", "tau"):
         cols += [f"{name}{i}" for i in range(n)]
     cols += [*_XYZ, *(f"{a}_des" for a in _XYZ), *(f"d{a}" for a in _XYZ), *(f"d{a}_des" for a in _XYZ)]
-    return cols + ["saturated", "at_limit"] + [f"state{i}" for i in range(n_state)]
+    return cols + ["saturated", "at_limit"] + [f"state{i}" for i in range(n_state)] + ([MARGIN_COLUMN] if margin else [])
+
+
+def csv_rows(cols: dict[str, np.ndarray], n_state: int) -> str:
+    """Rows of log.csv (no header) from a log's fields in time order (`Log.as_dict`, or a
+    block of rows of the same fields: `log_stream` writes the file a block at a time)."""
+    floats = np.column_stack([cols["t"], *(cols[k] for k in LOG_VECTORS)])
+    flags = np.column_stack([cols["saturated"], cols["at_limit"]]).astype(np.int8)
+    out = io.StringIO()
+    states = cols["state"].tolist() if n_state else [[]] * len(floats)
+    for row, (sat, lim), state, margin in zip(floats.tolist(), flags.tolist(), states, cols["margin"].tolist(),
+                                              strict=True):
+        out.write(",".join(map(repr, row)))
+        out.write(f",{sat},{lim}")
+        out.write("".join(f",{v!r}" for v in state) + f",{margin!r}\n")
+    return out.getvalue()
 
 
 def log_csv(log: Log) -> bytes:
     """The log as CSV text (see the module docstring)."""
-    cols = log.as_dict()
-    floats = np.column_stack([cols["t"], *(cols[k] for k in LOG_VECTORS)])
-    flags = np.column_stack([cols["saturated"], cols["at_limit"]]).astype(np.int8)
-    out = io.StringIO()
-    out.write(",".join(log_columns(log.n, log.n_state)) + "\n")
-    states = cols["state"].tolist() if log.n_state else [[]] * len(floats)
-    for row, (sat, lim), state in zip(floats.tolist(), flags.tolist(), states, strict=True):
-        out.write(",".join(map(repr, row)))
-        out.write(f",{sat},{lim}")
-        out.write("".join(f",{v!r}" for v in state) + "\n")
-    return out.getvalue().encode()
+    header = ",".join(log_columns(log.n, log.n_state)) + "\n"
+    return (header + csv_rows(log.as_dict(), log.n_state)).encode()
 
 
 def log_npz(log: Log) -> bytes:
@@ -97,10 +108,12 @@ def write_run(result: RunResult, out_dir: str | Path, replay: bool = True) -> li
 
 
 __all__ = [
+    "MARGIN_COLUMN",
     "REPLAY_FILE",
     "RUN_FILES",
     "ExportError",
     "check_out_dir",
+    "csv_rows",
     "export_bundle",
     "json_safe",
     "log_columns",

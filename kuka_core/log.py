@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 LOG_VECTORS: dict[str, str | int] = {"q": "n", "dq": "n", "q_des": "n", "dq_des": "n", "tau": "n", "x": 3, "x_des": 3, "dx": 3, "dx_des": 3}
@@ -15,6 +17,13 @@ class Log:
     float64 more per tick, 168 / 72 bytes). `n_state` > 0 adds a "state" array: a law's
     state at each tick (`Controller.state`, columns state0…; 8·n_state bytes per tick),
     zero-padded for a law with a shorter state.
+
+    The stability margin (`stability.feedback_margin`, what the status line shows) is a
+    piecewise-constant column: the Runner calls `mark_margin` each time it recomputes it
+    (every `runner.MARGIN_EVERY_S` of sim time and after a switch, controller or period
+    change), and row i holds the value marked last at or before it (NaN before any mark, and
+    for a user's law that is not probed). It costs one (row, value) pair per update, not a
+    float per tick; `column("margin")` expands it.
     """
 
     def __init__(self, n: int, capacity: int, ring: bool = False, n_state: int = 0) -> None:
@@ -26,6 +35,33 @@ class Log:
         self.saturated = np.zeros(self.capacity, dtype=bool)
         self.at_limit = np.zeros(self.capacity, dtype=bool)
         self.count = 0  # ticks appended in total
+        # (row from which it holds, margin): rows are absolute tick counts, so a ring keeps
+        # the marks of its window only (the last one before it included).
+        self.margin_marks: list[tuple[int, float]] = []
+
+    def mark_margin(self, margin: float) -> None:
+        """The stability margin from the next row appended on (a new value replaces one
+        marked at the same row; an unchanged value adds nothing)."""
+        marks, value = self.margin_marks, float(margin)
+        if marks and marks[-1][0] == self.count:
+            marks.pop()
+        if marks and (marks[-1][1] == value or (math.isnan(marks[-1][1]) and math.isnan(value))):
+            return
+        marks.append((self.count, value))
+        if self.ring and len(marks) > 1 and marks[1][0] <= self.count - self.capacity:
+            oldest = self.count - self.capacity  # (the first row still in the window)
+            keep = next(k for k in range(len(marks) - 1, -1, -1) if marks[k][0] <= oldest)
+            del marks[:keep]
+
+    def margin_rows(self, start: int, stop: int) -> np.ndarray:
+        """The margin of the absolute rows start … stop − 1 (piecewise constant, see the class)."""
+        rows = np.arange(int(start), int(stop))
+        marks = self.margin_marks
+        if not marks:
+            return np.full(rows.size, np.nan)
+        at = np.array([m[0] for m in marks])
+        values = np.array([m[1] for m in marks] + [np.nan])  # (index −1: before the first mark)
+        return values[np.searchsorted(at, rows, side="right") - 1]
 
     def append(self, t: float, q: np.ndarray, dq: np.ndarray, q_des: np.ndarray, dq_des: np.ndarray, tau: np.ndarray,
                x: np.ndarray, x_des: np.ndarray, dx: np.ndarray, dx_des: np.ndarray, saturated: bool,
@@ -75,7 +111,9 @@ class Log:
         return np.r_[start:self.capacity, 0:start]
 
     def column(self, name: str) -> np.ndarray:
-        """A field in time order (a copy for rings, a view otherwise)."""
+        """A field in time order (a copy for rings, a view otherwise; "margin" always a copy)."""
+        if name == "margin":
+            return self.margin_rows(self.count - len(self), self.count)
         src = {"t": self.t, "saturated": self.saturated, "at_limit": self.at_limit}.get(name)
         if src is None:
             src = self.arrays[name]
@@ -83,7 +121,7 @@ class Log:
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """All fields in time order."""
-        return {k: self.column(k) for k in ["t", *self.arrays, "saturated", "at_limit"]}
+        return {k: self.column(k) for k in ["t", *self.arrays, "saturated", "at_limit", "margin"]}
 
     @property
     def nbytes(self) -> int:

@@ -374,6 +374,7 @@ class Runner:
         if not self.may_probe(self.controller):
             self.margin = self.max_margin = float("nan")
             self.margin_skipped = True
+            self.log.mark_margin(self.margin)
             return
         try:
             M = sim.robot.mass_matrix(sim.q)
@@ -402,6 +403,7 @@ class Runner:
                 f"sampled-control unstable at t = {sim.t:.3f} s: dt·λmax(M⁻¹(D_eff + dt/2·K_eff)) = "
                 f"{self.margin:.2f} ≥ 2 (dt = {self.dt * 1e3:g} ms); use a shorter control period or smaller gains")
         self.max_margin = self.margin if math.isnan(self.max_margin) else max(self.max_margin, self.margin)
+        self.log.mark_margin(self.margin)  # (the log's margin column: this value from the next row on)
 
     def _plant_derivatives(self) -> tuple[np.ndarray, np.ndarray]:
         """The plant's (∂q̈/∂q, ∂q̈/∂q̇) at the torque this tick would hold (the law's τ, the

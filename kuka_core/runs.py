@@ -38,7 +38,7 @@ import numpy as np
 from .controllers import CONTROLLERS
 from .errors import KukaLabError
 from .events import ControllerEvent, DtEvent
-from .export import log_columns
+from .export import MARGIN_COLUMN, log_columns
 from .log import LOG_VECTORS, Log
 from .metrics import log_metrics
 from .robot import ROBOTS, Robot, RobotLoadError, load_robot
@@ -80,6 +80,12 @@ class OpenedRun:
     stop_reason: str | None = None
     warnings: list[str] = field(default_factory=list)
     run_json: dict[str, Any] | None = None  # the export's run.json, when it has one
+
+    @property
+    def margin(self) -> np.ndarray | None:
+        """The stability margin at each row (the log's `margin` column), None for a log
+        written before it had one."""
+        return self.log.column(MARGIN_COLUMN) if self.log.margin_marks else None
 
     @property
     def scenario(self) -> Scenario:
@@ -293,7 +299,7 @@ def _npz_arrays(data: bytes, where: str, cap: int) -> dict[str, np.ndarray]:
             missing = [k for k in LOG_FIELDS if k not in npz.files]
             if missing:
                 raise RunFileError(f"{where} is not a kuka-lab log: it has no {', '.join(missing)}")
-            return {k: np.asarray(npz[k]) for k in LOG_FIELDS}
+            return {k: np.asarray(npz[k]) for k in (*LOG_FIELDS, MARGIN_COLUMN) if k in npz.files}
     except RunFileError:
         raise
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
@@ -305,7 +311,11 @@ def _csv_arrays(data: bytes, where: str) -> dict[str, np.ndarray]:
     header, _, body = text.partition("\n")
     cols = header.strip().split(",")
     n = sum(1 for c in cols if c.startswith("q") and c[1:].isdigit())
-    if n == 0 or cols != log_columns(n):
+    fixed = log_columns(n, margin=False)
+    extra = cols[len(fixed):]  # a law's state0…, then the margin (each absent from older logs)
+    has_margin = bool(extra) and extra[-1] == MARGIN_COLUMN
+    n_state = len(extra) - has_margin
+    if n == 0 or cols != log_columns(n, n_state, has_margin):
         raise RunFileError(f"{where} does not have a kuka-lab log's header (t, q0…, dq0…, …, saturated, at_limit)")
     lines = body.splitlines()
     width = len(cols)
@@ -324,6 +334,8 @@ def _csv_arrays(data: bytes, where: str) -> dict[str, np.ndarray]:
         out[key] = table[:, i:i + w]
         i += w
     out["saturated"], out["at_limit"] = table[:, i] != 0, table[:, i + 1] != 0
+    if has_margin:
+        out[MARGIN_COLUMN] = table[:, -1]
     return out
 
 
@@ -363,6 +375,12 @@ def _check_log(arrays: dict[str, np.ndarray], session: Session, where: str) -> L
     log.saturated[:rows] = arrays["saturated"].astype(bool)
     log.at_limit[:rows] = arrays["at_limit"].astype(bool)
     log.count = rows
+    margin = arrays.get(MARGIN_COLUMN)
+    if margin is not None:  # (older logs have none: OpenedRun.margin is None)
+        if margin.shape != (rows,):
+            raise RunFileError(f"{where} is inconsistent: margin has shape {margin.shape}, expected {(rows,)}")
+        changes = np.flatnonzero(np.r_[True, ~((margin[1:] == margin[:-1]) | (np.isnan(margin[1:]) & np.isnan(margin[:-1])))])
+        log.margin_marks = [(int(k), float(margin[k])) for k in changes] if rows else []
     return log
 
 

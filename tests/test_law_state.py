@@ -77,11 +77,11 @@ def test_the_same_scenario_with_state_gives_the_same_log_bit_for_bit_and_csv_col
     b.run()
     assert log_csv(a.log) == log_csv(b.log)
     header = log_csv(a.log).split(b"\n", 1)[0].decode().split(",")
-    assert header == log_columns(7, 7) and header[-7:] == [f"state{i}" for i in range(7)]
+    assert header == log_columns(7, 7) and header[-8:] == [*(f"state{i}" for i in range(7)), "margin"]
 
 
 def test_a_pure_law_logs_no_state_columns():
     runner = Runner(Scenario(controller="pd", robot="iiwa14-course", dt=DT, segment_time=0.3, hold_time=0.1))
     runner.run()
     assert runner.log.n_state == 0 and "state" not in runner.log.arrays
-    assert log_csv(runner.log).split(b"\n", 1)[0].decode().split(",")[-1] == "at_limit"
+    assert log_csv(runner.log).split(b"\n", 1)[0].decode().split(",")[-2:] == ["at_limit", "margin"]

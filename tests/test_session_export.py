@@ -175,7 +175,9 @@ def test_csv_header_is_the_design_header_then_extra_columns(bundle):
     j = range(7)
     design = (["t"] + [f"q{i}" for i in j] + [f"dq{i}" for i in j] + [f"q_des{i}" for i in j]
               + [f"dq_des{i}" for i in j] + [f"tau{i}" for i in j] + ["x", "y", "z", "x_des", "y_des", "z_des"])
-    assert header == ",".join(design + ["dx", "dy", "dz", "dx_des", "dy_des", "dz_des", "saturated", "at_limit"])
+    # the extra columns: the velocities, the flags, then the stability margin (a pure law: no state)
+    assert header == ",".join(design + ["dx", "dy", "dz", "dx_des", "dy_des", "dz_des", "saturated", "at_limit",
+                                        "margin"])
 
 
 def test_csv_columns_follow_the_robots_joint_count():
@@ -185,8 +187,8 @@ def test_csv_columns_follow_the_robots_joint_count():
     log.append(0.001, *row, False, True)
     lines = log_csv(log).decode().splitlines()
     assert lines[0].split(",")[:8] == ["t", "q0", "q1", "q2", "q3", "q4", "q5", "dq0"]
-    assert len(lines[0].split(",")) == len(log_columns(6)) == 1 + 5 * 6 + 12 + 2
-    assert lines[1].endswith(",1,0") and lines[2].endswith(",0,1")
+    assert len(lines[0].split(",")) == len(log_columns(6)) == 1 + 5 * 6 + 12 + 2 + 1
+    assert lines[1].endswith(",1,0,nan") and lines[2].endswith(",0,1,nan")  # (no margin marked: nan)
 
 
 def test_csv_numbers_read_back_to_the_same_doubles(result, bundle):
