@@ -39,6 +39,19 @@ class Log:
         # the marks of its window only (the last one before it included).
         self.margin_marks: list[tuple[int, float]] = []
 
+    @classmethod
+    def over(cls, n: int, t: np.ndarray, arrays: dict[str, np.ndarray], saturated: np.ndarray, at_limit: np.ndarray,
+             marks: list[tuple[int, float]] | None = None) -> Log:
+        """A full (not ring) log over existing arrays, not copied (memory-mapped files:
+        `log_stream.StreamCut.log`); `arrays` holds LOG_VECTORS' fields (and "state")."""
+        log = cls.__new__(cls)
+        log.n, log.capacity, log.ring = int(n), len(t), False
+        log.n_state = int(arrays["state"].shape[1]) if "state" in arrays else 0
+        log.t, log.arrays, log.saturated, log.at_limit = t, dict(arrays), saturated, at_limit
+        log.count = len(t)
+        log.margin_marks = list(marks or [])
+        return log
+
     def mark_margin(self, margin: float) -> None:
         """The stability margin from the next row appended on (a new value replaces one
         marked at the same row; an unchanged value adds nothing)."""
@@ -128,4 +141,14 @@ class Log:
         return int(self.t.nbytes + sum(a.nbytes for a in self.arrays.values()) + self.saturated.nbytes + self.at_limit.nbytes)
 
 
-__all__ = ["LOG_VECTORS", "Log"]
+def margin_marks(margin: np.ndarray) -> list[tuple[int, float]]:
+    """A per-row margin column back as `Log.margin_marks`: (row, value) where it changes
+    (NaN equal to NaN)."""
+    m = np.asarray(margin, dtype=float)
+    if m.size == 0:
+        return []
+    same = (m[1:] == m[:-1]) | (np.isnan(m[1:]) & np.isnan(m[:-1]))
+    return [(int(k), float(m[k])) for k in np.flatnonzero(np.r_[True, ~same])]
+
+
+__all__ = ["LOG_VECTORS", "Log", "margin_marks"]

@@ -39,7 +39,7 @@ from .controllers import CONTROLLERS
 from .errors import KukaLabError
 from .events import ControllerEvent, DtEvent
 from .export import MARGIN_COLUMN, log_columns
-from .log import LOG_VECTORS, Log
+from .log import LOG_VECTORS, Log, margin_marks
 from .metrics import log_metrics
 from .robot import ROBOTS, Robot, RobotLoadError, load_robot
 from .scenario import Scenario
@@ -379,8 +379,7 @@ def _check_log(arrays: dict[str, np.ndarray], session: Session, where: str) -> L
     if margin is not None:  # (older logs have none: OpenedRun.margin is None)
         if margin.shape != (rows,):
             raise RunFileError(f"{where} is inconsistent: margin has shape {margin.shape}, expected {(rows,)}")
-        changes = np.flatnonzero(np.r_[True, ~((margin[1:] == margin[:-1]) | (np.isnan(margin[1:]) & np.isnan(margin[:-1])))])
-        log.margin_marks = [(int(k), float(margin[k])) for k in changes] if rows else []
+        log.margin_marks = margin_marks(margin)
     return log
 
 
