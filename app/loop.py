@@ -14,23 +14,35 @@ GIL regularly. The clock is a parameter, so a test can drive `_cycle()` with a f
 
 Everything the user does during a task run is recorded as a typed event keyed by tick, so
 `session_scenario()` replays the live run headlessly, bit for bit.
+
+Recording: a task run's rows also go to disk as they are logged (`kuka_core.log_stream`, a
+folder per task run under one temporary folder per loop, deleted when the run is replaced
+and when the loop stops), so an export is a copy of them (`export_snapshot`), not a re-run.
+In memory there is only the Runner's ring (the plots' window: `window_s` at down to dt =
+0.125 ms, ≈ 31 MB for the iiwa14) and the writer's queue (≤ `log_stream.MAX_QUEUED_ROWS`
+rows, ≈ 20 MB): the loop's memory does not grow with the length of the run.
 """
 
 from __future__ import annotations
 
+import copy
 import math
+import shutil
+import tempfile
 import threading
 import time
 import traceback
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Any, NamedTuple
 
 import msgspec
 import numpy as np
 
 from kuka_core.errors import KukaLabError
-from kuka_core.events import AnyEvent
+from kuka_core.events import AnyEvent, ControllerEvent
+from kuka_core.log_stream import LogStream, StreamCut, block_of
 from kuka_core.robot import Robot
 from kuka_core.runner import Runner
 from kuka_core.scenario import Scenario
@@ -64,6 +76,21 @@ class Posted(NamedTuple):
 
     command: AnyCommand
     at: float
+
+
+class ExportSnapshot(NamedTuple):
+    """A task run at one tick, for an export: its session, a copy of its Runner (`log` to be
+    replaced by the cut's), the on-disk log's cut there (a Future) and its stream (held:
+    `release` it when done), the wall time since the run started [s]."""
+
+    scenario: Scenario
+    runner: Runner
+    cut: Future[StreamCut]
+    stream: LogStream
+    wall_s: float
+
+    def release(self) -> None:
+        self.stream.release()
 
 
 class SimLoop:
@@ -101,6 +128,12 @@ class SimLoop:
         self._rtf_samples = self.rtf.samples  # (wall s, sim t s)
         self.robots = RobotCache(lambda: self.settings.robot, ROBOT_CACHE_SIZE)
         self.handlers = CommandHandlers(self)
+        self.stream: LogStream | None = None  # the task run's on-disk log (None: idle hold)
+        self._streamed = 0  # rows of the runner's log handed to `stream`
+        self._stream_root: str | None = None  # the loop's temporary folder (made at the first task run)
+        self._run_started = 0.0  # wall clock at the task run's start [s]
+        # The largest law state of the run's controllers (what a re-run's log has: Runner._check_events).
+        self.session_state_size = 0
         self.runner = self._new_runner(task=False)
         self._thread = threading.Thread(target=self._run, name="kuka-lab-sim", daemon=True)
 
@@ -113,6 +146,29 @@ class SimLoop:
         self.mailbox.wake.set()
         if self._thread.is_alive():
             self._thread.join(timeout)
+        if self.stream is not None:
+            self.stream.retire()
+        if self._stream_root is not None:
+            shutil.rmtree(self._stream_root, ignore_errors=True)
+
+    def export_snapshot(self) -> ExportSnapshot | None:
+        """The task run as it is now, for an export from its on-disk log (any thread); None
+        when no task has run (or the log on disk cannot serve it: a controller switch to a
+        law with a larger state than the log's columns), then the export re-runs the session."""
+        with self._lock:
+            stream, runner = self.stream, self.runner
+            if stream is None or self.task_scenario is None or self.session_state_size != stream.n_state:
+                return None
+            if self._streamed < runner.log.count:  # (rows of a step logged since the last hand-over)
+                stream.put(block_of(runner.log, self._streamed, runner.log.count))
+                self._streamed = runner.log.count
+            scenario = msgspec.structs.replace(self.task_scenario, events=list(self.recorded),
+                                               duration=max(float(runner.sim.t), runner.dt))
+            shadow = copy.copy(runner)  # (scalars as of now; the lists the live run appends to are copied)
+            shadow.warnings = list(runner.warnings)
+            shadow.scenario = scenario.typed()
+            stream.hold()
+            return ExportSnapshot(scenario, shadow, stream.cut(), stream, time.perf_counter() - self._run_started)
 
     @property
     def alive(self) -> bool:
@@ -205,6 +261,23 @@ class SimLoop:
         self.generation += 1
         return runner
 
+    def _new_stream(self, runner: Runner) -> LogStream:
+        """An on-disk log for a task run, in a folder of its own under the loop's."""
+        if self._stream_root is None:
+            self._stream_root = tempfile.mkdtemp(prefix="kuka-lab-runs-")
+        folder = tempfile.mkdtemp(prefix=f"run-{self.generation}-", dir=self._stream_root)
+        return LogStream(folder, runner.log.n, runner.log.n_state)
+
+    def _hand_over_rows(self) -> tuple[LogStream, dict[str, np.ndarray]] | None:
+        """The rows logged since the last call, for the on-disk log (under the lock; `put`
+        outside it: it may wait for the writer)."""
+        log, stream = self.runner.log, self.stream
+        if stream is None or self._streamed >= log.count:
+            return None
+        block = block_of(log, self._streamed, log.count)
+        self._streamed = log.count
+        return stream, block
+
     # -- what the command handlers use (sim thread; `loop_host.LoopHost`) ----------------------
     def notify(self, level: str, message: str) -> None:
         """A notification for the viewers (`on_event`); a failing UI callback is logged."""
@@ -220,12 +293,20 @@ class SimLoop:
             self.runner.apply_event(event)
         if self.task_scenario is not None:
             self.recorded.append(event)
+            if isinstance(event, ControllerEvent):  # (a re-run's log has the largest state of its controllers)
+                self.session_state_size = max(self.session_state_size, self.runner.controller.state_size())
 
     def replace_runner(self, task: bool) -> None:
         """A new run from the settings: a recorded task run, or (task=False) an idle hold."""
         new = self._new_runner(task)
-        with self._lock:
+        stream = self._new_stream(new) if task else None
+        with self._lock:  # (runner and stream swap together: an export never sees one without the other)
             self.runner = new
+            old, self.stream, self._streamed = self.stream, stream, 0
+            self.session_state_size = new.log.n_state
+            self._run_started = time.perf_counter()
+        if old is not None:
+            old.retire()  # (deleted once no export holds it)
         self.rtf.clear()
         self._idle = True  # the new run's clock starts now
 
@@ -259,6 +340,9 @@ class SimLoop:
         False when the run stopped (diverged, or a user file failed): paused, and said why."""
         with self._lock:
             ok = self.runner.advance(ticks)
+            rows = self._hand_over_rows()
+        if rows is not None:
+            rows[0].put(rows[1])
         if ok or self.runner.diverged is None:
             return ok
         self.paused = True
@@ -321,4 +405,4 @@ class SimLoop:
                 self.mailbox.wake.clear()
 
 
-__all__ = ["COMMAND_ERRORS", "Posted", "Settings", "SimLoop", "Status", "task_due_times"]
+__all__ = ["COMMAND_ERRORS", "ExportSnapshot", "Posted", "Settings", "SimLoop", "Status", "task_due_times"]

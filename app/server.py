@@ -9,7 +9,6 @@ reads snapshots and refreshes the scene (~`SCENE_HZ`), the status line and the p
 from __future__ import annotations
 
 import functools
-import io
 import ipaddress
 import logging
 import socket
@@ -17,7 +16,6 @@ import sys
 import threading
 import time
 import traceback
-import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -160,7 +158,6 @@ class Dashboard:
         self._generation = self.loop.generation
         self._stop = threading.Event()
         self._ui_thread = threading.Thread(target=self._ui_loop, name="kuka-lab-ui", daemon=True)
-        self._export_lock = threading.Lock()
         self._robot_lock = threading.Lock()
 
     def _build_plot_panel(self, robot: Robot) -> tuple[viser.PanelHandle, LivePlots]:
@@ -304,40 +301,11 @@ class Dashboard:
         self.loop.post("robot", {"name": name}, viewer=viewer)
 
     def _export(self, client: viser.ClientHandle | None) -> None:
-        """Re-run the recorded session headlessly and send the bundle as a zip download."""
-        if not self._export_lock.acquire(blocking=False):
-            self.panel.notify("warning", "an export is already running")
-            return
-        def work() -> None:
-            try:
-                from kuka_core.export import export_bundle
-                from kuka_core.runner import Runner
+        """One tab's export, on its own thread (`export_job`): the task run's on-disk log as a
+        zip download, with a progress notification in that tab; every tab that asks gets its file."""
+        from .export_job import start_export
 
-                self._export_status("re-running the session headlessly…")
-                scenario = self.loop.session_scenario()
-                result = Runner(scenario).run()
-                files = export_bundle(result)
-                buf = io.BytesIO()
-                with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
-                    for name, data in files.items():
-                        zf.writestr(name, data)
-                payload = buf.getvalue()
-                stamp = time.strftime("%Y%m%d-%H%M%S")
-                target = client if client is not None and client.client_id in self.server.get_clients() else None
-                if target is None:
-                    self._export_status("the browser that asked left before the export was ready")
-                    return
-                # save_immediately by keyword: the third positional parameter is chunk_size (True = 1-byte parts)
-                self.ui.call(functools.partial(target.send_file_download, f"kuka-lab-session-{stamp}.zip", payload,
-                                               save_immediately=True))
-                self._export_status(f"exported {len(payload) / 1e6:.1f} MB ({len(result.log)} rows, {', '.join(files)})")
-            except Exception as exc:  # the UI says what happened; the server stays up
-                self.stats.errors.append(traceback.format_exc(limit=4))
-                self._export_status(f"export failed: {exc}")
-                self.panel.notify("error", f"export failed: {exc}")
-            finally:
-                self._export_lock.release()
-        threading.Thread(target=work, name="kuka-lab-export", daemon=True).start()
+        start_export(self, client)
 
     def _export_status(self, text: str) -> None:
         """The Export tab's line (from the export worker: through `UiCalls`)."""

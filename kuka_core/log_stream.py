@@ -177,6 +177,7 @@ class LogStream:
         self.rows = 0  # rows written
         self.queued_rows = 0  # rows handed over (written or waiting)
         self._consumed = 0  # rows the writer is done with (written, or dropped after an error)
+        self._holders, self._retired, self._removed = 0, False, False  # exports reading the files; run over; deleted
         self.error: str | None = None
         self._queue: queue.Queue[tuple[object, object]] = queue.Queue()
         self._room = threading.Condition()
@@ -215,10 +216,38 @@ class LogStream:
         self._queue.put((None, None))
         self._thread.join(timeout)
 
+    def hold(self) -> None:
+        """An export reads this stream's files: `retire` leaves them until `release`."""
+        with self._room:
+            self._holders += 1
+
+    def release(self) -> None:
+        """The export is done with the files (see `hold`)."""
+        with self._room:
+            self._holders -= 1
+        self._remove_if_unused()
+
+    def retire(self) -> None:
+        """The run is over (replaced, or the dashboard stops): the writer finishes what is
+        queued and stops (this call does not wait for it), and the folder is deleted once
+        the writer has stopped and no export holds it."""
+        with self._room:
+            self._retired = True
+        self.close(timeout=0.0)
+        self._remove_if_unused()
+
+    def _remove_if_unused(self) -> None:
+        with self._room:
+            gone = self._retired and self._holders == 0 and not self._thread.is_alive() and not self._removed
+            self._removed = self._removed or gone
+        if gone:
+            shutil.rmtree(self.folder, ignore_errors=True)
+
     def remove(self) -> None:
-        """Close, then delete the folder (files an export has open stay readable until it
-        closes them: POSIX keeps an unlinked file's data while it is open)."""
+        """Close (waiting for the writer), then delete the folder now."""
         self.close()
+        with self._room:
+            self._removed = True
         shutil.rmtree(self.folder, ignore_errors=True)
 
     # -- the writer thread ------------------------------------------------------------------
@@ -247,6 +276,11 @@ class LogStream:
             f.sync()
             f.close()
         self._csv.close()
+        threading.Thread(target=self._after_writer, daemon=True).start()
+
+    def _after_writer(self) -> None:
+        self._thread.join()  # (the writer is ending: is_alive must be False before the check)
+        self._remove_if_unused()
 
     def _write(self, block: dict[str, np.ndarray]) -> None:
         for name, f in self._files.items():
