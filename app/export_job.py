@@ -29,12 +29,22 @@ import time
 import traceback
 import zipfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import viser
 
-if TYPE_CHECKING:
-    from .server import Dashboard
+from .loop import SimLoop
+from .ui_calls import UiCalls
+
+
+class Dashboard(Protocol):
+    """What an export job uses of the dashboard (`server.Dashboard`)."""
+
+    loop: SimLoop
+    ui: UiCalls
+    panel: Any  # panel.ControlPanel: export_status, notify
+    server: viser.ViserServer
+    stats: Any  # server.UiStats: errors
 
 BUILD_SLOTS = threading.Semaphore(1)  # exports building at once (per process)
 CUT_TIMEOUT_S = 120.0  # the writer catching up with the rows before the cut [s]
