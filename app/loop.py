@@ -131,6 +131,7 @@ class SimLoop:
         self.stream: LogStream | None = None  # the task run's on-disk log (None: idle hold)
         self._streamed = 0  # rows of the runner's log handed to `stream`
         self._stream_root: str | None = None  # the loop's temporary folder (made at the first task run)
+        self._next_stream: LogStream | None = None  # (made by _new_runner, swapped in by replace_runner)
         self._run_started = 0.0  # wall clock at the task run's start [s]
         # The largest law state of the run's controllers (what a re-run's log has: Runner._check_events).
         self.session_state_size = 0
@@ -252,6 +253,8 @@ class SimLoop:
         # The full window down to dt = 0.125 ms (8 kHz); at 16 kHz the plots show the last half.
         capacity = int(math.ceil(self.window_s / 1.25e-4)) + 8
         runner = Runner(scenario, self.robot(scenario.robot), log_capacity=capacity, ring=True)
+        # (made before the flags below change: a reader must not see task_running before its run)
+        self._next_stream = self._new_stream(runner) if task else None
         # Freeze the resolved dt into the recorded scenario so the replay uses the same one.
         self.task_scenario = msgspec.structs.replace(scenario, dt=runner.dt, engine=runner.engine) if task else None
         self.recorded = []
@@ -299,7 +302,7 @@ class SimLoop:
     def replace_runner(self, task: bool) -> None:
         """A new run from the settings: a recorded task run, or (task=False) an idle hold."""
         new = self._new_runner(task)
-        stream = self._new_stream(new) if task else None
+        stream, self._next_stream = self._next_stream, None
         with self._lock:  # (runner and stream swap together: an export never sees one without the other)
             self.runner = new
             old, self.stream, self._streamed = self.stream, stream, 0
