@@ -13,9 +13,11 @@ started or since Reset, or a controller switch to a law whose state the log has 
 for) is the session re-run headlessly, as before.
 
 Memory: the zip is written to a temporary file; viser's download takes the file's bytes
-(`ClientHandle.send_file_download(content: bytes)`), and cuts them into 1 MB parts, a
-second copy: the peak is about 2 × the zip's size (for an hour at 1 kHz of a moving arm,
-≈ 2 × 0.4 GB) on top of the loop's bounded buffers (`app/loop.py`).
+(`ClientHandle.send_file_download(content: bytes)`) and cuts them into 1 MB parts, a second
+copy, so the download holds 2 × the zip's size. Building it adds ≈ 110 B per logged row
+(the metrics' temporaries) and 130–260 MB for replay.html (`stream_export`); the log is read
+from the memory-mapped files, never held. All of it is released when the job ends; the
+loop's own buffers are bounded (`app/loop.py`). `bench/bench_export.py` measures it.
 """
 
 from __future__ import annotations

@@ -7,17 +7,20 @@ a zip, not a re-run.
 - log.csv is the stream's compressed CSV, copied into the zip as it is (its raw deflate
   stream, CRC-32 and size were kept while it was written): the same text, byte for byte,
   as `export.log_csv` of the same rows, with no formatting at export time;
-- log.npz is `np.savez_compressed` of the memory-mapped rows, written to a file beside the
-  zip (16 MB at a time: numpy's write buffer), then stored in the zip uncompressed (it is
-  compressed already);
+- log.npz is the `np.savez_compressed` format (at zlib level 1: `write_npz`) of the
+  memory-mapped rows, written to a file beside the zip 16 MB at a time, then stored in the
+  zip as it is (it is compressed already);
 - run.json, report.html: from `result`, whose log is the cut's (`StreamCut.log`);
 - replay.html: `replay_html.replay_html` at `replay_fps` frames per second of simulated time
-  (`replay_fps_for`: 30, fewer for a run longer than `REPLAY_MAX_FRAMES` / 30 s, since each
-  frame costs a few ms to record).
+  (`replay_fps_for`: 30, fewer for a run longer than `REPLAY_MAX_FRAMES` / 30 = 60 s, since
+  each frame costs a few ms to record and the trail drawn so far is re-sent with it: 3 fps
+  for a 10-minute run).
 
-Memory: no file is held in memory whole; the peak is the metrics' and the report's
-temporaries, a few doubles per row (≈ 100 B per row: 60 MB for an hour at 1 kHz), plus
-one 16 MB buffer.
+Memory: no file is held in memory whole. The peak is the metrics' temporaries, ≈ 110 B per
+row (64 MB measured for 600 000 rows: ≈ 400 MB for an hour at 1 kHz), or replay.html's
+130–260 MB (the meshes, a private viser server, ≤ `REPLAY_MAX_FRAMES` frames), whichever is
+larger; the log's rows are read through memory maps (page cache, not the process's own
+memory). `bench/bench_export.py` measures it.
 """
 
 from __future__ import annotations
@@ -37,13 +40,14 @@ from .run_json import run_object
 from .runner import RunResult
 from .session import session_bytes
 
-REPLAY_MAX_FRAMES = 3600  # frames of replay.html at most (2 min at 30 fps) [frames]
+REPLAY_MAX_FRAMES = 1800  # frames of replay.html at most (1 min at 30 fps) [frames]
+NPZ_LEVEL = 1  # zlib level of log.npz (see write_npz)
 REPLAY_FPS = 30.0  # replay_html.FPS (not imported: that module imports viser's helpers lazily only)
 
 
 def replay_fps_for(duration_s: float, max_frames: int = REPLAY_MAX_FRAMES) -> float:
     """Frames per second of simulated time for replay.html: 30, or max_frames / duration
-    when that is fewer (a 10-minute run: 6 fps)."""
+    when that is fewer (a 10-minute run: 3 fps)."""
     return REPLAY_FPS if duration_s <= 0 else min(REPLAY_FPS, max_frames / duration_s)
 
 
@@ -73,6 +77,16 @@ def write_deflated_member(zf: zipfile.ZipFile, name: str, cut: StreamCut) -> Non
         w._file_size, w._crc = cut.csv_size, cut.csv_crc  # type: ignore[attr-defined]
 
 
+def write_npz(path: Path, arrays: dict[str, np.ndarray], level: int = NPZ_LEVEL) -> None:
+    """`np.savez_compressed`'s file (a zip of one .npy per array, read by `np.load`) at zlib
+    `level` (numpy's call has no level: it takes 6, 3× slower on a log's doubles for ≈ 10 %
+    less size); each array is written 16 MB at a time (numpy's write buffer), never whole."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+        for name, a in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(a), allow_pickle=False)
+
+
 def zip_streamed_run(result: RunResult, cut: StreamCut, path: str | Path, replay: bool = True,
                      replay_fps: float | None = None, progress: Callable[[str], None] | None = None) -> list[str]:
     """Write the run's files (see the module docstring) into the zip `path`; returns their
@@ -94,8 +108,7 @@ def zip_streamed_run(result: RunResult, cut: StreamCut, path: str | Path, replay
             say("log.csv")
             write_deflated_member(zf, "log.csv", cut)
             say("log.npz")
-            with open(npz, "wb") as f:
-                np.savez_compressed(f, **result.log.as_dict())  # type: ignore[arg-type]  # (numpy's stub: **kwds as bool)
+            write_npz(npz, result.log.as_dict())
             zf.write(npz, "log.npz", compress_type=zipfile.ZIP_STORED)
             say("run.json")
             zf.writestr("run.json", json.dumps(run_object(result), indent=2, allow_nan=False).encode() + b"\n")

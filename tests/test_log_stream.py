@@ -147,7 +147,7 @@ def test_the_folder_is_deleted_only_when_the_run_is_over_and_no_export_holds_it(
 
 def test_the_replay_frame_rate_drops_only_for_long_runs():
     assert replay_fps_for(12.0) == 30.0
-    assert replay_fps_for(600.0) == pytest.approx(6.0)
+    assert replay_fps_for(60.0) == 30.0 and replay_fps_for(600.0) == pytest.approx(3.0)
 
 
 def test_the_loops_export_of_a_live_run_is_what_run_session_reproduces(tmp_path):
