@@ -30,10 +30,11 @@ _MAGIC = b"\x93NUMPY\x01\x00"  # .npy format version 1.0
 
 
 def partial_dtype(log: Log) -> np.dtype:
-    """One record per tick: t, q (n), dq, q_des, dq_des, tau, x (3), x_des, dx, dx_des, flags."""
+    """One record per tick: t, q (n), dq, q_des, dq_des, tau, x (3), x_des, dx, dx_des, flags,
+    the stability margin (log.npz's fields; a law's state is not kept here)."""
     fields: list[tuple[str, str] | tuple[str, str, tuple[int]]] = [("t", "<f8")]
     fields += [(k, "<f8", (log.n if isinstance(d, str) else d,)) for k, d in LOG_VECTORS.items()]
-    return np.dtype([*fields, ("saturated", "?"), ("at_limit", "?")])
+    return np.dtype([*fields, ("saturated", "?"), ("at_limit", "?"), ("margin", "<f8")])
 
 
 class PartialLog:
@@ -69,6 +70,7 @@ class PartialLog:
             block[k] = log.arrays[k][start:end]
         block["saturated"] = log.saturated[start:end]
         block["at_limit"] = log.at_limit[start:end]
+        block["margin"] = log.margin_rows(start, end)
         self._file.seek(0, 2)
         self._file.write(block.tobytes())
         self._file.flush()  # into the OS: it survives the process (os._exit), not a power cut
