@@ -299,7 +299,7 @@ def _npz_arrays(data: bytes, where: str, cap: int) -> dict[str, np.ndarray]:
             missing = [k for k in LOG_FIELDS if k not in npz.files]
             if missing:
                 raise RunFileError(f"{where} is not a kuka-lab log: it has no {', '.join(missing)}")
-            return {k: np.asarray(npz[k]) for k in (*LOG_FIELDS, MARGIN_COLUMN) if k in npz.files}
+            return {k: np.asarray(npz[k]) for k in (*LOG_FIELDS, "state", MARGIN_COLUMN) if k in npz.files}
     except RunFileError:
         raise
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
@@ -334,6 +334,8 @@ def _csv_arrays(data: bytes, where: str) -> dict[str, np.ndarray]:
         out[key] = table[:, i:i + w]
         i += w
     out["saturated"], out["at_limit"] = table[:, i] != 0, table[:, i + 1] != 0
+    if n_state:
+        out["state"] = table[:, i + 2:i + 2 + n_state]
     if has_margin:
         out[MARGIN_COLUMN] = table[:, -1]
     return out
@@ -368,7 +370,12 @@ def _check_log(arrays: dict[str, np.ndarray], session: Session, where: str) -> L
         raise RunFileError(f"{where} has a non-finite time")
     if rows:
         _check_session_match(arrays, robot, session, where)
-    log = Log(n, max(rows, 1))
+    state = arrays.get("state")  # a law's state (state0… columns): what a replay continues from
+    if state is not None and (state.ndim != 2 or state.shape[0] != rows):
+        raise RunFileError(f"{where} is inconsistent: state has shape {state.shape}, expected ({rows}, k)")
+    log = Log(n, max(rows, 1), n_state=0 if state is None else state.shape[1])
+    if state is not None and state.shape[1]:
+        log.arrays["state"][:rows] = state
     log.t[:rows] = t
     for key in LOG_VECTORS:
         log.arrays[key][:rows] = arrays[key]

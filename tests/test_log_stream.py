@@ -12,6 +12,7 @@ import json
 import time
 import zipfile
 
+import msgspec
 import numpy as np
 import pytest
 from kuka_lab_app.loop import SimLoop
@@ -27,6 +28,10 @@ from kuka_core.stream_export import replay_fps_for, zip_streamed_run
 
 PID = Scenario(robot="iiwa14-course", controller="pid", dt=1e-3, segment_time=0.4, hold_time=0.3,
                events=[make_event(250, "gains", {"P": 300.0}), make_event(420, "force", {"force": [0.0, 15.0, 0.0]})])
+
+
+def msgspec_replace(scenario: Scenario, **changes) -> Scenario:
+    return msgspec.structs.replace(scenario, **changes)
 
 
 def streamed(scenario: Scenario, folder, capacity: int, block: int = 37) -> tuple[Runner, LogStream]:
@@ -130,6 +135,52 @@ def test_a_log_without_the_margin_column_still_opens_with_margin_none(tmp_path):
     (tmp_path / "log.csv").write_bytes(files["log.csv"])
     np.testing.assert_array_equal(open_run(tmp_path).margin, result.log.column("margin"))
     assert 0.5 < open_run(tmp_path).margin[0] < 2.0
+
+
+def test_an_opened_run_has_the_laws_state_and_the_margin_from_npz_or_csv(tmp_path):
+    result = Runner(PID).run()
+    files = export_bundle(result, replay=False)
+    for name in ("session.json", "run.json", "log.csv"):
+        (tmp_path / name).write_bytes(files[name])
+    from_csv = open_run(tmp_path)  # (no log.npz beside it: the CSV is read)
+    (tmp_path / "log.npz").write_bytes(files["log.npz"])
+    from_npz = open_run(tmp_path)
+    for opened in (from_csv, from_npz):
+        np.testing.assert_array_equal(opened.log.column("state"), result.log.column("state"))
+        np.testing.assert_array_equal(opened.margin, result.log.column("margin"))
+    assert np.any(result.log.column("state")[-1] != 0)  # (the integral did move)
+
+
+@pytest.mark.parametrize("engine", ["python", "native"])
+def test_both_engines_log_the_margin_at_the_same_rows_as_the_runner_computes_it(engine):
+    from kuka_core import native
+
+    if engine == "native" and not native.available():
+        pytest.skip("the native engine is not built")
+    runner = Runner(msgspec_replace(PID, engine=engine))
+    runner.run()
+    rows = [r for r, _ in runner.log.margin_marks]
+    assert rows[:4] == [0, 100, 200, 300]  # every MARGIN_EVERY_S = 0.1 s at dt = 1 ms
+    assert runner.log.column("margin")[-1] == runner.margin  # the last row holds what the status line shows
+    assert 0.1 < runner.margin < 2.0
+
+
+def test_a_switch_to_a_law_with_more_state_than_the_log_has_columns_for_falls_back_to_a_rerun():
+    loop = SimLoop()
+    loop.pacer.speed = float("inf")
+    loop.start()
+    try:
+        loop.post("run_task")
+        _wait(lambda: loop.task_running and loop.status().ticks > 200)
+        snap = loop.export_snapshot()
+        assert snap is not None and snap.stream.n_state == 0
+        snap.release()
+        loop.post("controller", {"name": "pid"}, key="controller")
+        _wait(lambda: any(e.kind == "controller" for e in loop.recorded))
+        assert loop.session_state_size == 7
+        assert loop.export_snapshot() is None  # (the export re-runs it: the log has no state columns)
+    finally:
+        loop.stop()
 
 
 def test_the_folder_is_deleted_only_when_the_run_is_over_and_no_export_holds_it(tmp_path):
