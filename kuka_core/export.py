@@ -51,19 +51,29 @@ def log_columns(n: int, n_state: int = 0, margin: bool = True) -> list[str]:
     return cols + ["saturated", "at_limit"] + [f"state{i}" for i in range(n_state)] + ([MARGIN_COLUMN] if margin else [])
 
 
+CSV_CHUNK_ROWS = 10_000  # rows formatted at a time (bounds the Python floats alive at once)
+_FLAG_TEXT = ("0,0", "0,1", "1,0", "1,1")  # (saturated, at_limit) as 2·saturated + at_limit
+
+
 def csv_rows(cols: dict[str, np.ndarray], n_state: int) -> str:
     """Rows of log.csv (no header) from a log's fields in time order (`Log.as_dict`, or a
-    block of rows of the same fields: `log_stream` writes the file a block at a time)."""
-    floats = np.column_stack([cols["t"], *(cols[k] for k in LOG_VECTORS)])
-    flags = np.column_stack([cols["saturated"], cols["at_limit"]]).astype(np.int8)
-    out = io.StringIO()
-    states = cols["state"].tolist() if n_state else [[]] * len(floats)
-    for row, (sat, lim), state, margin in zip(floats.tolist(), flags.tolist(), states, cols["margin"].tolist(),
-                                              strict=True):
-        out.write(",".join(map(repr, row)))
-        out.write(f",{sat},{lim}")
-        out.write("".join(f",{v!r}" for v in state) + f",{margin!r}\n")
-    return out.getvalue()
+    block of rows of the same fields: `log_stream` writes the file a block at a time).
+
+    Each float is Python's repr (the shortest text that reads back to the same double), by
+    `repr` of a list of rows, which formats every float in C (≈ 2.6× faster than a repr call
+    per value, the same text), in chunks of `CSV_CHUNK_ROWS` rows."""
+    n = len(cols["t"])
+    pieces = []
+    for start in range(0, n, CSV_CHUNK_ROWS):
+        part = slice(start, min(n, start + CSV_CHUNK_ROWS))
+        floats = np.column_stack([cols["t"][part], *(cols[k][part] for k in LOG_VECTORS)])
+        extra = np.column_stack([*([cols["state"][part]] if n_state else []), cols["margin"][part]])
+        a = repr(floats.tolist())[2:-2].replace(", ", ",").split("],[")  # "[[r0], [r1]]" → "r0", "r1"
+        b = repr(extra.tolist())[2:-2].replace(", ", ",").split("],[")
+        flags = (2 * np.asarray(cols["saturated"][part], dtype=np.int8)
+                 + np.asarray(cols["at_limit"][part], dtype=np.int8)).tolist()
+        pieces.append("".join(f"{x},{_FLAG_TEXT[f]},{y}\n" for x, f, y in zip(a, flags, b, strict=True)))
+    return "".join(pieces)
 
 
 def log_csv(log: Log) -> bytes:

@@ -98,6 +98,24 @@ def test_a_cut_keeps_its_rows_while_the_run_goes_on(tmp_path):
     stream.remove()
 
 
+def test_csv_rows_are_each_values_repr_across_chunks_and_special_values():
+    from kuka_core.export import CSV_CHUNK_ROWS, csv_rows
+
+    result = Runner(msgspec_replace(PID, hold_time=CSV_CHUNK_ROWS * 1e-3)).run()  # > one chunk of rows
+    cols = result.log.as_dict()
+    cols["margin"][3], cols["margin"][4], cols["q"][5, 0], cols["tau"][6, 2] = np.nan, np.inf, -0.0, 1e-300
+    cols["saturated"][7] = cols["at_limit"][7] = True
+    lines = csv_rows(cols, 7).splitlines()
+    assert len(lines) == len(cols["t"]) > CSV_CHUNK_ROWS
+    for k in (0, 3, 4, 5, 6, 7, CSV_CHUNK_ROWS - 1, CSV_CHUNK_ROWS, len(lines) - 1):
+        values = [cols["t"][k], *np.concatenate([cols[v][k] for v in ("q", "dq", "q_des", "dq_des", "tau", "x",
+                                                                         "x_des", "dx", "dx_des")])]
+        expected = [*(repr(float(v)) for v in values), str(int(cols["saturated"][k])), str(int(cols["at_limit"][k])),
+                    *map(repr, cols["state"][k].tolist()), repr(float(cols["margin"][k]))]
+        assert lines[k].split(",") == expected, k
+    assert lines[4].endswith(",inf") and ",-0.0," in lines[5] and ",1e-300," in lines[6] and ",1,1," in lines[7]
+
+
 def test_rows_that_left_the_ring_are_refused_not_written_wrong():
     log = Log(7, 10, ring=True)
     for k in range(25):
