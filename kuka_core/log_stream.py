@@ -20,8 +20,10 @@ Memory: the writer's queue holds at most `MAX_QUEUED_ROWS` rows (`put` blocks pa
 at "as fast as possible" the simulation then runs at the writer's pace), about
 50 000 × 400 B = 20 MB for the iiwa14; nothing else grows with the run. Disk: about
 (1 + 5n + 14 + n_state) · 8 B per row in the .npy files (≈ 400 B for the iiwa14: 1.4 GB
-for an hour at 1 kHz) plus the compressed CSV (≈ 0.1–0.4 of its 800 B of text per row).
-CPU: formatting the CSV costs about 40 µs per row of a 7-joint arm (4 % of a core at 1 kHz).
+for an hour at 1 kHz) plus the compressed CSV (≈ 950 B of text per row, deflated ≈ 2.2×).
+CPU (the writer thread, measured on the iiwa14): formatting a row of log.csv ≈ 36 µs, deflating
+it ≈ 11 µs, so ≈ 5 % of a core at 1 kHz (40 % at dt = 0.125 ms, the shortest period the
+dashboard's ring is sized for).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from .log import LOG_VECTORS, Log, margin_marks
 
 MAX_QUEUED_ROWS = 50_000  # rows waiting for the writer before `put` blocks [rows]
 CSV_BLOCK_ROWS = 500  # rows formatted per piece of CSV text (the writer yields the GIL between rows)
-CSV_LEVEL = 6  # zlib level of log.csv.deflate (what zipfile's ZIP_DEFLATED uses by default)
+CSV_LEVEL = 1  # zlib level of log.csv.deflate: 11 µs a row, 2.16× smaller (level 6: 70 µs, 2.36×)
 CSV_NAME = "log.csv.deflate"
 _MAGIC = b"\x93NUMPY\x01\x00"  # .npy format version 1.0
 
