@@ -344,12 +344,11 @@ class SimLoop:
         with self._lock:
             ok = self.runner.advance(ticks)
             rows = self._hand_over_rows()
-        if rows is not None:
+        if not ok and self.runner.diverged is not None:  # (at once: readers see `diverged` already)
+            self.paused = True
+            self.notify("error", stop_message(self.runner, dt_auto=self.settings.dt is None))
+        if rows is not None:  # (outside the lock: it may wait for the writer)
             rows[0].put(rows[1])
-        if ok or self.runner.diverged is None:
-            return ok
-        self.paused = True
-        self.notify("error", stop_message(self.runner, dt_auto=self.settings.dt is None))
         return ok
 
     # -- the sim thread --------------------------------------------------------------------
