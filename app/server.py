@@ -307,10 +307,6 @@ class Dashboard:
 
         start_export(self, client)
 
-    def _export_status(self, text: str) -> None:
-        """The Export tab's line (from the export worker: through `UiCalls`)."""
-        self.ui.call(setattr, self.panel.export_status, "content", text)
-
     # -- UI thread ---------------------------------------------------------------------------
     def _rebuild_for_robot(self) -> None:
         robot = self.loop.robot()

@@ -110,7 +110,7 @@ def test_the_dashboards_threads_reach_viser_only_on_its_event_loop():
         wait_until(lambda: dash.stats.scene_frames >= frames + 5 and dash.stats.plot_frames >= 3, timeout=30,
                    what="scene frames and status updates from the UI thread")
         dash.panel.notify("info", "from the test thread")  # (no tab: nothing to send, nothing called)
-        dash._export_status("from the test thread")  # what the export worker does
+        dash.ui.call(setattr, dash.panel.export_status, "content", "from the test thread")  # as export_job does
         dash.loop.post("step", {"n": 0})  # refused in this thread: a notification from here
         wait_until(lambda: recorder.setters, timeout=10, what="a message")
         n = len(recorder.setters)

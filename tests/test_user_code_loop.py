@@ -80,7 +80,8 @@ class HandLoop:
 
 
 def replay(loop: SimLoop) -> Runner:
-    """The export's headless re-run of the live session (as Dashboard._export does)."""
+    """A headless re-run of the live session (what Export falls back to without an on-disk log,
+    app/export_job.py; the streamed log it copies otherwise must equal it)."""
     result = Runner(loop.session_scenario()).run()
     return result.runner
 
