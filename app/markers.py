@@ -107,6 +107,24 @@ class Trail:
         self._handle.points = segs
         self._handle.visible = True
 
+    def set_points(self, points: np.ndarray) -> None:
+        """Replace the trail by `points` (m, 3) [m], oldest first (the last `max_points`; the
+        non-finite ones dropped), sent as one message (a replay redraws it every frame)."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)][-self.max_points:]
+        with self._lock:
+            n = self._count = len(pts)
+            self._points[:n] = pts
+            if n < 2:
+                self._handle.visible = False
+                return
+            segs = np.empty((self.max_points - 1, 2, 3), np.float32)
+            segs[:] = pts[0]
+            segs[-(n - 1):, 0] = pts[:-1]
+            segs[-(n - 1):, 1] = pts[1:]
+        self._handle.points = segs
+        self._handle.visible = True
+
     def clear(self) -> None:
         """Forget all points and hide the trail."""
         with self._lock:

@@ -95,6 +95,8 @@ class ControlPanel:
                              "(including gain changes, recorded as timed events) as one zip.")
             self.export_button = gui.add_button("Export session", color=SECONDARY, icon=viser.Icon.DOWNLOAD)
             self.export_status = gui.add_markdown("")
+        with tabs.add_tab("Runs", viser.Icon.HISTORY) as self.runs_tab:  # filled by app/replay (server.py)
+            pass
         with tabs.add_tab("Code", viser.Icon.CODE):
             self.probe_margin = gui.add_checkbox(
                 "Probe my controller's margin", s.probe_margin, visible=bool(self.codes),

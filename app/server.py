@@ -32,6 +32,7 @@ from .panel import ControlPanel
 from .plots import LivePlots
 from .push import unmovable_fraction
 from .push_handle import PushHandle, push_offset
+from .replay.replay import Replay
 from .scene import RobotScene
 from .theme import GOAL_COLORS, apply_theme
 from .ui_calls import UiCalls
@@ -154,6 +155,7 @@ class Dashboard:
         goals_panel.on_reset(self._reset_goals)
         for k, goal in enumerate(self.goals):
             goals_panel.show(k, goal.position, True)
+        self.replay = Replay(self, self.panel.runs_tab, self.panel.notices, self.panel.status)  # the Runs tab
         self.user_files.on_reload.append(self._user_code_reloaded)
         self.user_files.on_error.append(lambda label, message: self.panel.notify("error", message))
         self._last_force = np.zeros(3)
@@ -399,6 +401,10 @@ class Dashboard:
         while not self._stop.is_set():
             t0 = time.perf_counter()
             try:
+                if self.replay.active:  # a recorded run is shown: the live one is paused, not drawn
+                    self.replay.tick()
+                    self._stop.wait(1.0 / SCENE_HZ)
+                    continue
                 if self.loop.generation != self._generation:
                     self._generation = self.loop.generation
                     if self.scene.robot.name != self.loop.settings.robot:
@@ -425,28 +431,40 @@ class Dashboard:
         """The plots from a log window (viser's event loop); a window of the arm being
         replaced is dropped (its plots may already be gone, or have another joint count)."""
         robot = self.scene.robot
-        if robot.name != self.loop.settings.robot or (window and window["q"].shape[1] != robot.nq):
+        if robot.name != self.loop.settings.robot or (window and window["q"].shape[1] != robot.nq) or self.replay.active:
             return
-        self.plots.update(window)
+        if not self.replay.draw_live_plots(window):  # (with references: dashed beside the live traces)
+            self.plots.update(window)
 
     def _show_frame(self, snap: dict[str, np.ndarray]) -> None:
         """One scene frame from the newest row (viser's event loop)."""
-        if self.scene.robot.name != self.loop.settings.robot:
-            return  # the arm is being replaced: this row is the new arm's
+        if self.scene.robot.name != self.loop.settings.robot or self.replay.active:
+            return  # the arm is being replaced (this row is the new arm's), or a replay took over
         with self.server.atomic():
             self.scene.set_q(snap["q"])
             self.scene.set_desired(snap["x_des"])
             self.scene.trail.append(snap["x"])
+            self.replay.follow_live(float(snap["t"]))  # the references' ghost arms at the live time
         self._update_push(snap)
         self.stats.scene_frames += 1
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_seconds: float | None = None,
-          controller_files: list[str] | None = None) -> int:
-    """Start the dashboard and block until Ctrl-C (or `run_seconds`). Returns an exit code."""
+          controller_files: list[str] | None = None, open_paths: list[str] | None = None) -> int:
+    """Start the dashboard and block until Ctrl-C (or `run_seconds`). Returns an exit code.
+
+    `open_paths`: recorded runs opened first (RunFileError before the server starts), the
+    last one replayed (`app/replay`)."""
+    from kuka_core.runs import open_run
+
     check_port(host, port)
+    opened = [open_run(p) for p in open_paths or []]
     dash = Dashboard(host, port, robot, controller_files=controller_files)
     dash.start()
+    for run in opened:
+        dash.replay.open_run(run)
+        print(f"  opened {run.name} ({run.label} on {run.session.scenario.robot}, {len(run.log)} rows): "
+              f"replaying it (Runs tab; Back to live returns)", flush=True)
     print(f"kuka-lab dashboard: {dash.url}   (robot {robot}; Ctrl-C to stop)", flush=True)
     for label, f in dash.user_files.files.items():
         print(f"  your controller {label}: {f.path} (reloads when you save it)", flush=True)

@@ -14,7 +14,11 @@ STATUS_ROWS = 5  # fixed: a longer state never wraps and moves the tabs below
 def status_html(st: Status | None, viewers: int = 1) -> str:
     """The status block's HTML (`data-testid='kuka-status'`), each row cut with an ellipsis
     and its full text in a tooltip."""
-    rows = ["starting…"] if st is None else status_rows(st, viewers)
+    return rows_html(["starting…"] if st is None else status_rows(st, viewers))
+
+
+def rows_html(rows: list[str]) -> str:
+    """The status block of `rows` (HTML, at most STATUS_ROWS shown; the replay's too)."""
     rows = rows + [""] * (STATUS_ROWS - len(rows))
     cells = "".join(
         f"<div title='{strip_tags(r)}' style='white-space:nowrap;overflow:hidden;text-overflow:ellipsis;"
@@ -79,4 +83,4 @@ def strip_tags(html: str) -> str:
     return re.sub(r"<[^>]+>", "", html).replace("&nbsp;", " ").replace("'", "’")
 
 
-__all__ = ["STATUS_ROWS", "run_state", "status_html", "status_rows", "strip_tags"]
+__all__ = ["STATUS_ROWS", "rows_html", "run_state", "status_html", "status_rows", "strip_tags"]

@@ -1,0 +1,80 @@
+"""An uploaded run: its size cap, refused when the transfer starts, and its bytes opened.
+
+viser (1.1) has no upload size limit: it buffers every part of a file in memory and calls
+the upload button's callback with the whole content. `refuse_oversize` adds a handler for
+the transfer's first message (which declares the file's size) after viser's own: a file
+over the cap is dropped there (its buffered state removed, so the parts that follow are
+ignored) and the tab is told in one sentence — the bytes never accumulate. The callback
+checks the size again (a client that lied about it). The bytes are then written to a
+private temporary folder and read by `kuka_core.runs.open_run` (the same caps and checks as
+a file on disk; nothing is extracted: a zip's members are read in memory).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path, PurePosixPath
+
+import viser
+
+from kuka_core.runs import OpenedRun, RunFileError, open_run
+
+UPLOAD_CAP_BYTES = 200_000_000  # an uploaded run's largest size [bytes] (a 10-minute 1 kHz export is ~90 MB)
+log = logging.getLogger("kuka_lab.replay")
+
+
+def too_big(name: str, size: int, cap: int) -> str:
+    """The refusal of an upload over the cap, in one sentence."""
+    return (f"{name} is {size / 1e6:.1f} MB, over the {cap / 1e6:.0f} MB cap for an uploaded run: open it with "
+            f"kuka-lab serve --open PATH instead")
+
+
+def refuse_oversize(server: viser.ViserServer, button: viser.GuiUploadButtonHandle, cap: int,
+                    refuse: Callable[[int, str], None]) -> bool:
+    """Drop uploads to `button` over `cap` bytes as their transfer starts, calling
+    `refuse(client_id, sentence)`. False when this viser's internals differ (the callback's
+    check still refuses the file, after it arrived)."""
+    try:
+        from viser import _messages
+
+        gui = server.gui
+        states = gui._current_file_upload_states  # the transfers viser is buffering
+        ws = server._websock_interface
+        uuid = button._impl.uuid
+    except AttributeError:
+        log.warning("this viser has no upload internals: an oversize upload is refused once it arrived")
+        return False
+
+    def on_start(client_id: int, message: _messages.FileTransferStartUpload) -> None:
+        if message.source_component_uuid == uuid and message.size_bytes > cap:
+            states.pop(message.transfer_uuid, None)  # viser's handler ran first: its parts are now ignored
+            refuse(client_id, too_big(message.filename, message.size_bytes, cap))
+
+    ws.register_handler(_messages.FileTransferStartUpload, on_start)
+    return True
+
+
+def open_uploaded(name: str, content: bytes, cap: int = UPLOAD_CAP_BYTES) -> OpenedRun:
+    """An uploaded file (a zip of a run, or a session file with its log embedded in a zip)
+    opened as a run; RunFileError with one sentence when it is not one or is over `cap`."""
+    if len(content) > cap:
+        raise RunFileError(too_big(name, len(content), cap))
+    if not content:
+        raise RunFileError(f"{name} is empty: not a kuka-lab run")
+    safe = PurePosixPath(name.replace("\\", "/")).name or "upload"
+    folder = Path(tempfile.mkdtemp(prefix="kuka-lab-upload-"))
+    try:
+        path = folder / safe
+        path.write_bytes(content)
+        run = open_run(path, max_bytes=cap * 4)  # (a zip's content may unpack to more than its size)
+    finally:
+        with contextlib.suppress(OSError):
+            shutil.rmtree(folder)
+    return run
+
+
+__all__ = ["UPLOAD_CAP_BYTES", "open_uploaded", "refuse_oversize", "too_big"]
