@@ -3,7 +3,7 @@ shared time axis (no viser).
 
 A reference is a `moment.Recording`. Its traces are sampled at the current run's plot times
 by the last row recorded at or before each time (no interpolation: the plots show what was
-logged); before its start or after its end there is nothing (NaN, a gap in the chart). The
+logged; after its end it holds its last row). The
 table is `kuka_core.runs_report.metrics_table` (the same as `kuka-lab report`): each
 reference's value with its difference to the current run (reference − current).
 """
@@ -50,18 +50,15 @@ class References:
 
 
 def sample_at(rec: Recording, times: np.ndarray) -> dict[str, np.ndarray]:
-    """`rec`'s log fields (WINDOW_KEYS) at `times` [s]: the last row at or before each time,
-    NaN outside the recording's [t₀, t_end]."""
+    """`rec`'s log fields (WINDOW_KEYS) at `times` [s]: the last row at or before each time
+    (its first row before its start, its last row after its end: a reference that stopped
+    earlier stays where it stopped — the table's "diverged / stopped" row says when)."""
     times = np.asarray(times, dtype=float)
-    rows = np.searchsorted(rec.t, times + 1e-12, side="right") - 1
-    inside = (rows >= 0) & (times <= rec.t[-1] + 1e-12)
-    rows = np.clip(rows, 0, len(rec.t) - 1)
+    rows = np.clip(np.searchsorted(rec.t, times + 1e-12, side="right") - 1, 0, len(rec.t) - 1)
     log = rec.run.log
     out: dict[str, np.ndarray] = {"t": times}
     for key in WINDOW_KEYS:
-        a = np.asarray(log.column(key)[rows], dtype=float)
-        a[~inside] = np.nan
-        out[key] = a
+        out[key] = np.asarray(log.column(key)[rows], dtype=float)
     return out
 
 

@@ -25,6 +25,7 @@ from .moment import Recording
 MAX_POINTS = 400  # rows of a whole recorded run in a chart (about one per pixel)
 REF_DASH = (2.0, 3.0)  # [px]
 CURSOR_STYLE: LineStyle = {"stroke": "#222", "width": 1.5}
+CURSOR_SCALE = "cursor"  # the cursor's own y scale, fixed [0, 1]
 
 
 def thin_rows(n: int, max_points: int = MAX_POINTS) -> np.ndarray:
@@ -54,30 +55,24 @@ def _reference_series(series: Series, label: str) -> Series:
     return out
 
 
-def with_cursor(t: np.ndarray, ys: list[np.ndarray], tau: float, floor: float | None) -> tuple[np.ndarray, list[np.ndarray]]:
-    """`t` and `ys` with two points inserted at time `tau` (each series' value there: the
-    previous sample's), plus the cursor series spanning [min, max] of the values there
-    (`floor`: the lowest value a log-scale chart can show)."""
+def with_cursor(t: np.ndarray, ys: list[np.ndarray], tau: float) -> tuple[np.ndarray, list[np.ndarray]]:
+    """`t` and `ys` with three points inserted at time `tau` (each series holding its
+    previous sample there), plus the cursor series on its own [0, 1] scale: 0 everywhere
+    (the plot's bottom edge) but 1 at the middle inserted point, so it draws a vertical line
+    at `tau` from the bottom to the top of the chart."""
     i = int(np.searchsorted(t, tau))
-    t2 = np.insert(t, i, [tau, tau])
+    t2 = np.insert(t, i, [tau, tau, tau])
     prev = max(i - 1, 0)
-    out = [np.insert(y, i, [y[prev], y[prev]]) for y in ys]
-    finite = np.concatenate([y[np.isfinite(y)] for y in ys]) if ys else np.zeros(0)
-    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    if floor is not None:
-        lo = max(lo, floor)
-        hi = max(hi, lo * 10)
-    if hi <= lo:
-        lo, hi = lo - 0.5, hi + 0.5
-    cursor = np.full(len(t2), np.nan)
-    cursor[i], cursor[i + 1] = lo, hi
+    out = [np.insert(y, i, [y[prev]] * 3) for y in ys]
+    cursor = np.zeros(len(t2))
+    cursor[i + 1] = 1.0
     return t2, [*out, cursor]
 
 
 def _rounded(y: np.ndarray, decimals: int = 7) -> np.ndarray:
-    """Rounded as the live charts are; NaN stays NaN (a gap), ±inf becomes NaN."""
+    """Rounded as the live charts are, non-finite values as 0 (see the module docstring)."""
     y = np.asarray(y, dtype=float)
-    return np.round(np.where(np.isinf(y), np.nan, y), decimals)
+    return np.round(np.where(np.isfinite(y), y, 0.0), decimals)
 
 
 class ComparePlots:
@@ -114,18 +109,21 @@ class ComparePlots:
                 series += _reference_series(spec.build(w, self.plots.arm), label)
             ys = [np.asarray(y, dtype=float) for _, y, _ in series]
             if spec.key == "error":
-                ys = [np.where(np.isnan(y), y, np.maximum(y, ERROR_FLOOR_MM)) for y in ys]
+                ys = [np.maximum(y, ERROR_FLOOR_MM) for y in ys]
             tt = t
             labels = [lab for lab, _, _ in series]
             styles: list[LineStyle] = [st for _, _, st in series]
             if cursor is not None:
-                tt, ys = with_cursor(t, ys, cursor, ERROR_FLOOR_MM if spec.log_y else None)
-                labels.append("replay time")
-                styles.append(CURSOR_STYLE)
-            key = tuple(labels)
+                tt, ys = with_cursor(t, ys, cursor)
+            key = tuple(labels) + (("replay time",) if cursor is not None else ())
             if self._sent.get(spec.key) != key:
+                if CURSOR_SCALE not in handle.scales:
+                    handle.scales = {**handle.scales, CURSOR_SCALE: uplot.Scale(auto=False, range=(0.0, 1.0))}
+                cursor_series = ((uplot.Series(label="replay time", scale=CURSOR_SCALE, **CURSOR_STYLE),)
+                                 if cursor is not None else ())
                 handle.series = (uplot.Series(label="t [s]"),
-                                 *[uplot.Series(label=lab, **st) for lab, st in zip(labels, styles, strict=True)])
+                                 *[uplot.Series(label=lab, **st) for lab, st in zip(labels, styles, strict=True)],
+                                 *cursor_series)
                 self._sent[spec.key] = key
             handle.data = (_rounded(tt), *[_rounded(y) for y in ys])
             drawn += 1
