@@ -94,8 +94,7 @@ class Recording:
         """The run at the replay time `time` [s] (its row: `row_at`)."""
         k = self.row_at(time)
         tk = float(self.t[k])
-        first = max(0, k - self._trail_stride * (TRAIL_POINTS - 1))
-        trail = self.x[first:k + 1:self._trail_stride]
+        trail = self.x[k::-self._trail_stride][:TRAIL_POINTS][::-1]  # rows k, k − stride, …: it ends at the arm
         margin, from_log = self.margin_at(k)
         return Moment(row=k, t=tk, q=self.q[k], x=self.x[k], x_des=self.x_des[k], goals=self.goals_at(tk),
                       force=self.force_at(tk), trail=trail, margin=margin, margin_from_log=from_log)

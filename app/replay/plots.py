@@ -117,8 +117,9 @@ class ComparePlots:
                 tt, ys = with_cursor(t, ys, cursor)
             key = tuple(labels) + (("replay time",) if cursor is not None else ())
             if self._sent.get(spec.key) != key:
-                if CURSOR_SCALE not in handle.scales:
-                    handle.scales = {**handle.scales, CURSOR_SCALE: uplot.Scale(auto=False, range=(0.0, 1.0))}
+                scales = dict(handle.scales or {})
+                if CURSOR_SCALE not in scales:
+                    handle.scales = {**scales, CURSOR_SCALE: uplot.Scale(auto=False, range=(0.0, 1.0))}
                 cursor_series = ((uplot.Series(label="replay time", scale=CURSOR_SCALE, **CURSOR_STYLE),)
                                  if cursor is not None else ())
                 handle.series = (uplot.Series(label="t [s]"),
