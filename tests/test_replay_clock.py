@@ -8,16 +8,16 @@ import math
 
 import numpy as np
 import pytest
-
-from kuka_core import Scenario, make_event, run_scenario
-from kuka_core.export import write_run
-from kuka_core.runs import open_run
-from kuka_core.runs_report import metrics_table
 from kuka_lab_app.replay.clock import ReplayClock
 from kuka_lab_app.replay.compare import MAX_REFERENCES, References, comparison_rows, sample_at
 from kuka_lab_app.replay.event_list import event_rows
 from kuka_lab_app.replay.moment import Recording
 from kuka_lab_app.replay.plots import thin_rows, with_cursor
+
+from kuka_core import Scenario, make_event, run_scenario
+from kuka_core.export import write_run
+from kuka_core.runs import open_run
+from kuka_core.runs_report import metrics_table
 
 SHORT = {"segment_time": 0.3, "hold_time": 0.1, "dt": 1e-3, "rotor_inertia": False}
 GOALS = [[0.5, 0.2, 0.5], [0.4, -0.2, 0.6]]
