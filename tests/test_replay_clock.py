@@ -151,7 +151,7 @@ def test_the_table_is_the_report_s_with_reference_minus_current(runs):
 
 
 def test_a_reference_is_sampled_at_the_current_run_s_times(runs):
-    pd, imp = runs
+    _, imp = runs
     rec = Recording(imp)
     times = np.array([0.0, 0.1234, 0.5, 99.0])
     w = sample_at(rec, times)

@@ -93,7 +93,7 @@ class Replay:
     # -- wiring ------------------------------------------------------------------------------
     def _wire(self) -> None:
         tab, on = self.tab, self.ui.callback
-        refuse_oversize(self.host.server, tab.upload, self.cap, self._refuse_upload)
+        refuse_oversize(self.host.server, tab.upload, lambda: self.cap, self._refuse_upload)
         tab.upload.on_upload(on(self._uploaded))
         tab.play.on_click(on(lambda e: self.toggle_play()))
         tab.time.on_update(on(lambda e: self.seek(float(tab.time.value)) if e.client is not None else None))

@@ -33,9 +33,9 @@ def too_big(name: str, size: int, cap: int) -> str:
             f"kuka-lab serve --open PATH instead")
 
 
-def refuse_oversize(server: viser.ViserServer, button: viser.GuiUploadButtonHandle, cap: int,
+def refuse_oversize(server: viser.ViserServer, button: viser.GuiUploadButtonHandle, cap: Callable[[], int],
                     refuse: Callable[[int, str], None]) -> bool:
-    """Drop uploads to `button` over `cap` bytes as their transfer starts, calling
+    """Drop uploads to `button` over `cap()` bytes as their transfer starts, calling
     `refuse(client_id, sentence)`. False when this viser's internals differ (the callback's
     check still refuses the file, after it arrived)."""
     try:
@@ -43,16 +43,17 @@ def refuse_oversize(server: viser.ViserServer, button: viser.GuiUploadButtonHand
 
         gui = server.gui
         states = gui._current_file_upload_states  # the transfers viser is buffering
-        ws = server._websock_interface
+        ws = gui._websock_interface  # (the server's own: ViserServer._websock_interface is deprecated)
         uuid = button._impl.uuid
     except AttributeError:
         log.warning("this viser has no upload internals: an oversize upload is refused once it arrived")
         return False
 
     def on_start(client_id: int, message: _messages.FileTransferStartUpload) -> None:
-        if message.source_component_uuid == uuid and message.size_bytes > cap:
+        limit = cap()
+        if message.source_component_uuid == uuid and message.size_bytes > limit:
             states.pop(message.transfer_uuid, None)  # viser's handler ran first: its parts are now ignored
-            refuse(client_id, too_big(message.filename, message.size_bytes, cap))
+            refuse(client_id, too_big(message.filename, message.size_bytes, limit))
 
     ws.register_handler(_messages.FileTransferStartUpload, on_start)
     return True
