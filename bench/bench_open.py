@@ -36,9 +36,10 @@ def main() -> int:
     args = ap.parse_args()
 
     from conftest import CHROMIUM, CHROMIUM_FLAGS, VIEWPORT, free_port
+    from kuka_lab_app.server import Dashboard
+
     from kuka_core import Scenario, run_scenario
     from kuka_core.export import write_run
-    from kuka_lab_app.server import Dashboard
 
     out: dict[str, float | int | str] = {}
     with tempfile.TemporaryDirectory(prefix="bench-open-") as tmp:
