@@ -214,6 +214,9 @@ class Dashboard:
         """Gizmo callback (or a typed position): reachability by IK at once, then tell the
         sim thread. The command always carries every goal shown, so the next Run task runs
         them all from where they are now; with Follow on the arm also goes to goal k now."""
+        if self.replay.active:  # the goals shown are the recording's: the paused live run keeps its own
+            self.replay.redraw()
+            return
         res = solve_ik(self._ik_robot, p, q_init=None, tol=1e-3, max_iters=100, restarts=2)
         self.goals[k].set_reachable(res.success, None if res.success else res.closest)
         self.panel.goals_panel.show(k, self.goals[k].position, res.success,

@@ -241,6 +241,11 @@ class Replay:
         self.tab.play.label = "Play"
         self.tab.time.value = round(t, 3)  # type: ignore[misc]
 
+    def redraw(self) -> None:
+        """Show the replayed moment again at the next frame (a goal gizmo was dragged: the
+        recording's goals go back)."""
+        self._dirty = True
+
     def set_speed(self, speed: float) -> None:
         with self._lock:
             if self.clock is not None:
