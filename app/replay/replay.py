@@ -29,7 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 import viser
 
-from kuka_core.robot import Robot
+from kuka_core.robot import Robot, load_robot
 from kuka_core.runs import OpenedRun, RunFileError, open_run
 
 from ..goal_handle import GoalHandle
@@ -86,6 +86,7 @@ class Replay:
         self._dirty = True
         self._events: list[EventRow] = []
         self._compare: ComparePlots | None = None
+        self._robots: dict[str, Robot] = {}  # arms of recorded runs other than the live one
         self._windows: dict[int, dict[str, np.ndarray]] = {}  # id(recording) → its thinned log for the charts
         self.frames_shown = 0  # scene frames drawn in replay (the benchmark's count)
         self._wire()
@@ -109,13 +110,12 @@ class Replay:
     def open_path(self, path: str | Path) -> Recording:
         """Open the run at `path` (a zip, a run folder, a session file) and replay it;
         RunFileError with one sentence when it cannot be opened (nothing changes then)."""
-        rec = Recording(open_run(path))
-        self.ui.call(self._add_and_enter, rec)
-        return rec
+        return self.open_run(open_run(path))
 
     def open_run(self, run: OpenedRun) -> Recording:
         """Replay an already opened run (from Python)."""
         rec = Recording(run)
+        self.preload(run.scenario.robot)
         self.ui.call(self._add_and_enter, rec)
         return rec
 
@@ -131,6 +131,7 @@ class Replay:
         def work() -> None:
             try:
                 rec = Recording(open_uploaded(f.name, f.content, self.cap))
+                self.preload(rec.run.scenario.robot)
             except RunFileError as exc:
                 self.notices.tell(client, "error", f"Cannot open {f.name}: {exc}")
                 return
@@ -378,6 +379,7 @@ class Replay:
         def work() -> None:
             try:
                 rec = Recording(live_run(loop))
+                self.preload(rec.run.scenario.robot)
             except Exception as exc:  # say it; the server stays up
                 self.host.ui.errors.append(traceback.format_exc(limit=4))
                 self.notices.tell(client, "error", f"Cannot pin the live run: {exc}")
@@ -424,7 +426,19 @@ class Replay:
             self._show(force=True)
 
     def _robot(self, name: str) -> Robot:
-        return self.host.loop.robot(name)
+        """The arm (with meshes) of a recorded run: the live one from the loop's cache, another
+        one from the replay's own (`preload`: loaded on the worker, not on viser's loop)."""
+        if name == self.host.loop.settings.robot:
+            return self.host.loop.robot()
+        robot = self._robots.get(name)
+        if robot is None:
+            robot = self._robots[name] = load_robot(name)
+        return robot
+
+    def preload(self, name: str) -> None:
+        """Load another robot's meshes now (a worker thread: seconds for some arms)."""
+        if name != self.host.loop.settings.robot and name not in self._robots:
+            self._robots[name] = load_robot(name)
 
     def stop(self) -> None:
         for ghost in self.ghosts:
