@@ -95,7 +95,8 @@ class ControlPanel:
                              "(including gain changes, recorded as timed events) as one zip.")
             self.export_button = gui.add_button("Export session", color=SECONDARY, icon=viser.Icon.DOWNLOAD)
             self.export_status = gui.add_markdown("")
-        with tabs.add_tab("Runs", viser.Icon.HISTORY) as self.runs_tab:  # filled by app/replay (server.py)
+        with tabs.add_tab("Replay", viser.Icon.HISTORY) as self.runs_tab:  # filled by app/replay (server.py)
+            # (not "Runs": a tab found by name "Run" — a substring match — would be ambiguous)
             pass
         with tabs.add_tab("Code", viser.Icon.CODE):
             self.probe_margin = gui.add_checkbox(

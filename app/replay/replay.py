@@ -1,6 +1,6 @@
 """The dashboard's replay mode: a recorded run drives the scene, the plots and the status line.
 
-Opening a run (`open_path` from `serve --open`, or the Runs tab's upload) reads it from its
+Opening a run (`open_path` from `serve --open`, or the Replay tab's upload) reads it from its
 files (`kuka_core.runs.open_run`) and enters replay: the live loop is paused (a command, as
 the Pause button posts; "Back to live" resumes it unless it was paused before), the goals
 shown are saved, and from then on the UI thread (`tick`) moves the replay clock and shows
@@ -64,7 +64,7 @@ class Host(Protocol):
 
 
 class Replay:
-    """The Runs tab and the replay mode of the dashboard `host` (see the module docstring)."""
+    """The Replay tab and the replay mode of the dashboard `host` (see the module docstring)."""
 
     def __init__(self, host: Host, tab: Any, notices: Notices, status: viser.GuiHtmlHandle,
                  cap: int = UPLOAD_CAP_BYTES) -> None:
@@ -345,7 +345,7 @@ class Replay:
                 (f"<b>{run.label}</b> @ {1.0 / run.dt:,.0f} Hz on {run.scenario.robot} · recorded, {ending}; "
                  "nothing is re-simulated"),
                 margin, event,
-                f"live run paused{' (it was already)' if self._was_paused else ''}: <i>Back to live</i> in Runs"]
+                f"live run paused{' (it was already)' if self._was_paused else ''}: <i>Back to live</i> in Replay"]
 
     def _events_html(self) -> str:
         import html

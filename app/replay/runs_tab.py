@@ -1,4 +1,4 @@
-"""The panel's Runs tab: open a run, its timeline, its events, pins and the comparison table.
+"""The panel's Replay tab (issue 18's "Runs" tab): open a run, its timeline, its events, pins and the comparison table.
 
 Widgets only (built inside the tab by `Replay`, which wires them): every callback is
 `Replay`'s, run on viser's event loop.
@@ -19,7 +19,7 @@ SPEED_LABELS = {f"{s:g}×": s for s in SPEEDS}
 
 
 class RunsTab:
-    """The Runs tab's widgets on `gui` (call inside the tab's context)."""
+    """The Replay tab's widgets on `gui` (call inside the tab's context)."""
 
     def __init__(self, gui: viser.GuiApi, cap: int = UPLOAD_CAP_BYTES) -> None:
         gui.add_markdown(f"<small>Open a recorded run (an exported zip, up to {cap / 1e6:.0f} MB) to replay it from "
@@ -27,7 +27,7 @@ class RunsTab:
         self.upload = gui.add_upload_button("Open run", icon=viser.Icon.FOLDER_OPEN, color=SECONDARY,
                                             mime_type="*/*", hint="An exported run: a .zip of session.json + log.npz")
         self.opened = gui.add_dropdown("Opened run", ("—",), initial_value="—", visible=False)
-        with gui.add_folder("Replay") as self.replay_folder:
+        with gui.add_folder("Timeline") as self.replay_folder:
             self.title = gui.add_markdown("<small>Live run (no replay).</small>")
             self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY, disabled=True)
             self.time = gui.add_slider("Time [s]", min=0.0, max=1.0, step=0.001, initial_value=0.0, disabled=True)

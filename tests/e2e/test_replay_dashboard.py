@@ -1,4 +1,4 @@
-"""The dashboard's Runs tab in a browser: opening recorded runs (an uploaded zip, a run
+"""The dashboard's Replay tab in a browser: opening recorded runs (an uploaded zip, a run
 folder, a session file, older session formats), the replay driving the arm from the log,
 references pinned (a ghost arm, a metrics table), Back to live, and bad input refused with
 one notification while the live run goes on untouched.
@@ -47,7 +47,7 @@ def recorded(tmp_path_factory) -> dict[str, Path]:
 
 
 def upload(page, path: Path) -> None:
-    """Choose `path` in the Runs tab's Open run button (viser's hidden file input)."""
+    """Choose `path` in the Replay tab's Open run button (viser's hidden file input)."""
     page.locator("input[type=file]").set_input_files(str(path))
 
 
@@ -61,7 +61,7 @@ def shown_q(dash) -> np.ndarray:
 
 def test_an_uploaded_zip_is_replayed_from_its_log_and_back_to_live_resumes(page, dash, recorded):
     wait_until(lambda: dash.loop.snapshot() is not None, page, what="the live run's first row")
-    open_tab(page, "Runs")
+    open_tab(page, "Replay")
     upload(page, recorded["zip"])
     wait_until(lambda: dash.replay.active, page, what="the replay")
     page.get_by_test_id("kuka-status").filter(has_text="replay of pd").wait_for()
@@ -105,13 +105,13 @@ def test_a_run_folder_and_a_session_file_open_and_older_formats_too(page, dash, 
         wait_until(lambda rec=rec: dash.replay.current is rec, page, what=f"the replay of {name}")
         page.get_by_test_id("kuka-status").filter(has_text=f"replay of {name}").wait_for()
         np.testing.assert_array_equal(shown_q(dash), rec.q[0])  # opened at its start
-    open_tab(page, "Runs")
+    open_tab(page, "Replay")
     # Several runs opened: a dropdown chooses among them.
     assert dash.replay.tab.opened.visible and len(dash.replay.tab.opened.options) == 4
 
 
 def test_pin_shows_a_ghost_arm_at_the_same_time_and_the_metrics_table(page, dash, recorded):
-    open_tab(page, "Runs")
+    open_tab(page, "Replay")
     dash.replay.open_path(recorded["pd"])
     wait_until(lambda: dash.replay.active, page, what="the replay of pd")
     page.get_by_role("button", name="Pin as reference").click()
@@ -150,7 +150,7 @@ def _live_is_untouched(dash, page, t0: float) -> None:
 @pytest.mark.parametrize("bad", ["not_a_run", "truncated_log", "oversize"])
 def test_bad_input_gets_one_notification_and_the_live_run_goes_on(page, dash, recorded, tmp_path, bad):
     wait_until(lambda: dash.loop.snapshot() is not None, page, what="the live run's first row")
-    open_tab(page, "Runs")
+    open_tab(page, "Replay")
     if bad == "not_a_run":
         path = tmp_path / "photos.zip"
         with zipfile.ZipFile(path, "w") as zf:
