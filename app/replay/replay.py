@@ -228,10 +228,14 @@ class Replay:
         self._dirty = True
 
     def seek(self, t: float) -> None:
+        """Go to `t` [s] of the replayed run (viser's event loop; the slider follows a seek
+        made from Python: its own callback ignores writes without a client)."""
         with self._lock:
-            if self.clock is not None:
-                self.clock.seek(t)
-                self._dirty = True
+            if self.clock is None:
+                return
+            t = self.clock.seek(t)
+            self._dirty = True
+        self.tab.time.value = round(t, 3)  # type: ignore[misc]
 
     def step(self, n: int) -> None:
         with self._lock:

@@ -74,6 +74,7 @@ def test_an_uploaded_zip_is_replayed_from_its_log_and_back_to_live_resumes(page,
         dash.ui.call(dash.replay.seek, t)
         k = rec.row_at(t)
         wait_until(lambda k=k: np.array_equal(shown_q(dash), q_log[k]), page, what=f"the arm at row {k}")
+        assert dash.replay.tab.time.value == pytest.approx(t)  # the slider follows
     assert not np.allclose(q_log[rec.row_at(0.35)], q_log[rec.row_at(1.2)])  # the two poses differ
     # The joint frames are the FK of that row (what the browser is sent).
     robot = dash.loop.robot()
