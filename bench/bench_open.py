@@ -1,7 +1,7 @@
 """Benchmark the dashboard's replay (issue 18): opening a 60 s run (60 000 rows) to its first
 frame, and the scrub redraw rate with a browser attached.
 
-    python bench/bench_open.py [--seconds 60] [--scrub-s 5] [--no-browser] [--json]
+    python bench/bench_open.py [--seconds 60] [--scrub-s 5] [--live-s 10] [--no-browser] [--no-pin] [--json]
 
 The run (pd, the course's goals, `--seconds` of simulated time at 1 kHz) is simulated once
 and written as `run --out` does (not timed). Then, on a dashboard in this process:
@@ -12,6 +12,9 @@ and written as `run --out` does (not timed). Then, on a dashboard in this proces
 - scrub: a thread seeks the replay to a new time every 1/60 s (faster than a dragged slider
   sends) for `--scrub-s` seconds while headless Chromium shows the dashboard; the rate is the
   frames the dashboard actually drew (arm, goals, trail, ghost) per wall second. Target ≥ 20 Hz.
+- live with a reference: the opened run pinned, back to live, a task run; over `--live-s`
+  seconds the real-time factor (min…max of 0.5 s samples, `SimLoop.real_time_factor`, ~2 s
+  window) and the plots' refresh rate (`UiStats.plot_frames`). Targets RTF 1.00 ± 0.02, ≥ 10 Hz.
 """
 
 from __future__ import annotations
@@ -31,7 +34,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--scrub-s", type=float, default=5.0)
+    ap.add_argument("--live-s", type=float, default=10.0)
     ap.add_argument("--no-browser", action="store_true")
+    ap.add_argument("--no-pin", action="store_true")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -84,6 +89,22 @@ def main() -> int:
             th.join()
             out["scrub_redraw_hz"] = (dash.replay.frames_shown - n0) / (time.perf_counter() - w0)
             out["browser"] = "none" if args.no_browser else "headless chromium (software WebGL)"
+
+            # A live run with the opened run pinned: its real-time factor and the plots' rate.
+            if not args.no_pin:  # (--no-pin: the same live run without a reference, the baseline)
+                dash.ui.call(dash.replay.pin)
+            dash.ui.call(dash.replay.back_to_live)
+            dash.loop.post("run_task")
+            time.sleep(2.0)
+            assert len(dash.replay.refs) == (0 if args.no_pin else 1) and not dash.replay.active
+            p0, w0 = dash.stats.plot_frames, time.perf_counter()
+            rtf = []
+            while time.perf_counter() - w0 < args.live_s:
+                time.sleep(0.5)
+                rtf.append(dash.loop.real_time_factor())
+            out["live_pinned_plot_hz"] = (dash.stats.plot_frames - p0) / (time.perf_counter() - w0)
+            out["live_pinned_rtf_min"], out["live_pinned_rtf_max"] = min(rtf), max(rtf)
+            out["live_pinned_rtf_median"] = sorted(rtf)[len(rtf) // 2]
             if browser_ctx is not None:
                 browser.close()
                 browser_ctx.stop()
@@ -95,6 +116,8 @@ def main() -> int:
         print(f"60 s run: {out['rows']} rows")
         print(f"open → first frame: {out['open_to_first_frame_s']:.3f} s (target ≤ 1 s)")
         print(f"scrub redraw: {out['scrub_redraw_hz']:.1f} Hz with {out['browser']} (target ≥ 20 Hz)")
+        print(f"live run with a pinned reference: RTF {out['live_pinned_rtf_min']:.3f}…{out['live_pinned_rtf_max']:.3f} "
+              f"median {out['live_pinned_rtf_median']:.3f} (target 1.00 ± 0.02), plots {out['live_pinned_plot_hz']:.1f} Hz (target ≥ 10 Hz)")
     return 0
 
 
