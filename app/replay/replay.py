@@ -277,7 +277,7 @@ class Replay:
     def follow_live(self, t: float) -> None:
         """Live (viser's event loop): the ghosts at the live run's time `t` [s]."""
         for ghost, rec in zip(self.ghosts, self.refs.items, strict=False):
-            ghost.set_q(rec.at(t).q)
+            ghost.set_q(rec.q[rec.row_at(t)])  # (the row only: this runs at the scene rate beside the sim thread)
 
     def draw_live_plots(self, window: dict[str, np.ndarray]) -> bool:
         """Live plots with the references beside them (viser's event loop); False when
@@ -310,7 +310,7 @@ class Replay:
                 if not np.allclose(g.position, p):
                     g.position = p
             for ghost, ref in zip(self.ghosts, self.refs.items, strict=False):
-                ghost.set_q(ref.at(t).q)
+                ghost.set_q(ref.q[ref.row_at(t)])
         self._show_trail(m)
         if playing:
             self.tab.time.value = round(m.t, 3)  # type: ignore[misc]
