@@ -106,11 +106,24 @@ def test_a_moment_is_the_logged_row_and_the_events_in_force(runs):
     assert rec.at(0.55).force is None  # released at step 500
 
 
-def test_the_margin_is_the_run_s_largest_when_the_log_has_no_margin_column(runs):
+def test_the_margin_at_a_moment_is_the_log_s_margin_column_at_that_row(runs):
     pd, _ = runs
     rec = Recording(pd)
-    m = rec.at(0.1)
-    assert "margin" not in pd.log.arrays  # (a log with the column reads it row by row)
+    assert pd.margin is not None and pd.log.margin_marks  # a log written now has the column
+    for t in (0.05, 0.5):
+        m = rec.at(t)
+        k = int(np.searchsorted(rec.t, t, side="right") - 1)
+        assert m.margin_from_log and m.margin == pd.margin[k]
+    assert np.isfinite(pd.margin).all() and 0.0 < pd.margin.max() < 2.0
+
+
+def test_the_margin_is_the_run_s_largest_when_the_log_has_no_margin_column(runs):
+    pd, _ = runs
+    marks, pd.log.margin_marks = pd.log.margin_marks, []  # as a log from before the margin column reads
+    try:
+        m = Recording(pd).at(0.1)
+    finally:
+        pd.log.margin_marks = marks  # (the fixture is the module's)
     assert m.margin == pytest.approx(pd.metrics["max_stability_margin"]) and not m.margin_from_log
 
 

@@ -45,7 +45,7 @@ class Recording:
         log = run.log
         self.t = log.column("t")
         self.q, self.x, self.x_des = log.column("q"), log.column("x"), log.column("x_des")
-        self.margin_column: np.ndarray | None = (log.column("margin") if "margin" in log.arrays else None)
+        self.margin_column: np.ndarray | None = run.margin  # (None: a log from before the margin column)
         sc = run.scenario
         moves = goal_positions(sc, self.t)
         self._goal_t = np.array([m[0] for m in moves])
