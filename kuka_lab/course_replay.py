@@ -1,18 +1,19 @@
 """The course viewer's timeline: the last `simulate_robot` run played back from its log.
 
 After a run the viewer shows a "Replay of the last run" folder: a time slider to scrub, Play /
-Pause, a speed (0.1×–4×) and a step of one displayed frame back or forward (10 ticks, the
-course's display period). Nothing is simulated again: the arm is posed from the log's q row
-at the chosen time (the last row at or before it), so what is shown is what ran.
+Pause, a speed (0.1×–4×) and a step of one displayed frame back or forward (1/30 s of the
+run, the dashboard's replay frame). Nothing is simulated again: the arm is posed from the
+log's q row at the chosen time (the last row at or before it, the dashboard's `ReplayClock`),
+so what is shown is what ran.
 
     controls = ReplayControls(server, show_q, ui)
     controls.load(t, q, "pd_controller")      # t: (N,) [s], q: (N, 7) [rad]
     controls.show(2.5)                         # the arm at t = 2.5 s (the slider moves too)
     controls.play(speed=2.0); controls.pause()
 
-The playing thread advances the replay time by speed × the wall time since its last frame
-(at most `FRAME_S` apart), so a slow browser drops frames, never slows the clock. Every write
-into viser goes through `UiCalls` (viser's event loop), as in the dashboard.
+The playing thread advances the clock by speed × the wall time since its last frame (at most
+`FRAME_S` apart), so a slow browser drops frames, never slows the clock. Every write into
+viser goes through `UiCalls` (viser's event loop), as in the dashboard.
 """
 
 from __future__ import annotations
@@ -24,17 +25,11 @@ from typing import Any
 
 import numpy as np
 import viser
+from kuka_lab_app.replay.clock import SPEEDS, ReplayClock
 from kuka_lab_app.ui_calls import UiCalls
 
 FRAME_S = 1.0 / 30.0  # wall time between two replayed frames [s]
-SPEEDS = {"0.1×": 0.1, "0.25×": 0.25, "0.5×": 0.5, "1×": 1.0, "2×": 2.0, "4×": 4.0}
-STEP_TICKS = 10  # one displayed frame of the course's loop (it draws every 10 ticks)
-
-
-def row_at(t: np.ndarray, time_s: float) -> int:
-    """The index of the last row with t[row] ≤ time_s (0 before the first, the last after
-    the end): the state the run had at that moment."""
-    return int(np.clip(np.searchsorted(t, time_s, side="right") - 1, 0, len(t) - 1))
+SPEED_LABELS = {f"{v:g}×": v for v in SPEEDS}
 
 
 class ReplayControls:
@@ -42,19 +37,18 @@ class ReplayControls:
 
     def __init__(self, server: viser.ViserServer, show_q: Callable[[np.ndarray], Any], ui: UiCalls) -> None:
         self._show_q, self._ui = show_q, ui
-        self._t = np.zeros(1)
+        self._clock = ReplayClock(np.zeros(1))
         self._q = np.zeros((1, 7))
         self._lock = threading.Lock()
         self._playing = threading.Event()
         self._generation = 0  # a play's number: a pause or a new play ends the older one
-        self.time = 0.0  # the replay time shown [s]
         gui = server.gui
         self.folder = gui.add_folder("Replay of the last run", expand_by_default=True, visible=False)
         with self.folder:
             self.status = gui.add_markdown("")
             self.slider = gui.add_slider("t [s]", min=0.0, max=1.0, step=1e-3, initial_value=0.0)
             self.play_button = gui.add_button("Play")
-            self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1×")
+            self.speed = gui.add_dropdown("Speed", tuple(SPEED_LABELS), initial_value="1×")
             self.steps = gui.add_button_group("Step a frame", ("◀", "▶"))
         self.slider.on_update(ui.callback(self._slider_moved))
         self.play_button.on_click(ui.callback(lambda _e: self.pause() if self.playing else self.play()))
@@ -67,22 +61,28 @@ class ReplayControls:
             return
         self.pause()
         with self._lock:
-            self._t, self._q = np.asarray(t, dtype=float).copy(), np.asarray(q, dtype=float).copy()
-        end = float(self._t[-1])
+            self._clock = ReplayClock(np.array(t, dtype=float))
+            self._q = np.array(q, dtype=float)
+            end = self._clock.seek(self._clock.end)
+            rows = len(self._q)
 
         def widgets() -> None:
             self.slider.max = max(end, 1e-3)
             self.slider.value = end  # type: ignore[misc]  # (viser types the setter as read-only: panel.py says why)
-            self.status.content = f"`{name}`: {len(self._t)} ticks, {end:.3f} s (the arm as it ended)"
+            self.status.content = f"`{name}`: {rows} ticks, {end:.3f} s (the arm as it ended)"
             self.folder.visible = True
         self._ui.call(widgets)
-        self.time = end
         self._ui.wait()  # the timeline is there when simulate_robot returns
+
+    @property
+    def time(self) -> float:
+        """The replay time shown [s]."""
+        return self._clock.time
 
     @property
     def end(self) -> float:
         """The last logged time [s]."""
-        return float(self._t[-1])
+        return self._clock.end
 
     @property
     def playing(self) -> bool:
@@ -95,34 +95,27 @@ class ReplayControls:
         with self._lock:  # (both draws only queue: the lock is held for microseconds)
             if _generation is not None and _generation != self._generation:
                 return None
-            time_s = float(np.clip(time_s, self._t[0], self._t[-1]))
-            q = self._q[row_at(self._t, time_s)].copy()
-            self.time = time_s
-            self._show_q(q)
-            self._ui.latest("replay-slider", lambda: self._set_slider(time_s))
-        return q
+            shown = self._clock.seek(time_s)
+            return self._draw(shown)
 
     def step(self, frames: int) -> np.ndarray | None:
-        """Pause and move `frames` displayed frames (10 ticks each) back (< 0) or forward."""
+        """Pause and move `frames` displayed frames (1/30 s of the run each) back (< 0) or forward."""
         self.pause()
         with self._lock:
-            row = row_at(self._t, self.time)
-            row = int(np.clip(row + frames * STEP_TICKS, 0, len(self._t) - 1))
-            time_s = float(self._t[row])
-        return self.show(time_s)
+            return self._draw(self._clock.step(frames))
 
     def play(self, speed: float | None = None) -> None:
         """Play from the time shown (from the start when at the end) at `speed` × real time
-        (default: the Speed dropdown)."""
-        rate = SPEEDS.get(self.speed.value, 1.0) if speed is None else float(speed)
+        (default: the Speed dropdown; 0.1–4, else ValueError)."""
+        rate = SPEED_LABELS.get(self.speed.value, 1.0) if speed is None else float(speed)
         with self._lock:
             if self._playing.is_set():
                 return
-            if self.time >= self.end:
-                self.time = float(self._t[0])
+            self._clock.set_speed(rate)
+            self._clock.play()
             self._generation += 1
             self._playing.set()
-            threading.Thread(target=self._run, args=(rate, self._generation), name="kuka-lab-course-replay",
+            threading.Thread(target=self._run, args=(self._generation,), name="kuka-lab-course-replay",
                              daemon=True).start()
         self._ui.call(setattr, self.play_button, "label", "Pause")
 
@@ -132,9 +125,10 @@ class ReplayControls:
         with self._lock:
             self._generation += 1
             self._playing.clear()
+            self._clock.pause()
         self._ui.call(setattr, self.play_button, "label", "Play")
 
-    def _run(self, rate: float, generation: int) -> None:
+    def _run(self, generation: int) -> None:
         last = time.perf_counter()
         while True:
             time.sleep(FRAME_S)
@@ -142,16 +136,20 @@ class ReplayControls:
             with self._lock:
                 if generation != self._generation:
                     return
-                target = min(self.time + rate * (now - last), self.end)
-            last = now
-            if self.show(target, generation) is None:
-                return
-            if target >= self.end:
-                with self._lock:
-                    if generation == self._generation:
-                        self._playing.clear()
-                self._ui.call(setattr, self.play_button, "label", "Play")
-                return
+                self._draw(self._clock.advance(now - last))
+                last = now
+                if self._clock.playing:
+                    continue
+                self._playing.clear()  # at the end
+            self._ui.call(setattr, self.play_button, "label", "Play")
+            return
+
+    def _draw(self, time_s: float) -> np.ndarray:
+        """(Lock held.) Queue the arm at the clock's row and the slider at `time_s`."""
+        q = self._q[self._clock.row].copy()
+        self._show_q(q)
+        self._ui.latest("replay-slider", lambda: self._set_slider(time_s))
+        return q
 
     def _set_slider(self, time_s: float) -> None:
         self.slider.value = round(time_s, 3)  # type: ignore[misc]  # (its callback sees client None: not a user move)
@@ -163,4 +161,4 @@ class ReplayControls:
         self.show(float(self.slider.value))
 
 
-__all__ = ["FRAME_S", "SPEEDS", "STEP_TICKS", "ReplayControls", "row_at"]
+__all__ = ["FRAME_S", "SPEED_LABELS", "ReplayControls"]

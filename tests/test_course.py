@@ -342,8 +342,6 @@ def wait_for(predicate, timeout: float = 20.0) -> bool:
 
 
 def test_the_viewer_replays_the_last_run_from_its_log_scrubbed_stepped_and_played():
-    from kuka_lab.course_replay import STEP_TICKS, row_at
-
     pd, _ = make_pd(1001, Q_DES)
     result = course.simulate_robot(pd, T=1.0)
     t, q = result.log.column("t"), result.log.column("q")
@@ -353,12 +351,14 @@ def test_the_viewer_replays_the_last_run_from_its_log_scrubbed_stepped_and_playe
     assert wait_for(lambda: np.array_equal(scene.q, result.runner.sim.q))  # the arm as the run ended
 
     shown = replay.show(0.25)  # scrub: the row at or before t = 0.25 s, as the run had it
-    k = row_at(t, 0.25)
+    k = int(np.searchsorted(t, 0.25, side="right")) - 1
     assert t[k] <= 0.25 < t[k + 1] and np.array_equal(shown, q[k]) and not np.allclose(q[k], q[-1])
     assert wait_for(lambda: np.array_equal(scene.q, q[k]) and math.isclose(replay.slider.value, 0.25))
-    stepped = replay.step(+1)  # one displayed frame: 10 ticks
-    assert np.array_equal(stepped, q[k + STEP_TICKS])
-    assert np.array_equal(replay.step(-2), q[k - STEP_TICKS])
+    stepped = replay.step(+1)  # one displayed frame: the first row at or after the next 1/30 s
+    k1 = int(np.searchsorted(t, replay.time)) 
+    assert np.array_equal(stepped, q[k1]) and 0.25 < replay.time <= 0.25 + 1 / 30 + 1e-9
+    back = replay.step(-2)
+    assert np.array_equal(back, q[int(np.searchsorted(t, replay.time))]) and replay.time < 0.25
 
     replay.show(0.0)
     replay.play(speed=4.0)  # 1 s of run in ~0.25 s of wall time, to the end, then it stops
@@ -375,10 +375,5 @@ def test_the_viewer_replays_the_last_run_from_its_log_scrubbed_stepped_and_playe
 
     time.sleep(0.2)
     assert replay.time == paused_at < 0.1
-
-
-def test_row_at_is_the_last_row_at_or_before_the_time_clamped_to_the_run():
-    from kuka_lab.course_replay import row_at
-
-    t = np.array([0.0, 0.001, 0.002, 0.003])
-    assert [row_at(t, x) for x in (-1.0, 0.0, 0.0005, 0.001, 0.0029, 0.003, 9.0)] == [0, 0, 0, 1, 2, 3, 3]
+    with pytest.raises(ValueError, match="between 0.1× and 4×"):
+        replay.play(speed=10.0)
