@@ -31,13 +31,15 @@ assert engine or os.environ.get("KUKA_LAB_NO_NATIVE"), "the wheel has no compile
 print(f"check_wheel: sdist holds engine.cpp and {len(headers)} headers; wheel engine: {engine or 'none'}")
 PY
 
-# What the wheel holds: our two packages, the URDFs, the static files; no top-level `app`.
+# What the wheel holds: our three packages (the library, the notebook layer, the dashboard),
+# the URDFs, the static files; no top-level `app`.
 "$py" - "$wheel" <<'PY'
 import sys, zipfile
 names = zipfile.ZipFile(sys.argv[1]).namelist()
 tops = sorted({n.split("/")[0] for n in names if not n.split("/")[0].endswith((".dist-info", ".data"))})
-assert tops == ["kuka_core", "kuka_lab_app"], tops
-for need in ("kuka_core/models/iiwa14.urdf", "kuka_core/py.typed", "kuka_lab_app/static/logo.svg",
+assert tops == ["kuka_core", "kuka_lab", "kuka_lab_app"], tops
+for need in ("kuka_core/models/iiwa14.urdf", "kuka_core/models/course-iiwa.urdf", "kuka_core/models/course-iiwa.LICENSE",
+             "kuka_core/py.typed", "kuka_lab/course.py", "kuka_lab_app/replay/clock.py", "kuka_lab_app/static/logo.svg",
              "kuka_lab_app/static/kuka-lab.css", "kuka_lab_app/static/panel-hooks.js"):
     assert need in names, f"{need} missing from the wheel"
 print(f"check_wheel: wheel holds {', '.join(tops)} and the static files")
@@ -54,6 +56,7 @@ cd "$work"  # away from the checkout, so nothing imports from the source tree
     --grid P=50,100 --out "$work/sweep" --json | "$work/venv/bin/python" -c \
     "import json, sys; o = json.load(sys.stdin); assert o['recorded'] == 2, o; print('check_wheel: sweep ok (kuka_core.sweep, pyarrow)')"
 "$work/venv/bin/python" -c "from kuka_lab_app.theme import logo_svg, static_dir; assert logo_svg(), static_dir(); print('check_wheel: logo at', static_dir())"
+"$work/venv/bin/python" -c "import kuka_lab.course, kuka_lab.lab, kuka_lab_app.replay.replay; print('check_wheel: kuka_lab.course, Lab and the replay import')"
 
 port=$("$work/venv/bin/python" -c "import socket; s = socket.socket(); s.bind(('127.0.0.1', 0)); print(s.getsockname()[1])")
 "$work/venv/bin/kuka-lab" serve --port "$port" --robot iiwa14-course --run-seconds 60 >"$work/serve.log" 2>&1 &
