@@ -44,7 +44,7 @@ class Dashboard(Protocol):
 
     loop: SimLoop
     ui: UiCalls
-    panel: Any  # panel.ControlPanel: export_status, notify
+    panel: Any  # panel.ControlPanel: export_status, notify, notices
     server: viser.ViserServer
     stats: Any  # server.UiStats: errors
 
@@ -88,17 +88,45 @@ class ExportProgress:
         h.auto_close_seconds = 8.0 if ok else None
 
 
-def start_export(dash: Dashboard, client: viser.ClientHandle | None) -> threading.Thread:
-    """Start one tab's export (see the module docstring); returns its thread."""
-    snapshot = dash.loop.export_snapshot()  # (now: what the tab sees when it presses the button)
-    progress = ExportProgress(dash, client)
-    thread = threading.Thread(target=_job, args=(dash, client, snapshot, progress), name="kuka-lab-export",
-                              daemon=True)
-    thread.start()
+_EXPORTING: set[int] = set()  # the tabs (viser client ids) whose export is being built
+_EXPORTING_LOCK = threading.Lock()
+
+
+def start_export(dash: Dashboard, client: viser.ClientHandle | None) -> threading.Thread | None:
+    """Start one tab's export (see the module docstring); returns its thread. A tab that
+    presses Export again while its own export is being built is told so, and gets one file
+    (returns None)."""
+    tab = -1 if client is None else client.client_id
+    with _EXPORTING_LOCK:
+        again = tab in _EXPORTING
+        _EXPORTING.add(tab)
+    if again:
+        dash.panel.notices.tell(client, "info", "this tab's export is still being built: its file comes when it is ready")
+        return None
+    try:
+        snapshot = dash.loop.export_snapshot()  # (now: what the tab sees when it presses the button)
+        progress = ExportProgress(dash, client)
+        thread = threading.Thread(target=_job, args=(dash, client, snapshot, progress, tab), name="kuka-lab-export",
+                                  daemon=True)
+        thread.start()
+    except BaseException:
+        with _EXPORTING_LOCK:
+            _EXPORTING.discard(tab)
+        raise
     return thread
 
 
-def _job(dash: Dashboard, client: viser.ClientHandle | None, snapshot: Any, progress: ExportProgress) -> None:
+def _job(dash: Dashboard, client: viser.ClientHandle | None, snapshot: Any, progress: ExportProgress,
+         tab: int) -> None:
+    try:
+        _build_and_send(dash, client, snapshot, progress)
+    finally:
+        with _EXPORTING_LOCK:
+            _EXPORTING.discard(tab)
+
+
+def _build_and_send(dash: Dashboard, client: viser.ClientHandle | None, snapshot: Any,
+                    progress: ExportProgress) -> None:
     folder = Path(tempfile.mkdtemp(prefix="kuka-lab-export-"))
     t0 = time.perf_counter()
     try:

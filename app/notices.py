@@ -8,7 +8,7 @@ import contextlib
 import math
 import time
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import viser
 
@@ -29,6 +29,8 @@ class Notices:
         self.server, self.ui = server, ui
         self._running_controller = running_controller
         self._shared: dict[tuple[int, str], float] = {}  # (viewer, message) → when it was last told
+        # (tab, level, message) → (its card, when it was shown): the cards still up (event loop only)
+        self._shown: dict[tuple[int, str, str], tuple[Any, float]] = {}
 
     def notify(self, level: str, message: str) -> None:
         """A notification in every tab."""
@@ -65,12 +67,21 @@ class Notices:
         for client in self.server.get_clients().values():
             self._to_one(client, level, message)
 
-    @staticmethod
-    def _to_one(client: viser.ClientHandle, level: str, message: str) -> None:
+    def _to_one(self, client: viser.ClientHandle, level: str, message: str) -> None:
+        """One card per message: the same message again while its card is up replaces that
+        card (a button pressed ten times on a run that stops at once shows one, not a stack)."""
         color = NOTICE_COLORS.get(level, "gray")
+        seconds = 8.0 if level != "error" else 15.0
+        now = time.monotonic()
+        key = (client.client_id, level, message)
+        old = self._shown.pop(key, None)
+        if old is not None and now - old[1] < seconds:
+            with contextlib.suppress(Exception):  # closed by the user meanwhile
+                old[0].remove()
+        self._shown = {k: v for k, v in self._shown.items() if now - v[1] < seconds}  # (only cards still up)
         with contextlib.suppress(Exception):  # a client that just left
-            client.add_notification(NOTICE_TITLES.get(level, level), message,
-                                    auto_close_seconds=8.0 if level != "error" else 15.0, color=color)
+            self._shown[key] = (client.add_notification(NOTICE_TITLES.get(level, level), message,
+                                                        auto_close_seconds=seconds, color=color), now)
 
     def _to_others(self, actor_id: int, what: str) -> None:
         for client in self.server.get_clients().values():

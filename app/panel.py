@@ -91,8 +91,10 @@ class ControlPanel:
         with tabs.add_tab("Push", viser.Icon.HAND_FINGER):
             self._build_push_tab(gui)
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
-            gui.add_markdown("Downloads `session.json`, `log.csv`, `log.npz` and `report.html` of the current run "
-                             "(including gain changes, recorded as timed events) as one zip.")
+            gui.add_markdown("Downloads the run since the last *Run task* (its hold included) as one zip: "
+                             "`session.json` (gain changes and switches as timed events), `log.csv` and `log.npz` "
+                             "(one row per tick, the stability margin as the last column), `run.json`, "
+                             "`report.html` and `replay.html` (the arm in 3D, offline). Open it again in *Replay*.")
             self.export_button = gui.add_button("Export session", color=SECONDARY, icon=viser.Icon.DOWNLOAD)
             self.export_status = gui.add_markdown("")
         with tabs.add_tab("Replay", viser.Icon.HISTORY) as self.runs_tab:  # filled by app/replay (server.py)
