@@ -38,6 +38,7 @@ from typing import Any, ClassVar, Literal
 import msgspec
 
 from kuka_core.events import DtData, ForceData, GoalsData, SwitchesData, check_segment_times
+from kuka_core.scenario import Scenario
 from kuka_core.user_controller import UserCode
 
 SPEEDS: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0, 2.0, math.inf)
@@ -199,6 +200,14 @@ class RunTaskCommand(NoDataCommand, tag="run_task", kw_only=True):
     kind: ClassVar[str] = "run_task"
 
 
+class ContinueCommand(Command, tag="continue", kw_only=True):
+    """A new recorded task run of `data`: a replayed run continued from one of its ticks
+    (`kuka_core.continuation`; checked by the Runner when applied)."""
+
+    kind: ClassVar[str] = "continue"
+    data: Scenario
+
+
 class ResetCommand(NoDataCommand, tag="reset", kw_only=True):
     """A new idle run holding home (a run the guard stopped resumes)."""
 
@@ -259,13 +268,13 @@ class DefaultsCommand(NoDataCommand, tag="defaults", kw_only=True):
 
 
 AnyCommand = (PauseCommand | ResumeCommand | TogglePauseCommand | StepCommand | SpeedCommand | RunTaskCommand
-              | ResetCommand | RobotCommand | SettingsCommand | ControllerCommand | UserCodeCommand | GainsCommand
+              | ContinueCommand | ResetCommand | RobotCommand | SettingsCommand | ControllerCommand | UserCodeCommand | GainsCommand
               | RememberGainsCommand | SwitchesCommand | GoalsCommand | ForceCommand | DefaultsCommand)
 """Every command the dashboard posts."""
 
 COMMAND_TYPES: dict[str, type[Command]] = {
     cls.kind: cls for cls in (PauseCommand, ResumeCommand, TogglePauseCommand, StepCommand, SpeedCommand,
-                              RunTaskCommand, ResetCommand, RobotCommand, SettingsCommand, ControllerCommand,
+                              RunTaskCommand, ContinueCommand, ResetCommand, RobotCommand, SettingsCommand, ControllerCommand,
                               UserCodeCommand, GainsCommand, RememberGainsCommand, SwitchesCommand, GoalsCommand, ForceCommand,
                               DefaultsCommand)}
 """The command class of each `kind`."""

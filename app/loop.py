@@ -248,8 +248,8 @@ class SimLoop:
                                            duration=max(float(self.runner.sim.t), self.runner.dt))
 
     # -- construction ----------------------------------------------------------------------
-    def _new_runner(self, task: bool) -> Runner:
-        scenario = self.settings.scenario()
+    def _new_runner(self, task: bool, scenario: Scenario | None = None) -> Runner:
+        scenario = self.settings.scenario() if scenario is None else scenario
         # The full window down to dt = 0.125 ms (8 kHz); at 16 kHz the plots show the last half.
         capacity = int(math.ceil(self.window_s / 1.25e-4)) + 8
         runner = Runner(scenario, self.robot(scenario.robot), log_capacity=capacity, ring=True)
@@ -299,9 +299,10 @@ class SimLoop:
             if isinstance(event, ControllerEvent):  # (a re-run's log has the largest state of its controllers)
                 self.session_state_size = max(self.session_state_size, self.runner.controller.state_size())
 
-    def replace_runner(self, task: bool) -> None:
-        """A new run from the settings: a recorded task run, or (task=False) an idle hold."""
-        new = self._new_runner(task)
+    def replace_runner(self, task: bool, scenario: Scenario | None = None) -> None:
+        """A new run from the settings: a recorded task run, or (task=False) an idle hold;
+        `scenario`: a task run of that scenario instead (a run continued from a replay)."""
+        new = self._new_runner(task, scenario)
         stream, self._next_stream = self._next_stream, None
         with self._lock:  # (runner and stream swap together: an export never sees one without the other)
             self.runner = new

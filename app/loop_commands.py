@@ -36,6 +36,7 @@ from kuka_core.user_controller import UserCode
 from .auto_period import AutoPeriod
 from .commands import (
     Command,
+    ContinueCommand,
     ControllerCommand,
     DefaultsCommand,
     ForceCommand,
@@ -96,6 +97,23 @@ class CommandHandlers:
     def apply_run_task_command(self, cmd: RunTaskCommand) -> None:
         self.host.paused = False
         self.host.replace_runner(task=True)
+
+    def apply_continue_command(self, cmd: ContinueCommand) -> None:
+        """A recorded task run of the given scenario (a replay continued from one of its ticks:
+        its q0, q̇0, law state and settings). The Runner checks it before anything changes; then
+        the settings take its controller, gains and switches, so a later Reset keeps them."""
+        h, s = self.host, cmd.data
+        if s.robot != h.settings.robot:
+            raise CommandRefused(f"the run was recorded on {s.robot} and the live arm is {h.settings.robot}: "
+                                 f"choose {s.robot} in the panel first")
+        if s.embedded_code():  # (the Replay tab refuses first; a command from elsewhere too)
+            raise CommandRefused("this run embeds a user's controller code, which the dashboard does not run")
+        h.replace_runner(task=True, scenario=s)
+        h.paused = False
+        h.settings.controller = s.controller
+        h.settings.gains[s.controller] = dict(s.gains)
+        for key in ("gravity_comp", "joint_damping", "saturate", "rotor_inertia"):
+            setattr(h.settings, key, getattr(s, key))
 
     def apply_reset_command(self, cmd: ResetCommand) -> None:
         h = self.host
@@ -228,6 +246,7 @@ class CommandHandlers:
     APPLY: ClassVar[dict[type[Command], Callable[[CommandHandlers, Any], None]]] = {
         PauseCommand: apply_pause_command, ResumeCommand: apply_resume_command, TogglePauseCommand: apply_toggle_pause_command,
         StepCommand: apply_step_command, SpeedCommand: apply_speed_command, RunTaskCommand: apply_run_task_command,
+        ContinueCommand: apply_continue_command,
         ResetCommand: apply_reset_command, RobotCommand: apply_robot_command, SettingsCommand: apply_settings_command,
         ControllerCommand: apply_controller_command, UserCodeCommand: apply_user_code_command, GainsCommand: apply_gains_command,
         RememberGainsCommand: apply_remember_gains_command, SwitchesCommand: apply_switches_command, GoalsCommand: apply_goals_command,

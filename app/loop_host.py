@@ -36,8 +36,9 @@ class LoopHost(Protocol):
     def record(self, event: AnyEvent, apply: bool = True) -> None:
         """Apply `event` now and record it (when a task is running)."""
 
-    def replace_runner(self, task: bool) -> None:
-        """A new run from the settings (a recorded task run, or an idle hold)."""
+    def replace_runner(self, task: bool, scenario: Scenario | None = None) -> None:
+        """A new run from the settings (a recorded task run, or an idle hold), or a task run
+        of `scenario`."""
 
     def make_controller(self, name: str, gains: dict[str, Any]) -> Any:
         """A spare controller (built-in or user file) on the runner's models, for checks."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from .commands import (
     AnyCommand,
+    ContinueCommand,
     ControllerCommand,
     DefaultsCommand,
     GainsCommand,
@@ -42,6 +43,8 @@ def describe(cmd: AnyCommand, controller: str) -> str | None:
         return f"switched the controller to {cmd.data.name}"
     if isinstance(cmd, RunTaskCommand):
         return "started the task"
+    if isinstance(cmd, ContinueCommand):
+        return "started a live run continued from a replayed run"
     if isinstance(cmd, TogglePauseCommand):
         return "paused/resumed"
     if isinstance(cmd, ResetCommand):

@@ -70,7 +70,15 @@ class Runner:
             i = int(outside[0])
             raise ScenarioError(f"q0[{i}] = {self.q_start[i]:g} rad is outside joint {i + 1}'s limits "
                                 f"[{self.robot.q_lower[i]:g}, {self.robot.q_upper[i]:g}] rad on {self.robot.name}")
+        dq_start = None if scenario.dq0 is None else self.robot.check_q(scenario.dq0, "dq0")
         self.controller = self._make_controller(scenario.controller, scenario.gains)
+        if scenario.state0 is not None:  # (a continued run: the law's memory at the tick it continues from)
+            # (a log's state columns are its controllers' largest state, zero-padded for a shorter one)
+            size, given = self.controller.state_size(), np.asarray(scenario.state0, dtype=float)
+            if given.size < size or np.any(given[size:] != 0):
+                raise ScenarioError(f"state0 has {given.size} values; controller {scenario.controller!r} has a "
+                                    f"state of {size}")
+            self.controller.state = given[:size].copy()
         self.initial_gains = self.controller.gains  # (immutable: set_gains makes a new Struct)
         self.initial_space = self.controller.space
         self.controller_description = self.controller.description
@@ -95,8 +103,9 @@ class Runner:
             self.options.max_velocity = float(scenario.max_velocity)
         if scenario.max_acceleration is not None:
             self.options.max_acceleration = float(scenario.max_acceleration)
-        self.sim = Simulator(self.robot, self.options, self.q_start)
-        self.plan = self.controller.plan(0.0, self.q_start, goals, scenario.segment_times())
+        self.sim = Simulator(self.robot, self.options, self.q_start, dq_start)
+        # (from q̇0 when the run starts moving, as a re-plan mid-motion does: no jump in the reference)
+        self.plan = self.controller.plan(0.0, self.q_start, goals, scenario.segment_times(), dq_start)
         self.warnings: list[str] = self.plan.warnings()
         self.holding = False  # True: no task, the controller holds the pose (dashboard idle)
         self.goal_times = list(self.plan.times[1:])

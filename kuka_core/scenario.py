@@ -56,6 +56,8 @@ _FIELD_HINTS = {
     "goals": "a list of [x, y, z] goals in metres, e.g. [[0.7, 0.2, 0.7], [0.3, 0.5, 0.9]]",
     "events": "a list of events {\"step\": tick, \"kind\": ..., \"data\": {...}}",
     "q0": "one joint angle per joint [rad], or null for home",
+    "dq0": "one joint velocity per joint [rad/s], or null for at rest",
+    "state0": "the controller's state, one number per state entry, or null for zeros",
 }
 
 
@@ -147,6 +149,11 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     saturate: bool = True
     joint_limits: str = "clamp"
     q0: list[float] | None = None
+    # The starting joint velocities [rad/s] (None: at rest) and the starting law's state
+    # (`Controller.state`, None: zeros): a run continued from a recorded tick (the dashboard's
+    # *Continue from here*) starts from that row's (q, q̇, state). Optional: older sessions read as before.
+    dq0: list[float] | None = None
+    state0: list[float] | None = None
     events: list[AnyEvent] = []
     # "auto": the compiled tick when it is built and supports the controller and robot,
     # else the Python one. A session records the engine it used (re-runs are bit for bit
@@ -249,6 +256,9 @@ class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             if ticks_for(s.total_time(), dt) >= INT64_TICKS:
                 raise ScenarioError(f"{too_many_ticks(s.total_time(), dt)}; use a larger control period (dt) or "
                                     "a shorter run")
+        for name, values in (("dq0", s.dq0), ("state0", s.state0)):
+            if values is not None and not all(math.isfinite(v) for v in values):
+                raise ScenarioError(f"{name} must be finite numbers, got {values}")
         if s.armature is not None and not all(isinstance(a, (int, float)) and math.isfinite(a) and a >= 0
                                               for a in s.armature):
             raise ScenarioError(f"armature must be finite values ≥ 0 [kg·m²], got {s.armature}")

@@ -26,9 +26,11 @@ import traceback
 from pathlib import Path
 from typing import Any, Protocol
 
+import msgspec
 import numpy as np
 import viser
 
+from kuka_core.continuation import Continuation, continue_from
 from kuka_core.robot import Robot, load_robot
 from kuka_core.runs import OpenedRun, RunFileError, open_run
 
@@ -50,6 +52,7 @@ from .upload import UPLOAD_CAP_BYTES, open_uploaded, refuse_oversize
 
 PLOT_EVERY_S = 0.1  # the plots' cursor and the status line at 10 Hz; the arm at the UI thread's rate
 MAX_EVENTS_LISTED = 40
+LIVE_HOLD_S = 3600.0  # a continued live run holds its last goal this long (as `Settings.scenario`'s live run)
 
 
 class Host(Protocol):
@@ -101,6 +104,7 @@ class Replay:
         tab.speed.on_update(on(lambda e: self.set_speed(SPEED_LABELS[tab.speed.value])))
         tab.steps.on_click(on(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1)))
         tab.back_to_live.on_click(on(lambda e: self.back_to_live()))
+        tab.continue_here.on_click(on(lambda e: self.continue_here(e.client)))
         tab.opened.on_update(on(lambda e: self._choose(tab.opened.value) if e.client is not None else None))
         tab.pin.on_click(on(lambda e: self.pin(e.client)))
         for k, button in enumerate(tab.clear):
@@ -188,9 +192,10 @@ class Replay:
         tab.table.content = table_html(comparison_rows(rec.run, self.refs))
         self._show(force=True)
 
-    def back_to_live(self) -> None:
+    def back_to_live(self, resume: bool = True, live_goals: bool = True) -> None:
         """Leave the replay: the live run's arm, goals and plots back; it resumes unless it
-        was paused before the replay."""
+        was paused before the replay. (`resume`, `live_goals` False: *Continue from here*, whose
+        command starts the run and whose goals are the replayed ones.)"""
         with self._lock:
             if not self.active:
                 return
@@ -199,7 +204,7 @@ class Replay:
         live = self.host.loop.robot()
         if self.host.scene.robot.name != live.name:
             self.host.scene.set_robot(live)
-        for g, p in zip(self.host.goals, self._live_goals, strict=False):
+        for g, p in zip(self.host.goals, self._live_goals if live_goals else [], strict=False):
             g.position = p
         self.host.scene.trail.clear()
         self.host.scene.set_force(None, None)
@@ -211,8 +216,44 @@ class Replay:
         tab.title.content = "<small>Live run (no replay).</small>"
         tab.events.content = "<small>No events.</small>"
         tab.table.content = table_html(comparison_rows(None, self.refs))
-        if not self._was_paused:
+        if resume and not self._was_paused:
             self.host.loop.post("resume")
+
+    def continue_here(self, client: viser.ClientHandle | None = None) -> Continuation | None:
+        """*Continue from here* (viser's event loop): a live run from the replayed row, its q,
+        q̇ and law state and the settings in force at that tick (`kuka_core.continuation`),
+        posted as a "continue" command; the replay ends. Refused with one sentence for a run
+        that embeds user code (`serve` has no --allow-code: embedded code is never run) or of
+        another arm than the live one. Returns the continuation (None: refused)."""
+        with self._lock:
+            rec, clock = self.current, self.clock
+            if rec is None or clock is None:
+                return None
+            row = rec.row_at(clock.time)
+        scenario, live = rec.run.scenario, self.host.loop.settings.robot
+        if scenario.embedded_code():
+            self.notices.tell(client, "warning", f"{rec.name} embeds a user's controller code, which kuka-lab serve "
+                                                 "never runs: it can be replayed, not continued.")
+            return None
+        if scenario.robot != live:
+            self.notices.tell(client, "warning", f"{rec.name} was recorded on {scenario.robot} and the live arm is "
+                                                 f"{live}: choose {scenario.robot} in the panel, then continue.")
+            return None
+        try:
+            cont = continue_from(scenario, rec.run.log, row, hold_time=LIVE_HOLD_S)
+        except ValueError as exc:
+            self.notices.tell(client, "error", f"Cannot continue {rec.name}: {exc}")
+            return None
+        s = cont.scenario
+        self.host.loop.post("continue", msgspec.to_builtins(s), viewer=None if client is None else client.client_id)
+        self.back_to_live(resume=False, live_goals=False)
+        restored = ["q", "q̇"] + (["the law's state"] if s.state0 else []) + [
+            f"the controller ({s.controller}) and its gains", "the switches", "the control period"] + (
+            ["the push in force"] if s.events else []) + [f"the {len(s.goals)} goal(s) not yet due"]
+        self.notices.tell(client, "info", f"Continuing {rec.name} live from t = {cont.t:.3f} s (row {row}): "
+                                          f"{', '.join(restored)} restored. Not restored: "
+                                          f"{'; '.join(cont.not_restored)}.")
+        return cont
 
     def toggle_play(self) -> None:
         with self._lock:

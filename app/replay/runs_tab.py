@@ -33,6 +33,9 @@ class RunsTab:
             self.time = gui.add_slider("Time [s]", min=0.0, max=1.0, step=0.001, initial_value=0.0, disabled=True)
             self.speed = gui.add_dropdown("Replay speed", tuple(SPEED_LABELS), initial_value="1×", disabled=True)
             self.steps = gui.add_button_group("Step a frame", ("◀ back", "forward ▶"))
+            self.continue_here = gui.add_button("Continue from here", icon=viser.Icon.PLAYER_PLAY, disabled=True,
+                                                hint="A live run from this tick: the replayed q, q̇, the law's "
+                                                     "state and the settings in force (the goals not yet due)")
             self.back_to_live = gui.add_button("Back to live", icon=viser.Icon.PLAYER_TRACK_NEXT, color=SECONDARY,
                                                disabled=True)
             self.events = gui.add_html("<small>No events.</small>")
@@ -46,7 +49,7 @@ class RunsTab:
 
     def set_replaying(self, on: bool) -> None:
         """Enable the timeline's widgets while a recorded run is shown."""
-        for w in (self.play, self.time, self.speed, self.back_to_live):
+        for w in (self.play, self.time, self.speed, self.continue_here, self.back_to_live):
             w.disabled = not on
 
 

@@ -1,0 +1,75 @@
+"""A run continued from row k of a recorded run (Scenario.q0/dq0/state0, continuation.continue_from)
+reproduces the recorded run's later rows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kuka_core import native
+from kuka_core.continuation import continue_from
+from kuka_core.runner import Runner
+from kuka_core.scenario import Scenario, ScenarioError, make_event
+
+GOALS = [[0.55, 0.2, 0.7], [0.4, -0.3, 0.8]]
+ENGINES = ["python"] + (["native"] if native.available() else [])
+
+
+def _recorded(controller: str, engine: str, k: int, dt: float = 2e-3) -> tuple[Scenario, Runner]:
+    """A run whose settings change at step k only by a re-plan from the state there (a goals
+    event with the same goals and due times), so a continuation from row k plans the same."""
+    s = Scenario(controller=controller, goals=GOALS, segment_time=[1.0, 1.0], hold_time=0.5, dt=dt, engine=engine,
+                 events=[make_event(k // 2, "gains", {"P": 150.0} if controller == "pd" else {}),
+                         make_event(k // 2 + 3, "force", {"force": [0.0, 0.0, -5.0]}),
+                         make_event(k, "goals", {"goals": GOALS, "due": [1.0, 2.0]})])
+    r = Runner(s)
+    r.run()
+    return s, r
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("controller", ["pd", "pid"])
+def test_continued_run_reproduces_the_recorded_rows(controller: str, engine: str) -> None:
+    k = 400  # t = 0.8 s: mid first segment, the arm moving (q̇ ≠ 0), pid's integral ≠ 0
+    scenario, rec = _recorded(controller, engine, k)
+    cont = continue_from(scenario, rec.log, k)
+    c = cont.scenario
+    assert cont.t == pytest.approx(0.8)
+    assert np.abs(c.dq0).max() > 0.05  # (a starting velocity that matters)
+    # The goals still ahead, due when the recording re-planned them at k (the first segment at least 0.5 s).
+    assert c.segment_time == pytest.approx([0.5, 1.0])
+    if controller == "pid":
+        assert c.state0 is not None and np.abs(c.state0).max() > 1e-6
+    assert [e.kind for e in c.events] == ["force"]  # the push in force, from the continued run's first tick
+    assert c.gains.get("P") == (150.0 if controller == "pd" else None)
+    run = Runner(c)
+    run.run()
+    assert run.engine == engine
+    new, old = run.log, rec.log
+    n = len(new)
+    assert n == len(old) - k
+    # Not bit for bit: the continued clock is j·dt where the recording's was (k + j)·dt, so the
+    # min-jerk phase (t − t_k)/T differs by an ulp of t (measured: 4.4e-16 rad in q, 3.7e-15 rad/s
+    # in q̇, 3e-12 N·m in τ of up to ~100 N·m, on both engines).
+    for name, tol in (("q", 1e-12), ("dq", 1e-11), ("tau", 1e-9)):
+        diff = np.abs(new.column(name) - old.column(name)[k:k + n]).max()
+        assert diff < tol, (name, diff)
+    assert np.array_equal(new.column("q")[0], old.column("q")[k])  # the first row is the recorded one exactly
+    assert np.array_equal(new.column("dq")[0], old.column("dq")[k])
+
+
+def test_dq0_and_state0_are_checked() -> None:
+    with pytest.raises(ValueError, match="dq0 must have 7 values"):
+        Runner(Scenario(dq0=[0.0, 1.0], duration=0.01))
+    with pytest.raises(ScenarioError, match="dq0 must be finite"):
+        Scenario(dq0=[float("nan")] * 7, duration=0.01).validate()
+    with pytest.raises(ScenarioError, match="state0 has 3 values; controller 'pid' has a state of 7"):
+        Runner(Scenario(controller="pid", state0=[0.0, 1.0, 2.0], duration=0.01))
+    with pytest.raises(ScenarioError, match="dq0: expected"):
+        Scenario(dq0="fast", duration=0.01).validate()  # type: ignore[arg-type]
+
+
+def test_row_outside_the_log_is_refused() -> None:
+    scenario, rec = _recorded("pd", "python", 40, dt=5e-3)
+    with pytest.raises(ValueError, match="outside the log"):
+        continue_from(scenario, rec.log, len(rec.log))
