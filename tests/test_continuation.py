@@ -73,3 +73,18 @@ def test_row_outside_the_log_is_refused() -> None:
     scenario, rec = _recorded("pd", "python", 40, dt=5e-3)
     with pytest.raises(ValueError, match="outside the log"):
         continue_from(scenario, rec.log, len(rec.log))
+
+
+def test_a_continued_run_saved_as_a_session_re_runs_bit_for_bit(tmp_path) -> None:
+    """q0, dq0 and state0 travel in the session (format 4, optional fields): its re-run is the run."""
+    from kuka_core.session import load_session, save_session
+
+    scenario, rec = _recorded("pid", "python", 100, dt=5e-3)
+    run = Runner(continue_from(scenario, rec.log, 100).scenario)
+    run.run()
+    path = save_session(tmp_path / "session.json", run)
+    again = Runner(load_session(path))
+    again.run()
+    assert again.scenario.dq0 == run.scenario.dq0 and again.scenario.state0 == run.scenario.state0
+    for name in ("q", "dq", "tau"):
+        assert np.array_equal(again.log.column(name), run.log.column(name)), name
