@@ -33,6 +33,7 @@ import viser
 from kuka_core.continuation import Continuation, continue_from
 from kuka_core.robot import Robot, load_robot
 from kuka_core.runs import OpenedRun, RunFileError, open_run
+from kuka_core.scenario import Scenario
 
 from ..goal_handle import GoalHandle
 from ..loop import SimLoop
@@ -52,6 +53,7 @@ from .upload import UPLOAD_CAP_BYTES, open_uploaded, refuse_oversize
 
 PLOT_EVERY_S = 0.1  # the plots' cursor and the status line at 10 Hz; the arm at the UI thread's rate
 MAX_EVENTS_LISTED = 40
+LIVE_COLUMN_EVERY_S = 1.0  # how often the live run is checked for a finished task (the table's live column)
 LIVE_HOLD_S = 3600.0  # a continued live run holds its last goal this long (as `Settings.scenario`'s live run)
 
 
@@ -92,6 +94,10 @@ class Replay:
         self._robots: dict[str, Robot] = {}  # arms of recorded runs other than the live one
         self._windows: dict[int, dict[str, np.ndarray]] = {}  # id(recording) → its thinned log for the charts
         self.frames_shown = 0  # scene frames drawn in replay (the benchmark's count)
+        # The live task re-run for the table's own column (`_live_column`): (loop generation, run).
+        self._live_rec: tuple[int, Recording] | None = None
+        self._live_pending = -1  # the generation a worker is re-running (no second one for it)
+        self._next_live_check = 0.0
         self._wire()
 
     # -- wiring ------------------------------------------------------------------------------
@@ -215,7 +221,7 @@ class Replay:
         tab.play.label = "Play"
         tab.title.content = "<small>Live run (no replay).</small>"
         tab.events.content = "<small>No events.</small>"
-        tab.table.content = table_html(comparison_rows(None, self.refs))
+        tab.table.content = table_html(comparison_rows(self._live_run(), self.refs))
         if resume and not self._was_paused:
             self.host.loop.post("resume")
 
@@ -319,6 +325,44 @@ class Replay:
         """Live (viser's event loop): the ghosts at the live run's time `t` [s]."""
         for ghost, rec in zip(self.ghosts, self.refs.items, strict=False):
             ghost.set_q(rec.q[rec.row_at(t)])  # (the row only: this runs at the scene rate beside the sim thread)
+        now = time.perf_counter()
+        if self.refs.items and now >= self._next_live_check:
+            self._next_live_check = now + LIVE_COLUMN_EVERY_S
+            self._live_column()
+
+    def _live_run(self) -> OpenedRun | None:
+        """The live task as the table's current column, when it finished and was re-run (`_live_column`)."""
+        live = self._live_rec
+        return live[1].run if live is not None and live[0] == self.host.loop.generation else None
+
+    def _live_column(self) -> None:
+        """Live, with references pinned: once the task has finished (its last goal due plus a
+        headless run's hold time, `Scenario.hold_time`), its session is re-run headlessly on a
+        worker (as Pin does: bit for bit the live run) and becomes the table's current column,
+        with the references' differences to it. Once per run (loop generation)."""
+        loop = self.host.loop
+        st = loop.status()
+        if (self.active or not st.task_running or st.task_end is None or st.generation == self._live_pending
+                or st.t < st.task_end + Scenario().hold_time):
+            return
+        self._live_pending = generation = st.generation
+
+        def work() -> None:
+            try:
+                rec = Recording(live_run(loop))
+            except Exception as exc:  # say it in the table's place; the server stays up
+                self.host.ui.errors.append(traceback.format_exc(limit=4))
+                loop.notify("error", f"Cannot add the live run to the comparison table: {exc}")
+                return
+            self.ui.call(self._set_live_column, generation, rec)
+        threading.Thread(target=work, name="kuka-lab-live-column", daemon=True).start()
+
+    def _set_live_column(self, generation: int, rec: Recording) -> None:
+        if generation != self.host.loop.generation:  # (another run started meanwhile)
+            return
+        self._live_rec = (generation, rec)
+        if not self.active:
+            self.tab.table.content = table_html(comparison_rows(rec.run, self.refs))
 
     def draw_live_plots(self, window: dict[str, np.ndarray]) -> bool:
         """Live plots with the references beside them (viser's event loop); False when
@@ -464,7 +508,8 @@ class Replay:
             button.visible = k < len(labels)
             if k < len(labels):
                 button.label = f"Clear {labels[k]}"
-        self.tab.table.content = table_html(comparison_rows(self.current.run if self.current else None, self.refs))
+        self.tab.table.content = table_html(comparison_rows(self.current.run if self.current else self._live_run(),
+                                                            self.refs))
         self._dirty = True
         if self.active:
             self._next_plot = 0.0
