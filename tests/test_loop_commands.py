@@ -164,3 +164,25 @@ def test_a_task_goal_drag_records_the_goals_at_their_due_times(loop):
     seg = loop.settings.segment_time
     assert event.data.goals == [tuple(g) for g in goals] and event.data.due == [seg, 2 * seg]
     assert loop.settings.goals == goals
+
+
+def test_continue_starts_a_task_run_of_the_given_scenario_and_refuses_another_arm(loop, events):
+    """The Replay tab's "continue": a recorded task run from (q0, q̇0, law state) with its settings."""
+    q0 = [0.1, 0.5, -0.2, -1.2, 0.1, 0.6, 0.0]
+    dq0 = [0.0, 0.3, 0.0, -0.2, 0.0, 0.1, 0.0]
+    s = Scenario(controller="pid", gains={"P": 120.0}, q0=q0, dq0=dq0, state0=[0.01] * 7, dt=1e-3,
+                 goals=[[0.5, 0.2, 0.7]], segment_time=[0.8], hold_time=3600.0)
+    generation = loop.generation
+    loop.post("continue", msgspec.to_builtins(s), viewer=2)
+    wait_until(lambda: loop.generation > generation and loop.status().ticks > 0, what="the continued run")
+    assert loop.task_running and not loop.paused and loop.status().controller == "pid"
+    assert loop.task_scenario is not None and loop.task_scenario.dq0 == dq0 and loop.task_scenario.state0 == [0.01] * 7
+    assert loop.settings.controller == "pid" and dict(loop.settings.gains["pid"]) == {"P": 120.0}
+    with loop._lock:  # (the first row of the ring: the run's start)
+        assert loop.runner.log.column("q")[0].tolist() == q0 and loop.runner.log.column("dq")[0].tolist() == dq0
+    generation = loop.generation
+    loop.post("continue", msgspec.to_builtins(msgspec.structs.replace(s, robot="iiwa7")), viewer=2)
+    wait_until(lambda: len(events) == 1, what="the refusal")
+    assert events[0][0] == "error" and "recorded on iiwa7 and the live arm is iiwa14" in events[0][1]
+    assert loop.generation == generation
+    assert_running(loop)
