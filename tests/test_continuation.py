@@ -88,3 +88,24 @@ def test_a_continued_run_saved_as_a_session_re_runs_bit_for_bit(tmp_path) -> Non
     assert again.scenario.dq0 == run.scenario.dq0 and again.scenario.state0 == run.scenario.state0
     for name in ("q", "dq", "tau"):
         assert np.array_equal(again.log.column(name), run.log.column(name)), name
+
+
+def test_the_settings_in_force_at_the_row_are_the_continued_runs() -> None:
+    """Events of step ≤ k are in force at row k, later ones are not."""
+    s = Scenario(controller="pd", goals=GOALS, segment_time=[1.0, 1.0], hold_time=0.2, dt=2e-3, engine="python",
+                 events=[make_event(50, "controller", {"name": "impedance", "gains": {}}),
+                         make_event(60, "switches", {"joint_damping": True, "saturate": False}),
+                         make_event(70, "dt", {"dt": 1e-3}), make_event(80, "force", {"force": [1.0, 0.0, 0.0]}),
+                         make_event(90, "force", {"force": [0.0, 0.0, 0.0]}),
+                         make_event(100, "gains", {"K": 300.0}), make_event(101, "switches", {"saturate": True})])
+    rec = Runner(s)
+    rec.run()
+    c = continue_from(s, rec.log, 100).scenario
+    assert (c.controller, c.gains, c.dt) == ("impedance", {"K": 300.0}, 1e-3)
+    assert c.joint_damping is True and c.saturate is False  # (step 101's switch comes after row 100)
+    assert c.gravity_comp is None  # the switched-to law's own default, as Runner.switch_controller sets it
+    assert c.events == []  # the push ended at step 90: none in force
+    assert continue_from(s, rec.log, 85).scenario.events[0].data.force == (1.0, 0.0, 0.0)
+    # Past every goal: the last goal in 1 s (as the Runner re-plans a finished task).
+    late = continue_from(s, rec.log, len(rec.log) - 1).scenario
+    assert late.goals == [GOALS[-1]] and late.segment_time == [1.0]
