@@ -26,11 +26,14 @@ import traceback
 from pathlib import Path
 from typing import Any, Protocol
 
+import msgspec
 import numpy as np
 import viser
 
+from kuka_core.continuation import Continuation, continue_from
 from kuka_core.robot import Robot, load_robot
 from kuka_core.runs import OpenedRun, RunFileError, open_run
+from kuka_core.scenario import Scenario
 
 from ..goal_handle import GoalHandle
 from ..loop import SimLoop
@@ -50,6 +53,8 @@ from .upload import UPLOAD_CAP_BYTES, open_uploaded, refuse_oversize
 
 PLOT_EVERY_S = 0.1  # the plots' cursor and the status line at 10 Hz; the arm at the UI thread's rate
 MAX_EVENTS_LISTED = 40
+LIVE_COLUMN_EVERY_S = 1.0  # how often the live run is checked for a finished task (the table's live column)
+LIVE_HOLD_S = 3600.0  # a continued live run holds its last goal this long (as `Settings.scenario`'s live run)
 
 
 class Host(Protocol):
@@ -89,6 +94,10 @@ class Replay:
         self._robots: dict[str, Robot] = {}  # arms of recorded runs other than the live one
         self._windows: dict[int, dict[str, np.ndarray]] = {}  # id(recording) → its thinned log for the charts
         self.frames_shown = 0  # scene frames drawn in replay (the benchmark's count)
+        # The live task re-run for the table's own column (`_live_column`): (loop generation, run).
+        self._live_rec: tuple[int, Recording] | None = None
+        self._live_pending = -1  # the generation a worker is re-running (no second one for it)
+        self._next_live_check = 0.0
         self._wire()
 
     # -- wiring ------------------------------------------------------------------------------
@@ -101,6 +110,7 @@ class Replay:
         tab.speed.on_update(on(lambda e: self.set_speed(SPEED_LABELS[tab.speed.value])))
         tab.steps.on_click(on(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1)))
         tab.back_to_live.on_click(on(lambda e: self.back_to_live()))
+        tab.continue_here.on_click(on(lambda e: self.continue_here(e.client)))
         tab.opened.on_update(on(lambda e: self._choose(tab.opened.value) if e.client is not None else None))
         tab.pin.on_click(on(lambda e: self.pin(e.client)))
         for k, button in enumerate(tab.clear):
@@ -188,9 +198,10 @@ class Replay:
         tab.table.content = table_html(comparison_rows(rec.run, self.refs))
         self._show(force=True)
 
-    def back_to_live(self) -> None:
+    def back_to_live(self, resume: bool = True, live_goals: bool = True) -> None:
         """Leave the replay: the live run's arm, goals and plots back; it resumes unless it
-        was paused before the replay."""
+        was paused before the replay. (`resume`, `live_goals` False: *Continue from here*, whose
+        command starts the run and whose goals are the replayed ones.)"""
         with self._lock:
             if not self.active:
                 return
@@ -199,7 +210,7 @@ class Replay:
         live = self.host.loop.robot()
         if self.host.scene.robot.name != live.name:
             self.host.scene.set_robot(live)
-        for g, p in zip(self.host.goals, self._live_goals, strict=False):
+        for g, p in zip(self.host.goals, self._live_goals if live_goals else [], strict=False):
             g.position = p
         self.host.scene.trail.clear()
         self.host.scene.set_force(None, None)
@@ -210,9 +221,45 @@ class Replay:
         tab.play.label = "Play"
         tab.title.content = "<small>Live run (no replay).</small>"
         tab.events.content = "<small>No events.</small>"
-        tab.table.content = table_html(comparison_rows(None, self.refs))
-        if not self._was_paused:
+        tab.table.content = table_html(comparison_rows(self._live_run(), self.refs))
+        if resume and not self._was_paused:
             self.host.loop.post("resume")
+
+    def continue_here(self, client: viser.ClientHandle | None = None) -> Continuation | None:
+        """*Continue from here* (viser's event loop): a live run from the replayed row, its q,
+        q̇ and law state and the settings in force at that tick (`kuka_core.continuation`),
+        posted as a "continue" command; the replay ends. Refused with one sentence for a run
+        that embeds user code (`serve` has no --allow-code: embedded code is never run) or of
+        another arm than the live one. Returns the continuation (None: refused)."""
+        with self._lock:
+            rec, clock = self.current, self.clock
+            if rec is None or clock is None:
+                return None
+            row = rec.row_at(clock.time)
+        scenario, live = rec.run.scenario, self.host.loop.settings.robot
+        if scenario.embedded_code():
+            self.notices.tell(client, "warning", f"{rec.name} embeds a user's controller code, which kuka-lab serve "
+                                                 "never runs: it can be replayed, not continued.")
+            return None
+        if scenario.robot != live:
+            self.notices.tell(client, "warning", f"{rec.name} was recorded on {scenario.robot} and the live arm is "
+                                                 f"{live}: choose {scenario.robot} in the panel, then continue.")
+            return None
+        try:
+            cont = continue_from(scenario, rec.run.log, row, hold_time=LIVE_HOLD_S)
+        except ValueError as exc:
+            self.notices.tell(client, "error", f"Cannot continue {rec.name}: {exc}")
+            return None
+        s = cont.scenario
+        self.host.loop.post("continue", msgspec.to_builtins(s), viewer=None if client is None else client.client_id)
+        self.back_to_live(resume=False, live_goals=False)
+        restored = ["q", "q̇"] + (["the law's state"] if s.state0 else []) + [
+            f"the controller ({s.controller}) and its gains", "the switches", "the control period"] + (
+            ["the push in force"] if s.events else []) + [f"the {len(s.goals)} goal(s) not yet due"]
+        self.notices.tell(client, "info", f"Continuing {rec.name} live from t = {cont.t:.3f} s (row {row}): "
+                                          f"{', '.join(restored)} restored. Not restored: "
+                                          f"{'; '.join(cont.not_restored)}.")
+        return cont
 
     def toggle_play(self) -> None:
         with self._lock:
@@ -278,6 +325,44 @@ class Replay:
         """Live (viser's event loop): the ghosts at the live run's time `t` [s]."""
         for ghost, rec in zip(self.ghosts, self.refs.items, strict=False):
             ghost.set_q(rec.q[rec.row_at(t)])  # (the row only: this runs at the scene rate beside the sim thread)
+        now = time.perf_counter()
+        if self.refs.items and now >= self._next_live_check:
+            self._next_live_check = now + LIVE_COLUMN_EVERY_S
+            self._live_column()
+
+    def _live_run(self) -> OpenedRun | None:
+        """The live task as the table's current column, when it finished and was re-run (`_live_column`)."""
+        live = self._live_rec
+        return live[1].run if live is not None and live[0] == self.host.loop.generation else None
+
+    def _live_column(self) -> None:
+        """Live, with references pinned: once the task has finished (its last goal due plus a
+        headless run's hold time, `Scenario.hold_time`), its session is re-run headlessly on a
+        worker (as Pin does: bit for bit the live run) and becomes the table's current column,
+        with the references' differences to it. Once per run (loop generation)."""
+        loop = self.host.loop
+        st = loop.status()
+        if (self.active or not st.task_running or st.task_end is None or st.generation == self._live_pending
+                or st.t < st.task_end + Scenario().hold_time):
+            return
+        self._live_pending = generation = st.generation
+
+        def work() -> None:
+            try:
+                rec = Recording(live_run(loop))
+            except Exception as exc:  # say it in the table's place; the server stays up
+                self.host.ui.errors.append(traceback.format_exc(limit=4))
+                loop.notify("error", f"Cannot add the live run to the comparison table: {exc}")
+                return
+            self.ui.call(self._set_live_column, generation, rec)
+        threading.Thread(target=work, name="kuka-lab-live-column", daemon=True).start()
+
+    def _set_live_column(self, generation: int, rec: Recording) -> None:
+        if generation != self.host.loop.generation:  # (another run started meanwhile)
+            return
+        self._live_rec = (generation, rec)
+        if not self.active:
+            self.tab.table.content = table_html(comparison_rows(rec.run, self.refs))
 
     def draw_live_plots(self, window: dict[str, np.ndarray]) -> bool:
         """Live plots with the references beside them (viser's event loop); False when
@@ -423,7 +508,8 @@ class Replay:
             button.visible = k < len(labels)
             if k < len(labels):
                 button.label = f"Clear {labels[k]}"
-        self.tab.table.content = table_html(comparison_rows(self.current.run if self.current else None, self.refs))
+        self.tab.table.content = table_html(comparison_rows(self.current.run if self.current else self._live_run(),
+                                                            self.refs))
         self._dirty = True
         if self.active:
             self._next_plot = 0.0
