@@ -3,11 +3,14 @@ reproduces the recorded run's later rows."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import pytest
 
 from kuka_core import native
 from kuka_core.continuation import continue_from
+from kuka_core.events import ForceEvent
 from kuka_core.runner import Runner
 from kuka_core.scenario import Scenario, ScenarioError, make_event
 
@@ -15,7 +18,7 @@ GOALS = [[0.55, 0.2, 0.7], [0.4, -0.3, 0.8]]
 ENGINES = ["python"] + (["native"] if native.available() else [])
 
 
-def _recorded(controller: str, engine: str, k: int, dt: float = 2e-3) -> tuple[Scenario, Runner]:
+def _recorded(controller: str, engine: Literal["native", "python"], k: int, dt: float = 2e-3) -> tuple[Scenario, Runner]:
     """A run whose settings change at step k only by a re-plan from the state there (a goals
     event with the same goals and due times), so a continuation from row k plans the same."""
     s = Scenario(controller=controller, goals=GOALS, segment_time=[1.0, 1.0], hold_time=0.5, dt=dt, engine=engine,
@@ -29,13 +32,13 @@ def _recorded(controller: str, engine: str, k: int, dt: float = 2e-3) -> tuple[S
 
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("controller", ["pd", "pid"])
-def test_continued_run_reproduces_the_recorded_rows(controller: str, engine: str) -> None:
+def test_continued_run_reproduces_the_recorded_rows(controller: str, engine: Literal["native", "python"]) -> None:
     k = 400  # t = 0.8 s: mid first segment, the arm moving (q̇ ≠ 0), pid's integral ≠ 0
     scenario, rec = _recorded(controller, engine, k)
     cont = continue_from(scenario, rec.log, k)
     c = cont.scenario
     assert cont.t == pytest.approx(0.8)
-    assert np.abs(c.dq0).max() > 0.05  # (a starting velocity that matters)
+    assert c.dq0 is not None and np.abs(c.dq0).max() > 0.05  # (a starting velocity that matters)
     # The goals still ahead, due when the recording re-planned them at k (the first segment at least 0.5 s).
     assert c.segment_time == pytest.approx([0.5, 1.0])
     if controller == "pid":
@@ -105,7 +108,8 @@ def test_the_settings_in_force_at_the_row_are_the_continued_runs() -> None:
     assert c.joint_damping is True and c.saturate is False  # (step 101's switch comes after row 100)
     assert c.gravity_comp is None  # the switched-to law's own default, as Runner.switch_controller sets it
     assert c.events == []  # the push ended at step 90: none in force
-    assert continue_from(s, rec.log, 85).scenario.events[0].data.force == (1.0, 0.0, 0.0)
+    push = continue_from(s, rec.log, 85).scenario.events[0]
+    assert isinstance(push, ForceEvent) and push.data.force == (1.0, 0.0, 0.0)
     # Past every goal: the last goal in 1 s (as the Runner re-plans a finished task).
     late = continue_from(s, rec.log, len(rec.log) - 1).scenario
     assert late.goals == [GOALS[-1]] and late.segment_time == [1.0]
