@@ -277,16 +277,24 @@ class GainsPanel:
 
     def restore_defaults(self, name: str, client: viser.ClientHandle | None = None) -> None:
         """Put `name`'s gains back to the robot's defaults (fields, sliders, simulation)."""
+        self.set_values(name, dict(self.widgets[name].defaults), None)
+
+    def set_values(self, name: str, gains: dict[str, Any], client: viser.ClientHandle | None) -> None:
+        """Give `name` these gains (a sweep's cell, the defaults): the fields and switches show
+        them, each slider the factor gains/defaults (median over joints), and they are posted."""
         gw = self.widgets[name]
         for key, spec in gw.specs.items():
+            if key not in gains:
+                continue
             if spec.kind == "switch":
-                gw.switches[key].value = bool(gw.defaults[key])
+                gw.switches[key].value = bool(gains[key])
             else:
-                for box, v in zip(gw.fields[key], expand(gw.defaults[key], spec, self.robot.nq), strict=False):
+                for box, v in zip(gw.fields[key], expand(gains[key], spec, self.robot.nq), strict=False):
                     box.value = format_number(v)
         for group in gw.scales:
-            self._set_factor(gw, group, 1.0)
-        self.post(name, dict(gw.defaults), None)
+            key = next(k for k, s in gw.specs.items() if s.scalable and s.group == group)
+            self._set_factor(gw, group, factor_of(gains.get(key, gw.defaults[key]), gw.defaults[key]))
+        self.post(name, {k: v for k, v in gains.items() if k in gw.specs}, client)
 
     def post(self, controller: str, changes: dict[str, Any], client: viser.ClientHandle | None) -> None:
         """Send gain changes to the sim thread: the running controller's as gains commands (one

@@ -31,6 +31,7 @@ from .plots import LivePlots
 from .push import unmovable_fraction
 from .push_handle import PushHandle, push_offset
 from .replay.replay import Replay
+from .replay.sweep_view import OpenedSweep, SweepGrid, SweepView, open_any
 from .scene import RobotScene
 from .theme import GOAL_COLORS, apply_theme
 from .ui_calls import UiCalls
@@ -154,6 +155,7 @@ class Dashboard:
         for k, goal in enumerate(self.goals):
             goals_panel.show(k, goal.position, True)
         self.replay = Replay(self, self.panel.runs_tab, self.panel.notices, self.panel.status)  # the Runs tab
+        self.sweeps: list[SweepView] = []  # sweeps opened with serve --open
         self.user_files.on_reload.append(self._user_code_reloaded)
         self.user_files.on_error.append(lambda label, message: self.panel.notify("error", message))
         self._last_force = np.zeros(3)
@@ -428,15 +430,21 @@ def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_
           controller_files: list[str] | None = None, open_paths: list[str] | None = None) -> int:
     """Start the dashboard and block until Ctrl-C (or `run_seconds`). Returns an exit code.
 
-    `open_paths`: recorded runs opened first (RunFileError before the server starts), the
-    last one replayed (`app/replay`)."""
-    from kuka_core.runs import open_run
-
+    `open_paths`: recorded runs and sweeps' results folders opened first (RunFileError before
+    the server starts); the last run is replayed, each sweep is shown (`app/replay`)."""
     check_port(host, port)
-    opened = [open_run(p) for p in open_paths or []]
+    opened = [open_any(p) for p in open_paths or []]
+    for item in opened:  # (a sweep without two numeric axes is refused now, not in the browser)
+        if isinstance(item, OpenedSweep):
+            SweepGrid.build(item)
     dash = Dashboard(host, port, robot, controller_files=controller_files)
     dash.start()
     for run in opened:
+        if isinstance(run, OpenedSweep):
+            dash.sweeps.append(SweepView(dash, run))
+            print(f"  opened the sweep {run.path} ({len(run.rows)} runs): its heatmap is in the Replay tab",
+                  flush=True)
+            continue
         dash.replay.open_run(run)
         print(f"  opened {run.name} ({run.label} on {run.session.scenario.robot}, {len(run.log)} rows): "
               f"replaying it (Replay tab; Back to live returns)", flush=True)

@@ -38,6 +38,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                          "reloaded when you save it")
     sv.add_argument("--open", action="append", default=[], metavar="PATH",
                     help="a recorded run to replay (repeatable): an exported zip, a run folder from run --out, or "
-                         "a session file with its log beside it, recognised by content; nothing is re-simulated")
+                         "a session file with its log beside it; or a sweep's folder from sweep --out (its "
+                         "heatmap, a cell's gains loaded into the live controller); recognised by content; "
+                         "nothing is re-simulated")
     sv.add_argument("--run-seconds", type=float, default=None, help=argparse.SUPPRESS)  # tests and benchmarks
     sv.set_defaults(func=cmd_serve)
