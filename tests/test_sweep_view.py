@@ -167,3 +167,10 @@ def test_a_sweep_with_one_numeric_axis_is_refused_with_one_sentence(tmp_path):
     with pytest.raises(RunFileError) as exc:
         SweepGrid.build(open_sweep(out))
     assert "a heatmap needs two" in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_serve_refuses_a_folder_that_is_neither_before_the_server_starts(tmp_path, folder):
+    from kuka_lab_app.server import serve
+
+    with pytest.raises(RunFileError, match="neither a recorded run"):
+        serve(port=0, open_paths=[str(folder), str(tmp_path)], run_seconds=0.0)

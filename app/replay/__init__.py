@@ -13,4 +13,5 @@ scenario's events (`kuka_core.timeline`). One concept per module:
     plots.py       the charts in replay and compare: the whole run, a cursor, dashed references
     runs_tab.py    the panel's Runs tab (open, timeline, events, pin, table, back to live)
     replay.py      `Replay`: the dashboard's replay mode, wiring the above to the scene and the loop
+    sweep_view.py  a sweep's results folder (`serve --open DIR`): its heatmap, a cell's gains loaded live
 """

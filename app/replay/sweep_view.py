@@ -41,6 +41,7 @@ if TYPE_CHECKING:
 
 RESULTS = "results.parquet"
 BEST_ROWS = 10
+NOT_BEST = "— (the cell chosen is not among them)"
 LOAD_WAIT_S = 30.0  # how long a load waits for the sim thread to switch the robot / controller
 _MM = 1e3
 
@@ -305,10 +306,12 @@ class SweepView:
             self.metric_dd = gui.add_dropdown("Show", tuple(METRICS), initial_value=self.metric.label)
             self.slice_dd = gui.add_dropdown("Slice", tuple(self.grid.slices), initial_value=self.grid.slice,
                                              visible=len(self.grid.slices) > 1)
-            self.plot = gui.add_plotly(heatmap_figure(self.grid, self.metric, self.cell), aspect=1.2)
-            self.x_dd = gui.add_dropdown(self.grid.x.name, ())
-            self.y_dd = gui.add_dropdown(self.grid.y.name, ())
-            self.best_dd = gui.add_dropdown("Best runs", ())
+            self.plot = gui.add_plotly(heatmap_figure(self.grid, self.metric, self.cell), aspect=1.2,
+                                       config={"displayModeBar": False})  # (its bar hid the title; hover stays)
+            placeholder = ("…",)  # (viser needs an option; `_fill` puts the grid's in)
+            self.x_dd = gui.add_dropdown(self.grid.x.name, placeholder)
+            self.y_dd = gui.add_dropdown(self.grid.y.name, placeholder)
+            self.best_dd = gui.add_dropdown("Best runs", placeholder)
             self.info = gui.add_markdown("")
             self.load = gui.add_button("Load these gains", icon=viser.Icon.DOWNLOAD)
         self._fill()
@@ -327,13 +330,14 @@ class SweepView:
         self.x_dd.options = tuple(f"{v:g}" for v in g.xs)
         self.y_dd.options = tuple(f"{v:g}" for v in g.ys)
         best = g.best()
-        self.best_dd.options = tuple(g.label(c) for c in best) or ("(no run reached its goals)",)
+        self.best_dd.options = (NOT_BEST, *(g.label(c) for c in best))
         self._show()
 
     def _show(self) -> None:
         i, j = self.cell
         g = self.grid
         self.x_dd.value, self.y_dd.value = f"{g.xs[i]:g}", f"{g.ys[j]:g}"
+        self.best_dd.value = g.label(self.cell) if self.cell in g.best() else NOT_BEST
         self.plot.figure = heatmap_figure(g, self.metric, self.cell)
         r = g.cells.get(self.cell)
         if r is None:

@@ -15,20 +15,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import gains_of, open_tab, wait_until  # tests/e2e/conftest.py
-from kuka_lab_app.replay.sweep_view import SweepView, open_sweep
+from kuka_lab_app.replay.sweep_view import SweepView, open_sweep, snap
 
 from kuka_core.session import load_session
 
 REPO = Path(__file__).resolve().parents[2]
 
 
+SHOT = os.environ.get("KUKA_LAB_SWEEP_SCREENSHOT")
+# 2 × 2 short runs; for the docs' picture the course's whole task over a 5 × 8 log grid (40
+# runs of 12 s; the largest D diverge).
+GRID = (["--log-grid", "P=25:400:5", "--log-grid", "D=0.5:64:8"] if SHOT else
+        ["--grid", "P=50,100", "--grid", "D=1,2", "--segment-time", "0.3", "--hold-time", "0.2"])
+
+
 @pytest.fixture(scope="module")
 def sweep_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("sweep") / "pd"
-    done = subprocess.run([sys.executable, "-m", "kuka_core.cli", "sweep", "--grid", "P=50,100", "--grid", "D=1,2",
-                           "--robot", "iiwa14-course", "--dt", "0.001", "--segment-time", "0.3", "--hold-time", "0.2",
-                           "--workers", "1", "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300,
-                          check=False)
+    done = subprocess.run([sys.executable, "-m", "kuka_core.cli", "sweep", *GRID, "--robot", "iiwa14-course",
+                           "--dt", "0.001", "--workers", "1", "--out", str(out)], cwd=REPO, capture_output=True,
+                          text=True, timeout=600, check=False)
     assert done.returncode == 0, done.stderr
     return out
 
@@ -50,14 +56,16 @@ def test_the_heatmap_is_shown_and_a_cell_loads_its_gains_into_the_live_controlle
     # Choose P = 50, D = 1 in the browser: the cell follows, then load it.
     pick(page, "P", "50")
     pick(page, "D", "1")
-    wait_until(lambda: view.cell == (0, 0), page, what="the chosen cell")
-    row = view.grid.cells[(0, 0)]
-    assert (row["P"], row["D"]) == (50.0, 1.0)
+    cell = (snap(view.grid.xs, 50.0), snap(view.grid.ys, 1.0))
+    wait_until(lambda: view.cell == cell, page, what="the chosen cell")
+    row = view.grid.cells[cell]
+    assert (row["P"], row["D"]) == pytest.approx((50.0, 1.0), rel=1e-12)
+    p, d = row["P"], row["D"]
     assert view.info.content.startswith(f"<small>run `{row['run_id']}`")
     page.get_by_role("button", name="Load these gains").click()
     wait_until(lambda: view.loaded is not None, page, timeout=90, what="the gains loaded")
     wait_until(lambda: dash.loop.runner.robot.name == "iiwa14-course" and dash.loop.runner.controller.name == "pd"
-               and np.all(gains_of(dash, "P") == 50.0) and np.all(gains_of(dash, "D") == 1.0), page,
+               and np.all(gains_of(dash, "P") == p) and np.all(gains_of(dash, "D") == d), page,
                timeout=60, what="the live controller running that run's gains")
     # Exactly the run's gains, as its session re-runs them.
     session = load_session(sweep_dir / "runs" / row["run_id"] / "session.json")
@@ -65,14 +73,14 @@ def test_the_heatmap_is_shown_and_a_cell_loads_its_gains_into_the_live_controlle
         assert np.array_equal(gains_of(dash, key), np.broadcast_to(np.asarray(value, dtype=float), (7,)))
     # The Gains tab shows them (the panel's one gain path set its fields).
     fields = dash.panel.gains.widgets["pd"].fields
-    assert [b.value for b in fields["P"]] == ["50"] * 7 and [b.value for b in fields["D"]] == ["1"] * 7
+    assert [float(b.value) for b in fields["P"]] == pytest.approx([p] * 7, rel=1e-9)
+    assert [float(b.value) for b in fields["D"]] == pytest.approx([d] * 7, rel=1e-9)
     # The metric dropdown redraws the figure with the settling time.
     pick(page, "Show", "settling time [s]")
     page.locator(".js-plotly-plot").filter(has_text="settling time").first.wait_for()
     pick(page, "Show", "error at the goals [mm]")
     page.locator(".js-plotly-plot").filter(has_text="error at the goals").first.wait_for()
     page.wait_for_timeout(1500)  # the plot drawn before the picture
-    target = os.environ.get("KUKA_LAB_SWEEP_SCREENSHOT")
-    shot = Path(target).resolve() if target else tmp_path / "sweep.png"
+    shot = Path(SHOT).resolve() if SHOT else tmp_path / "sweep.png"
     page.screenshot(path=str(shot), timeout=120_000)
     assert shot.stat().st_size > 10_000
