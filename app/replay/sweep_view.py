@@ -413,6 +413,7 @@ class SweepView:
                              and dash.scene.robot.name == t.robot):
                     panel.notices.tell(client, "error", f"The switch to {t.robot} did not happen: nothing loaded.")
                     return
+                self._settle()
             if panel.controller.value != t.controller or loop.settings.controller != t.controller:
                 if t.controller not in panel.controller.options:
                     panel.notices.tell(client, "error", f"This dashboard has no controller {t.controller!r}.")
@@ -421,9 +422,20 @@ class SweepView:
                 if not _wait(lambda: loop.settings.controller == t.controller):
                     panel.notices.tell(client, "error", f"The switch to {t.controller} did not happen.")
                     return
+            self._settle()
             dash.ui.call(self._post_gains, t, client)
         finally:
             self.loading.release()
+
+    def _settle(self, rounds: int = 3) -> None:
+        """Let the dashboard finish what a switch set off before the gains are set: the panel's
+        rebuild for the new arm runs on viser's event loop and sets the rotor switch, whose own
+        callback posts a command and rebuilds the gain widgets again; each round waits for the
+        event loop's queue (a barrier) and for the sim thread's mailbox to be drained."""
+        for _ in range(rounds):
+            self.dash.ui.wait()
+            _wait(lambda: not len(self.dash.loop.mailbox), timeout=5.0)
+            time.sleep(0.05)  # (drained is not yet applied: the sim thread applies at once after)
 
     def _post_gains(self, t: CellGains, client: viser.ClientHandle | None) -> None:
         gains_panel = self.dash.panel.gains

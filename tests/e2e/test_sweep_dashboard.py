@@ -61,7 +61,8 @@ def test_the_heatmap_is_shown_and_a_cell_loads_its_gains_into_the_live_controlle
     row = view.grid.cells[cell]
     assert (row["P"], row["D"]) == pytest.approx((50.0, 1.0), rel=1e-12)
     p, d = row["P"], row["D"]
-    assert view.info.content.startswith(f"<small>run `{row['run_id']}`")
+    wait_until(lambda: view.info.content.startswith(f"<small>run `{row['run_id']}`"), page,
+               what="the cell's run written under the figure")
     page.get_by_role("button", name="Load these gains").click()
     wait_until(lambda: view.loaded is not None, page, timeout=90, what="the gains loaded")
     wait_until(lambda: dash.loop.runner.robot.name == "iiwa14-course" and dash.loop.runner.controller.name == "pd"
