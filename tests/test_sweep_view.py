@@ -174,3 +174,17 @@ def test_serve_refuses_a_folder_that_is_neither_before_the_server_starts(tmp_pat
 
     with pytest.raises(RunFileError, match="neither a recorded run"):
         serve(port=0, open_paths=[str(folder), str(tmp_path)], run_seconds=0.0)
+
+
+def test_another_varied_value_makes_one_grid_per_slice(tmp_path):
+    out = tmp_path / "rotor"
+    kuka_core.sweep(out=out, workers=0, grid={"P": [50, 100], "D": [1, 2], "rotor_inertia": ["on", "off"]}, **TASK)
+    sweep = open_sweep(out)
+    first = SweepGrid.build(sweep)
+    assert first.slices == ["rotor_inertia = on", "rotor_inertia = off"] and first.slice == "rotor_inertia = on"
+    off = SweepGrid.build(sweep, "rotor_inertia = off")
+    assert off.slice == "rotor_inertia = off" and len(off.cells) == 4 == len(first.cells)
+    assert all(r["rotor_inertia"] is False for r in off.cells.values())
+    assert all(r["rotor_inertia"] is True for r in first.cells.values())
+    # The same gains, another plant: the error at the goals differs cell by cell.
+    assert not np.array_equal(off.z(ERROR), first.z(ERROR))
