@@ -85,3 +85,28 @@ def test_the_heatmap_is_shown_and_a_cell_loads_its_gains_into_the_live_controlle
     shot = Path(SHOT).resolve() if SHOT else tmp_path / "sweep.png"
     page.screenshot(path=str(shot), timeout=120_000)
     assert shot.stat().st_size > 10_000
+
+
+def test_loading_on_the_same_arm_switches_only_the_controller_and_snaps_to_the_grid(sweep_dir):
+    from conftest import free_port
+    from kuka_lab_app.server import Dashboard
+
+    dash = Dashboard(host="127.0.0.1", port=free_port(), robot="iiwa14-course")
+    dash.start()
+    try:
+        dash.ui.call(setattr, dash.panel.controller, "value", "pid")  # the live controller is another law
+        wait_until(lambda: dash.loop.runner.controller.name == "pid", what="pid running")
+        generation = dash.loop.generation
+        view = SweepView(dash, open_sweep(sweep_dir))
+        cell = view.select(97.0, 1.9)  # snapped to the nearest grid point
+        row = view.grid.cells[cell]
+        assert row["P"] == pytest.approx(100.0) and row["D"] == pytest.approx(2.0)
+        view.load_cell(None)
+        wait_until(lambda: view.loaded is not None and dash.loop.runner.controller.name == "pd"
+                   and np.all(gains_of(dash, "P") == row["P"]) and np.all(gains_of(dash, "D") == row["D"]),
+                   what="pd running that run's gains")
+        assert dash.loop.runner.robot.name == "iiwa14-course"
+        assert dash.loop.generation == generation  # no new run: the arm was not switched
+        assert dash.stats.errors == [] and list(dash.loop.errors) == []
+    finally:
+        dash.stop()
