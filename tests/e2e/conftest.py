@@ -39,6 +39,20 @@ def pytest_collection_modifyitems(config, items):
                 item.add_marker(skip)
 
 
+REPO = Path(__file__).resolve().parents[2]
+# A short task for recorded runs the replay tests open (`run --out`): 2 × 0.6 s segments and a 0.4 s hold.
+SHORT_TASK = ["--robot", "iiwa14", "--segment-time", "0.6", "--hold-time", "0.4"]
+
+
+def kuka_lab(*args: str, timeout: float = 120.0):
+    """`kuka-lab ARGS…` in a subprocess (this interpreter, the checkout's code), output captured."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "kuka_core.cli", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout, check=False)
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

@@ -6,32 +6,22 @@ The runs are recorded headlessly with `kuka-lab run --out` into a temporary fold
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import notification, open_tab, wait_until  # tests/e2e/conftest.py
+from conftest import REPO, SHORT_TASK, kuka_lab, notification, open_tab, wait_until  # tests/e2e/conftest.py
 
 from kuka_core.runs import open_run
-
-REPO = Path(__file__).resolve().parents[2]
-SHORT = ["--robot", "iiwa14", "--segment-time", "0.6", "--hold-time", "0.4"]
-
-
-def kuka_lab(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "kuka_core.cli", *args], cwd=REPO, capture_output=True, text=True,
-                          timeout=timeout, check=False)
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> dict[str, Path]:
     """A pid run (a law with state) and a run of a user's file, as `run --out` folders."""
     out = tmp_path_factory.mktemp("recorded")
-    done = kuka_lab("run", "--controller", "pid", *SHORT, "--out", str(out / "pid"), "--no-replay")
+    done = kuka_lab("run", "--controller", "pid", *SHORT_TASK, "--out", str(out / "pid"), "--no-replay")
     assert done.returncode == 0, done.stderr
-    user = kuka_lab("run", "--controller", str(REPO / "examples" / "controllers" / "pd.py"), *SHORT,
+    user = kuka_lab("run", "--controller", str(REPO / "examples" / "controllers" / "pd.py"), *SHORT_TASK,
                     "--out", str(out / "user"), "--no-replay")
     assert user.returncode == 0, user.stderr
     return {"pid": out / "pid", "user": out / "user"}

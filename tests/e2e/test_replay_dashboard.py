@@ -9,26 +9,17 @@ from __future__ import annotations
 
 import io
 import re
-import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port, notification, open_tab, wait_until  # tests/e2e/conftest.py
+from conftest import REPO, SHORT_TASK, free_port, kuka_lab, notification, open_tab, wait_until  # tests/e2e/conftest.py
 
 from kuka_core.runs import open_run
 from kuka_core.runs_report import metrics_table
 
-REPO = Path(__file__).resolve().parents[2]
 SESSIONS = REPO / "tests" / "data" / "sessions"
-SHORT = ["--robot", "iiwa14", "--segment-time", "0.6", "--hold-time", "0.4"]
-
-
-def kuka_lab(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "kuka_core.cli", *args], cwd=REPO, capture_output=True, text=True,
-                          timeout=timeout, check=False)
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +27,7 @@ def recorded(tmp_path_factory) -> dict[str, Path]:
     """Two recorded runs (folders from `kuka-lab run --out`) and the dashboard's zip of one."""
     out = tmp_path_factory.mktemp("recorded")
     for name in ("pd", "impedance"):
-        done = kuka_lab("run", "--controller", name, *SHORT, "--out", str(out / name), "--no-replay")
+        done = kuka_lab("run", "--controller", name, *SHORT_TASK, "--out", str(out / name), "--no-replay")
         assert done.returncode == 0, done.stderr
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:  # the dashboard export's layout: the files at the root
