@@ -253,7 +253,10 @@ def test_closing_and_reopening_the_tab_keeps_the_loop_running(session_page, open
     open_tab(page2, "Export")
     page2.get_by_role("button", name="Export session").click()
     page2.close()
-    wait_until(lambda: not dash._export_lock.locked(), what="the export to finish")
+    # (the export job's last line: the tab left, or the file was sent before it closed)
+    wait_until(lambda: any(end in dash.panel.export_status.content
+                           for end in ("left before the export was ready", "exported", "export failed")),
+               timeout=180.0, what="the export to finish")
     status = dash.panel.export_status.content
     assert "left before the export was ready" in status or "exported" in status, status
     assert dash.stats.errors == []

@@ -72,7 +72,11 @@ def test_the_factor_box_beside_p_x_default_shows_and_takes_the_factor_bounded_li
     d_factor.fill("0,5")  # a decimal comma: 0.5, not 5 (and not ×1e5)
     d_factor.press("Enter")
     wait_until(lambda: np.allclose(gains_of(gdash, "D"), 0.5 * D0), pg, what="D = 0.5 × its defaults")
+    # (the server's rewrite of the D factor box, "0,5" → "0.5", has reached the page: nothing is
+    # still on its way to overwrite what is typed next)
+    wait_until(lambda: d_factor.input_value() == "0.5", pg, timeout=10.0, what="the D factor box showing 0.5")
     p_factor.fill("30")
+    wait_until(lambda: p_factor.input_value() == "30", pg, timeout=10.0, what="30 typed in the P factor box")
     p_factor.press("Enter")
     notification(pg, r"P factor must be between 0\.1 and 10, got 30").wait_for()
     pg.wait_for_timeout(300)
