@@ -13,10 +13,12 @@ folder (journal, sessions, Parquet, CSV and report included).
 (b) Per-run overhead beyond the ticks, in this process, in CPU time (time.process_time: what
     the process itself spent, so the other load on a shared machine counts less than in wall
     time): the whole run as a worker does it
-    (`worker.run_payload`: decode, Runner, run, metrics, session.json, row) against the time
-    spent inside the engine's blocks of ticks (`Engine.run`, timed by a wrapper); the rest
-    split into setup (Runner construction: models, plan, IK), the margin updates, and what
-    follows the run (metrics, session, row). Issue target: ≤ 5 ms.
+    (`worker.run_payload`: decode, Runner, run, metrics, session.json, row) against the ticks
+    alone (`Engine.run` in a second pass over the same runs with the margin updates off: one block
+    per run);
+    the rest split into setup (Runner construction: models, plan, IK), the margin updates
+    (the compiled engine takes them inside its blocks), and the rest (the block loop,
+    metrics, session, row). Issue target: ≤ 5 ms.
 (c) Ray vs local for 200 runs on 2 CPUs, when ray is installed: a local Ray is started first
     (its start is not counted), then the same study on each backend. Issue target: Ray
     within 1.3× of local.
@@ -97,12 +99,18 @@ def throughput(n: int, repeats: int) -> dict[str, Any]:
 
 
 def overhead(n: int) -> dict[str, Any]:
+    """Per-run CPU time of `worker.run_payload` beyond the ticks themselves, in two passes
+    over the same runs: (A) as a sweep runs them, timing the engine's blocks (the ticks and
+    the stability margins the compiled engine takes inside them) and Runner construction;
+    (B) the same runs with every margin update switched off, timing the engine's blocks:
+    the ticks alone. Overhead = whole(A) − ticks(B); the margins = engine(A) − ticks(B)
+    plus the margin updates made in Python in (A)."""
     from kuka_core import engines, runner
     from kuka_core.sweep.ids import canonical_json
     from kuka_core.sweep.study import jobs
     from kuka_core.sweep.worker import run_payload
 
-    spent = {"ticks": 0.0, "margin": 0.0, "setup": 0.0}
+    spent = {"engine": 0.0, "py_margin": 0.0, "setup": 0.0}
 
     def wrap(cls: Any, name: str, key: str) -> Any:
         original = getattr(cls, name)
@@ -117,29 +125,41 @@ def overhead(n: int) -> dict[str, Any]:
         setattr(cls, name, timed)
         return original
 
-    patched = [(engines.NativeEngine, "run", wrap(engines.NativeEngine, "run", "ticks")),
-               (engines.PythonEngine, "run", wrap(engines.PythonEngine, "run", "ticks")),
-               (runner.Runner, "_update_margin", wrap(runner.Runner, "_update_margin", "margin")),
+    def timed_pass(payloads: list[Any]) -> tuple[float, dict[str, float]]:
+        spent.update(engine=0.0, py_margin=0.0, setup=0.0)
+        t0 = time.process_time()
+        for p in payloads:
+            row = run_payload(p)["row"]
+            assert row["error"] is None and not row["diverged"]
+        return (time.process_time() - t0) / len(payloads), {k: v / len(payloads) for k, v in spent.items()}
+
+    patched = [(engines.NativeEngine, "run", wrap(engines.NativeEngine, "run", "engine")),
+               (engines.PythonEngine, "run", wrap(engines.PythonEngine, "run", "engine")),
+               (runner.Runner, "_update_margin", wrap(runner.Runner, "_update_margin", "py_margin")),
                (runner.Runner, "__init__", wrap(runner.Runner, "__init__", "setup"))]
     try:
         payloads = [(j.index, j.run_id, canonical_json(j.scenario), msgspec.json.encode(j.varied))
                     for j in jobs(study(n + 1))]
         run_payload(payloads[0])  # warm: robot loaded, modules imported (a worker's state after its first run)
-        spent.update(ticks=0.0, margin=0.0, setup=0.0)
-        t0 = time.process_time()
-        for p in payloads[1:]:
-            row = run_payload(p)["row"]
-            assert row["error"] is None and not row["diverged"]
-        whole = (time.process_time() - t0) / n
+        whole, a = timed_pass(payloads[1:])
+        # (B): no margin anywhere: one update per 1e9 s (none after t = 0, which is a no-op),
+        # so a run is one engine block of ticks only
+        every = runner.MARGIN_EVERY_S
+        runner.MARGIN_EVERY_S = 1e9
+        runner.Runner._update_margin = lambda self: None  # type: ignore[method-assign]
+        try:
+            _, b = timed_pass(payloads[1:])
+        finally:
+            runner.MARGIN_EVERY_S = every
     finally:
         for cls, name, original in patched:
             setattr(cls, name, original)
-    per = {k: v / n for k, v in spent.items()}
-    # (the margin is evaluated once inside Runner.__init__ too: counted in setup, not twice)
-    return {"runs": n, "whole_ms": whole * 1e3, "ticks_ms": per["ticks"] * 1e3,
-            "overhead_beyond_ticks_ms": (whole - per["ticks"]) * 1e3, "setup_ms": per["setup"] * 1e3,
-            "margin_updates_ms": per["margin"] * 1e3,
-            "after_run_ms": (whole - per["ticks"] - per["setup"] - per["margin"]) * 1e3,
+    ticks = b["engine"]
+    margins = a["engine"] - ticks + a["py_margin"]
+    return {"runs": n, "whole_ms": whole * 1e3, "ticks_ms": ticks * 1e3,
+            "overhead_beyond_ticks_ms": (whole - ticks) * 1e3, "setup_ms": a["setup"] * 1e3,
+            "margin_updates_ms": margins * 1e3,
+            "after_run_ms": (whole - ticks - a["setup"] - margins) * 1e3,
             "load": load()}
 
 
@@ -176,7 +196,7 @@ def main() -> None:
         report["overhead"] = r = overhead(40)
         print(f"(b) per run: whole {r['whole_ms']:.2f} ms, ticks {r['ticks_ms']:.2f} ms → overhead beyond the ticks "
               f"{r['overhead_beyond_ticks_ms']:.2f} ms (setup {r['setup_ms']:.2f}, margin updates "
-              f"{r['margin_updates_ms']:.2f}, after the run {r['after_run_ms']:.2f}); load {r['load']}", flush=True)
+              f"{r['margin_updates_ms']:.2f}, the rest {r['after_run_ms']:.2f}); load {r['load']}", flush=True)
     if "throughput" in sections:
         report["throughput"] = r = throughput(args.runs, args.repeats)
         print(f"(a) {args.runs} runs: 1 worker {r['runs_per_s']['1']:.1f} runs/s, 2 workers "

@@ -53,6 +53,7 @@ class TickResult(msgspec.Struct, frozen=True):
     rows: int
     t_stop: float = math.nan
     reason: str = ""
+    margins: tuple[tuple[int, float, float], ...] = ()  # margins taken inside the block: (log row, margin, t [s])
 
 
 def chatter_reason(margin: float) -> str:
@@ -77,8 +78,15 @@ class Engine(ABC):
 
     @abstractmethod
     def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
-            chatter_ticks: int) -> TickResult:
-        """Up to n ticks (no event or margin update is due inside the block)."""
+            chatter_ticks: int, margin_every: int = 0, next_margin: int = 0, margin_dt: float = 0.0) -> TickResult:
+        """Up to n ticks (no event is due inside the block). No margin update is due inside
+        it either, unless `takes_margins(controller)` and margin_every > 0: then the engine
+        takes the margin before block ticks next_margin, next_margin + margin_every, … with
+        control period margin_dt [s], as `margin` would, and returns them in `margins`."""
+
+    def takes_margins(self, controller: Controller) -> bool:
+        """Whether `run` can take `controller`'s stability margins inside a block."""
+        return False
 
     def set_gains(self, controller: Controller) -> None:
         """The controller's gains changed (a gains event; its kind, model and the simulator's
@@ -122,7 +130,9 @@ class PythonEngine(Engine):
         pass  # the Simulator and the controller are the state
 
     def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
-            chatter_ticks: int) -> TickResult:
+            chatter_ticks: int, margin_every: int = 0, next_margin: int = 0, margin_dt: float = 0.0) -> TickResult:
+        if margin_every:
+            raise ValueError("the Python engine takes no margins inside a block (takes_margins is False)")
         sim, log, stop = self.sim, self.log, STOP
         done = rows = 0
         for _ in range(n):
@@ -202,6 +212,11 @@ class NativeEngine(Engine):
         return (self._eng.stiffness_matrix(q=q, dq=dq, p=p, v=v, a=a, eps=STIFFNESS_FD_EPS),
                 self._eng.damping_matrix(q=q, dq=dq, p=p, v=v, a=a, eps=DAMPING_FD_EPS))
 
+    def takes_margins(self, controller: Controller) -> bool:
+        """A compiled law without state: its margin is one compiled call, made inside the block
+        (a law with state has its growth rate taken in Python; a callback law is probed there)."""
+        return native.is_builtin(controller) and not controller.state.size
+
     def margin(self, controller: Controller, t: float, q: np.ndarray, dq: np.ndarray, dt: float) -> float:
         """A compiled law's margin in one compiled call (M, K_eff, D_eff and the eigenvalues:
         a few µs instead of ~100 µs of numpy calls; equal to the Python's to ~1e-15 relative);
@@ -213,7 +228,7 @@ class NativeEngine(Engine):
         return float(self._eng.margin(q=q, dq=dq, p=p, v=v, a=a, dt=dt, eps_q=STIFFNESS_FD_EPS, eps_dq=DAMPING_FD_EPS))
 
     def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
-            chatter_ticks: int) -> TickResult:
+            chatter_ticks: int, margin_every: int = 0, next_margin: int = 0, margin_dt: float = 0.0) -> TickResult:
         if n < 1 or chatter_ticks < 1:
             raise ValueError(f"a block needs n ≥ 1 and chatter_ticks ≥ 1, got {n}, {chatter_ticks}")
         eng, sim, log = self._eng, self.sim, self.log
@@ -228,8 +243,13 @@ class NativeEngine(Engine):
             self._log_id = id(log.t)
         assert controller.schedule is not None, "plan() or hold() first"
         P, V, A = controller.schedule.samples(sim.t0, sim.options.dt, sim.steps, n)
+        if margin_every and not self.takes_margins(controller):
+            raise ValueError("this law's margins are taken in Python, not inside a block (takes_margins is False)")
         r = eng.run(p=P, v=V, a=A, n=n, log_count=log.count, force=force, margin_unstable=margin >= 2.0,
-                    chatter_ticks=chatter_ticks)
+                    chatter_ticks=chatter_ticks, margin_every=margin_every, next_margin=next_margin,
+                    margin_dt=margin_dt, eps_q=STIFFNESS_FD_EPS, eps_dq=DAMPING_FD_EPS)
+        margins = tuple((int(row), float(m), float(t)) for row, m, t in r.margins)
+        margin = margins[-1][1] if margins else margin  # (the chatter stop's reason quotes the latest)
         log.count += r.rows
         sim.q, sim.dq, sim.ddq, sim.tau_applied = eng.q, eng.dq, eng.ddq, eng.tau_applied
         sim.steps = eng.steps
@@ -240,7 +260,7 @@ class NativeEngine(Engine):
             controller.state = np.array(eng.law_state)
         status = native.STATUS_NAMES[r.status]
         if status == "ok":
-            return TickResult("ok", r.ticks, r.rows)
+            return TickResult("ok", r.ticks, r.rows, margins=margins)
         if status == "guard":  # the simulator's guard (sim.Simulator._guard's sentences)
             guard = native.GUARD_NAMES[r.guard]
             reason = ("the state became non-finite (NaN/inf)" if guard == "nonfinite" else
@@ -249,14 +269,14 @@ class NativeEngine(Engine):
                       f"joint {r.guard_joint} acceleration {r.guard_value:.3g} rad/s² exceeds the guard")
         elif status == "nonfinite_torque":
             if getattr(controller, "interrupted", False):  # a Ctrl-C seen by the callback: not the law's fault
-                return TickResult("interrupted", r.ticks, r.rows, r.t_stop, "interrupted")
+                return TickResult("interrupted", r.ticks, r.rows, r.t_stop, "interrupted", margins)
             error = getattr(controller, "error", None)
             if error is not None:  # a user's callback failed: its sentence, file:line
-                return TickResult("user_code", r.ticks, r.rows, r.t_stop, str(error))
+                return TickResult("user_code", r.ticks, r.rows, r.t_stop, str(error), margins)
             reason = "the controller returned a non-finite torque"
         else:  # "chatter"
             reason = chatter_reason(margin)
-        return TickResult("diverged", r.ticks, r.rows, r.t_stop, reason)
+        return TickResult("diverged", r.ticks, r.rows, r.t_stop, reason, margins)
 
 
 ENGINE_TYPES: dict[str, type[Engine]] = {"python": PythonEngine, "native": NativeEngine}

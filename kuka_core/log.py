@@ -52,17 +52,19 @@ class Log:
         log.margin_marks = list(marks or [])
         return log
 
-    def mark_margin(self, margin: float) -> None:
-        """The stability margin from the next row appended on (a new value replaces one
-        marked at the same row; an unchanged value adds nothing)."""
+    def mark_margin(self, margin: float, row: int | None = None) -> None:
+        """The stability margin from absolute row `row` on (default: the next row appended; rows
+        in ascending order). A new value replaces one marked at the same row; an unchanged
+        value adds nothing."""
         marks, value = self.margin_marks, float(margin)
-        if marks and marks[-1][0] == self.count:
+        at = self.count if row is None else int(row)
+        if marks and marks[-1][0] == at:
             marks.pop()
         if marks and (marks[-1][1] == value or (math.isnan(marks[-1][1]) and math.isnan(value))):
             return
-        marks.append((self.count, value))
-        if self.ring and len(marks) > 1 and marks[1][0] <= self.count - self.capacity:
-            oldest = self.count - self.capacity  # (the first row still in the window)
+        marks.append((at, value))
+        if self.ring and len(marks) > 1 and marks[1][0] <= at - self.capacity:
+            oldest = at - self.capacity  # (the first row still in the window)
             keep = next(k for k in range(len(marks) - 1, -1, -1) if marks[k][0] <= oldest)
             del marks[:keep]
 

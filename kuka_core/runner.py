@@ -410,12 +410,19 @@ class Runner:
                 f"{GROWTH_UNSTABLE:g} /s (the linearised tick over q, q̇ and the law's state, e.g. an integral "
                 f"too strong for the damping); lower the integral gain or raise the damping")
         self.max_growth_rate = float(np.fmax(self.max_growth_rate, self.growth_rate))  # (NaN-aware)
-        if self.margin >= MARGIN_UNSTABLE and self.max_margin < MARGIN_UNSTABLE:
+        self._record_margin(self.margin, sim.t)
+
+    def _record_margin(self, margin: float, t: float, row: int | None = None) -> None:
+        """A margin taken at time t [s] (before the tick that logs `row`; default: the next
+        row): the current and the largest margin, the warning when it first reaches 2, and
+        the log's margin column (this value from that row on)."""
+        self.margin = margin
+        if margin >= MARGIN_UNSTABLE and self.max_margin < MARGIN_UNSTABLE:
             self.warnings.append(
-                f"sampled-control unstable at t = {sim.t:.3f} s: dt·λmax(M⁻¹(D_eff + dt/2·K_eff)) = "
-                f"{self.margin:.2f} ≥ 2 (dt = {self.dt * 1e3:g} ms); use a shorter control period or smaller gains")
-        self.max_margin = self.margin if math.isnan(self.max_margin) else max(self.max_margin, self.margin)
-        self.log.mark_margin(self.margin)  # (the log's margin column: this value from the next row on)
+                f"sampled-control unstable at t = {t:.3f} s: dt·λmax(M⁻¹(D_eff + dt/2·K_eff)) = "
+                f"{margin:.2f} ≥ 2 (dt = {self.dt * 1e3:g} ms); use a shorter control period or smaller gains")
+        self.max_margin = margin if math.isnan(self.max_margin) else max(self.max_margin, margin)
+        self.log.mark_margin(margin, row)
 
     def _plant_derivatives(self) -> tuple[np.ndarray, np.ndarray]:
         """The plant's (∂q̈/∂q, ∂q̈/∂q̇) at the torque this tick would hold (the law's τ, the
@@ -452,22 +459,32 @@ class Runner:
         """Up to `max_ticks` ticks (fewer at the end of the run); False when it is stopped.
 
         The engine runs them in blocks between the ticks where Python has work (an event, a
-        margin update): the same ticks as `tick()` one by one, bit for bit.
+        margin update in Python): the same ticks as `tick()` one by one, bit for bit. A
+        compiled law without state has its margins taken inside the block (the same call at
+        the same ticks), so a headless run of it is one block per event.
         """
         left = max_ticks
         while left > 0 and not self.done:
             self._before_tick()
-            n = min(left, self._margin_every - self.ticks % self._margin_every, self._ticks_left())
+            inside = self.backend.takes_margins(self.controller)  # (a built-in law: always probed)
+            n = min(left, self._ticks_left())
+            if not inside:
+                n = min(n, self._margin_every - self.ticks % self._margin_every)
             if self._next_event < len(self.events):
                 n = min(n, self.events[self._next_event].step - self.ticks)
-            if not self._block(n):
+            if not self._block(n, self._margin_every if inside else 0):
                 return False
             left -= n
         return self.diverged is None
 
-    def _block(self, n: int) -> bool:
+    def _block(self, n: int, margin_every: int = 0) -> bool:
+        """n ticks in one engine call; with margin_every, the engine takes the margins due
+        inside the block (the first at the next multiple of margin_every ticks)."""
+        next_margin = margin_every - self.ticks % margin_every if margin_every else 0
         result: TickResult = self.backend.run(n, self.controller, self.force if self._has_force else None,
-                                              self.margin, self._chatter_ticks)
+                                              self.margin, self._chatter_ticks, margin_every, next_margin, self.dt)
+        for row, margin, t in result.margins:
+            self._record_margin(margin, t, row)
         self.ticks += result.ticks
         if result.status == "ok":
             return True

@@ -33,6 +33,7 @@ this round's one format version; later additions to it are optional fields with 
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import platform
 from pathlib import Path
 from typing import Any, Literal
@@ -105,7 +106,12 @@ class Session(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
 
 def package_versions() -> dict[str, str]:
-    """Versions that can change a run's numbers."""
+    """Versions that can change a run's numbers (a copy: the caller may keep or change it)."""
+    return dict(_package_versions())
+
+
+@functools.cache  # (importlib.metadata parses the METADATA file: ~1.5 ms, once per sweep run before)
+def _package_versions() -> dict[str, str]:
     import numpy
     import pinocchio
 

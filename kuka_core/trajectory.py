@@ -76,6 +76,11 @@ def moving_start(start: np.ndarray, velocity: np.ndarray, end: np.ndarray, durat
     return pos, vel, acc
 
 
+# Tabulated plans by (waypoints, times, tick grid): `Schedule.tabulate`'s, a few kept per process.
+_TABLES: dict[tuple[object, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_TABLES_KEPT = 4
+
+
 @dataclass
 class Schedule:
     """Min-jerk segments through a sequence of waypoints: waypoint k reached at `times[k]`.
@@ -130,37 +135,60 @@ class Schedule:
         """Precompute samples at t0 + k·dt, k < n (vectorised), so `sample` is a lookup there.
 
         Used by headless runs, where every tick time is known in advance; values are the
-        same as `sample` computes (same formula, evaluated on arrays).
+        same as `sample` computes (same formula, evaluated on arrays). The table is shared,
+        read-only, by every schedule of the same waypoints, times and tick grid (a sweep over
+        gains plans the same motion for every run: ~1.5 ms of 12 000 rows, once per process).
         """
         if self.start_velocity is not None:
             return  # the quintic first segment is evaluated per call (only live re-plans use it)
-        self._table = self._evaluate(t0 + np.arange(n) * dt)
+        key = (self.points.tobytes(), self.points.shape, self.times.tobytes(), float(t0), float(dt), int(n))
+        table = _TABLES.get(key)
+        if table is None:
+            table = self._evaluate(t0 + np.arange(n) * dt)
+            for column in table:
+                column.flags.writeable = False
+            _TABLES[key] = table
+            while len(_TABLES) > _TABLES_KEPT:  # (oldest first: dicts keep insertion order)
+                del _TABLES[next(iter(_TABLES))]
+        self._table = table
         self._table_t0, self._table_dt, self._table_n = float(t0), float(dt), int(n)
 
     def _evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(P, V, A) at the times t, vectorised; the same expressions, in the same order, as
-        `point_to_point` (so the same bits as `sample`). Not for a moving start."""
-        P = np.repeat(self.points[-1:], t.size, axis=0)
-        V = np.zeros_like(P)
-        A = np.zeros_like(P)
-        P[t < self.times[0]] = self.points[0]
-        for k in range(self.times.size - 1):
+        """(P, V, A) at the ascending times t, vectorised; the same expressions, in the same
+        order, as `point_to_point` (so the same bits as `sample`). Not for a moving start.
+
+        Segment k covers times[k] ≤ t < times[k+1] (the first one also every t before it, the
+        last one every t after it): with t ascending, a slice of rows each, found by
+        searchsorted (slices rather than boolean masks)."""
+        # Worked on (d, rows): each joint's row is a contiguous run, where numpy's loops are
+        # fast (a (rows, 1)·(d,) broadcast runs its inner loop over d = 7); the same products.
+        d = self.points.shape[1]
+        P = np.empty((d, t.size))
+        V = np.zeros((d, t.size))
+        A = np.zeros((d, t.size))
+        last = self.times.size - 2
+        if last < 0:  # one point: a hold
+            P[:] = self.points[-1][:, None]
+            return P.T.copy(), V.T.copy(), A.T.copy()
+        starts = np.searchsorted(t, self.times, side="left")  # first row at or after each waypoint
+        for k in range(last + 1):
+            i0 = 0 if k == 0 else int(starts[k])
+            i1 = t.size if k == last else int(starts[k + 1])
+            if i1 <= i0:
+                continue
             ta, tb = self.times[k], self.times[k + 1]
-            sel = (t >= ta) & (t < tb) if k < self.times.size - 2 else (t >= ta)
-            if k == 0:
-                sel |= t < ta
             T = tb - ta
-            r = np.clip((t[sel] - ta) / T, 0.0, 1.0)[:, None]
+            r = np.clip((t[i0:i1] - ta) / T, 0.0, 1.0)
             inside = (r > 0) & (r < 1)
             r2 = r * r
             s = np.where(r >= 1, 1.0, np.where(inside, r2 * r * (10.0 - 15.0 * r + 6.0 * r2), 0.0))
             ds = np.where(inside, r2 * (30.0 - 60.0 * r + 30.0 * r2) / T, 0.0)
             dds = np.where(inside, r * (60.0 - 180.0 * r + 120.0 * r2) / (T * T), 0.0)
-            delta = self.points[k + 1] - self.points[k]
-            P[sel] = self.points[k] + s * delta
-            V[sel] = ds * delta
-            A[sel] = dds * delta
-        return P, V, A
+            delta = (self.points[k + 1] - self.points[k])[:, None]
+            P[:, i0:i1] = self.points[k][:, None] + s * delta
+            V[:, i0:i1] = ds * delta
+            A[:, i0:i1] = dds * delta
+        return P.T.copy(), V.T.copy(), A.T.copy()  # (rows, d), C order: what the engine reads
 
     def samples(self, t0: float, dt: float, k0: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(P, V, A), each (n, d): `sample` at t0 + k·dt for k0 ≤ k < k0 + n — rows of the

@@ -178,3 +178,59 @@ def test_growth_rate_of_a_pure_pd_joint_is_the_log_of_its_step_map_s_spectral_ra
     rho = np.abs(np.linalg.eigvals(A)).max()
     assert growth_rate(K, D, M, dt) == pytest.approx(np.log(rho) / dt, rel=1e-12)
     assert np.allclose(tick_map(K, D, M, dt), A)
+
+
+@pytest.mark.skipif(not __import__("kuka_core").native.available(), reason="needs the compiled engine")
+@pytest.mark.parametrize("case", [
+    {"controller": "pd"},
+    {"controller": "impedance", "events": [{"step": 777, "kind": "dt", "data": {"dt": 0.002}}]},
+    # D raised mid-run at 10 ms: the margin crosses 2 at the update after the event (t = 0.6 s),
+    # inside what is now one block, and the chatter stop quotes the margin of that update.
+    {"controller": "pd", "dt": 0.01, "events": [{"step": 55, "kind": "gains", "data": {"D": 400.0}}]},
+])
+def test_margins_taken_inside_a_block_are_those_of_the_tick_by_tick_run(case):
+    """A compiled law without state has its margins taken by the engine inside a block (one
+    engine call per event for a headless run). Its margin column, largest margin, warnings
+    and stop are bit for bit those of the same run ticked one by one, where every margin is
+    the Python-side call between ticks."""
+    from kuka_core import engines
+
+    calls = []
+    original = engines.NativeEngine.run
+
+    def counted(self, n, *args, **kwargs):
+        calls.append(n)
+        return original(self, n, *args, **kwargs)
+
+    engines.NativeEngine.run = counted
+    try:
+        whole = Runner(Scenario(**case)).run().runner
+    finally:
+        engines.NativeEngine.run = original
+    one_by_one = Runner(Scenario(**case))
+    while not one_by_one.done:
+        one_by_one.tick()
+    assert whole.log.margin_marks == one_by_one.log.margin_marks
+    assert len(whole.log.margin_marks) > 3
+    assert whole.max_margin == one_by_one.max_margin
+    assert whole.warnings == one_by_one.warnings
+    assert (whole.diverged is None) == (one_by_one.diverged is None)
+    if whole.diverged is not None:
+        assert whole.diverged.reason == one_by_one.diverged.reason
+        assert "3.46 ≥ 2" in whole.diverged.reason
+        assert any("at t = 0.600 s" in w for w in whole.warnings)
+    assert np.array_equal(whole.log.column("q"), one_by_one.log.column("q"))
+    assert len(calls) == len(case.get("events", [])) + 1  # one block per event, none per margin
+
+
+def test_an_engine_without_margins_inside_refuses_to_take_them():
+    """The Python engine (and a law with state on the compiled one) take their margins in
+    Python between blocks: asking the block to take them is a usage error, not a silent skip."""
+    runner = Runner(Scenario(controller="pd", engine="python", dt=1e-3))
+    with pytest.raises(ValueError, match="takes no margins inside a block"):
+        runner.backend.run(10, runner.controller, None, runner.margin, 200, 100, 50, runner.dt)
+    if __import__("kuka_core").native.available():
+        pid = Runner(Scenario(controller="pid", engine="native"))
+        assert not pid.backend.takes_margins(pid.controller)
+        with pytest.raises(ValueError, match="taken in Python"):
+            pid.backend.run(10, pid.controller, None, pid.margin, 200, 100, 50, pid.dt)

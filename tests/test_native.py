@@ -135,7 +135,7 @@ def test_every_binding_has_named_arguments_and_a_docstring():
         assert body.strip(), f"Engine.{name} has no docstring"
         assert "arg0" not in doc, f"Engine.{name} has unnamed arguments: {doc.splitlines()[0]}"
     assert native._engine.RunResult._fields == ("status", "ticks", "rows", "t_stop", "guard", "guard_joint",
-                                                "guard_value")
+                                                "guard_value", "margins")
 
 
 @needs_native

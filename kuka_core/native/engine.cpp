@@ -163,9 +163,17 @@ class Engine {
   // -- the tick loop (PythonEngine.run) ----------------------------------------------------
   // Up to n ticks with plan rows p/v/a (n × d, C order). Returns RunResult(status, ticks
   // advanced, rows logged, t of the stop, guard code, guard joint (1-based), guard value).
+  // With margin_every > 0 (a compiled law without state) the block also takes the stability
+  // margin itself, at block ticks next_margin, next_margin + margin_every, … (before the tick,
+  // as Runner._update_margin does between blocks): the block need not end there, so a headless
+  // run is one call. Each is returned as (log row, margin, t) in `margins`, and a margin ≥ 2
+  // arms the chatter stop from that tick on.
   py::object run(const RowArray &p, const RowArray &v, const RowArray &a, long n, long log_count,
-                 const py::object &force, bool margin_unstable, long chatter_ticks) {
+                 const py::object &force, bool margin_unstable, long chatter_ticks, long margin_every,
+                 long next_margin, double margin_dt, double eps_q, double eps_dq) {
     if (!log_.attached()) throw std::logic_error("attach_log() first");
+    if (margin_every > 0 && (user_ || next_margin < 1))
+      throw std::invalid_argument("margins inside a block need a compiled law and next_margin >= 1");
     const long d = ref_dim_;
     for (const RowArray *r : {&p, &v, &a})
       if (r->ndim() != 2 || r->shape(0) < n || r->shape(1) != d)
@@ -186,7 +194,14 @@ class Engine {
     long done = 0, rows = 0;
     double t_stop = sim_.time();
     const bool stateful = law_ && kuka::law_state(*law_).size() > 0;
+    if (margin_every > 0 && stateful)
+      throw std::invalid_argument("margins inside a block are for laws without state (Runner takes theirs)");
     Vec q_start, dq_start;
+    struct Mark {
+      long row;
+      double margin, t;
+    };
+    std::vector<Mark> marks;
     {
       // Long blocks (headless runs) let other Python threads run meanwhile. A single tick
       // (the dashboard, 1000 calls/s) keeps the GIL: releasing it per call hands it to the
@@ -199,6 +214,12 @@ class Engine {
       for (long i = 0; i < n; ++i) {
         const double t = sim_.time();
         const Reference ref{P + i * d, V + i * d, A + i * d};
+        if (margin_every > 0 && i == next_margin) {  // (before begin_tick: it shares sim_.data)
+          const double m = margin_at(sim_.q, sim_.dq, ref, margin_dt, eps_q, eps_dq);
+          marks.push_back({log_count + rows, m, t});
+          margin_unstable = m >= 2.0;
+          next_margin += margin_every;
+        }
         if (fused) sim_.begin_tick();
         Vec tau = control_torque(t, sim_.q, sim_.dq, ref);
         // Checked before saturation, which would clip an inf to the limit unnoticed.
@@ -237,21 +258,29 @@ class Engine {
         }
       }
     }
+    py::list margins;
+    for (const Mark &m : marks) margins.append(py::make_tuple(m.row, m.margin, m.t));
     return run_result_type()(status, done, rows, t_stop, static_cast<int>(guard_code), sim_.guard_joint + 1,
-                             sim_.guard_value);
+                             sim_.guard_value, margins);
   }
 
   // -- the stability margin's matrices (stability.py) ----------------------------------------
   Mat damping_matrix(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a,
                      double eps) {
-    const Reference ref = checked_reference(p, v, a);
-    return kuka::damping_matrix([&](const Vec &qq, const Vec &dqq) { return control_torque(0.0, qq, dqq, ref); }, q,
-                                dq, eps);
+    return damping_at(q, dq, checked_reference(p, v, a), eps);
   }
 
   Mat stiffness_matrix(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a,
                        double eps) {
-    const Reference ref = checked_reference(p, v, a);
+    return stiffness_at(q, dq, checked_reference(p, v, a), eps);
+  }
+
+  Mat damping_at(const Vec &q, const Vec &dq, const Reference &ref, double eps) {
+    return kuka::damping_matrix([&](const Vec &qq, const Vec &dqq) { return control_torque(0.0, qq, dqq, ref); }, q,
+                                dq, eps);
+  }
+
+  Mat stiffness_at(const Vec &q, const Vec &dq, const Reference &ref, double eps) {
     return kuka::stiffness_matrix(
         [&](const Vec &qq, const Vec &dqq) {
           Vec tau = control_torque(0.0, qq, dqq, ref);
@@ -266,8 +295,12 @@ class Engine {
   // update (every 0.1 s: ~1 µs per tick at 1 kHz) takes a few µs.
   double margin(const Vec &q, const Vec &dq, const RowArray &p, const RowArray &v, const RowArray &a, double dt,
                 double eps_q, double eps_dq) {
-    const Mat K = stiffness_matrix(q, dq, p, v, a, eps_q);
-    const Mat D = damping_matrix(q, dq, p, v, a, eps_dq);
+    return margin_at(q, dq, checked_reference(p, v, a), dt, eps_q, eps_dq);
+  }
+
+  double margin_at(const Vec &q, const Vec &dq, const Reference &ref, double dt, double eps_q, double eps_dq) {
+    const Mat K = stiffness_at(q, dq, ref, eps_q);
+    const Mat D = damping_at(q, dq, ref, eps_dq);
     Mat M = pin::crba(sim_.model, sim_.data, q);
     symmetrize_upper(M);
     return kuka::feedback_margin(K, D, M, dt);
@@ -410,12 +443,14 @@ PYBIND11_MODULE(_engine, m) {
       "kuka-lab's compiled control tick (kuka_core/native/engine.cpp): the same controller + simulator + logging "
       "as the Python engine. Use it through kuka_core.engines.NativeEngine (checked arguments); SI units throughout.";
 
-  py::object fields = py::make_tuple("status", "ticks", "rows", "t_stop", "guard", "guard_joint", "guard_value");
+  py::object fields =
+      py::make_tuple("status", "ticks", "rows", "t_stop", "guard", "guard_joint", "guard_value", "margins");
   py::object run_result = py::module_::import("collections").attr("namedtuple")("RunResult", fields);
   run_result.attr("__doc__") =
       "How Engine.run's block ended: status (STATUS), ticks advanced, rows logged (one more than ticks when the "
       "guard tripped inside a tick), t_stop [s] of a stop, the guard code (GUARDS), its joint (1-based; 0: none or "
-      "non-finite) and value (|dq| [rad/s] or |ddq| [rad/s^2]).";
+      "non-finite) and value (|dq| [rad/s] or |ddq| [rad/s^2]); margins: the stability margins the block took, "
+      "as (log row, margin, t [s]) tuples.";
   run_result.attr("__module__") = "kuka_core.native._engine";
   m.attr("RunResult") = run_result;
   kuka::run_result_type() = run_result.inc_ref();
@@ -479,11 +514,15 @@ PYBIND11_MODULE(_engine, m) {
            "[m/s] (3 wide); the saturated and at_limit flags; state: the law's state (any width, 0: none; "
            "zero-padded). ring: wrap at the capacity (the dashboard's log).")
       .def("run", &Engine::run, py::arg("p"), py::arg("v"), py::arg("a"), py::arg("n"), py::arg("log_count"),
-           py::arg("force"), py::arg("margin_unstable"), py::arg("chatter_ticks"),
+           py::arg("force"), py::arg("margin_unstable"), py::arg("chatter_ticks"), py::arg("margin_every") = 0,
+           py::arg("next_margin") = 0, py::arg("margin_dt") = 0.0, py::arg("eps_q") = 0.0, py::arg("eps_dq") = 0.0,
            "Run up to n control ticks tracking plan rows p, v, a (at least n rows each, n or 3 wide), writing log "
            "rows from log_count on; force: a push at the ee point [N] (3 values) or None; a tick stops the block "
-           "as chattering after chatter_ticks consecutive saturated ticks if margin_unstable. The GIL is released "
-           "for blocks of 64 ticks or more. Returns a RunResult.")
+           "as chattering after chatter_ticks consecutive saturated ticks if margin_unstable. margin_every > 0 (a "
+           "compiled law without state): also take the stability margin (see margin(), control period margin_dt "
+           "[s], steps eps_q, eps_dq) before block ticks next_margin, next_margin + margin_every, ...; a margin "
+           ">= 2 sets margin_unstable from there. The GIL is released for blocks of 64 ticks or more. Returns a "
+           "RunResult.")
       .def("damping_matrix", &Engine::damping_matrix, py::arg("q"), py::arg("dq"), py::arg("p"), py::arg("v"),
            py::arg("a"), py::arg("eps"),
            "D_eff = -d tau / d dq [N m s/rad] at q [rad], dq [rad/s] on plan row p, v, a, by central differences "
@@ -519,7 +558,7 @@ PYBIND11_MODULE(_engine, m) {
 
   // What kuka_core/native/__init__.py expects of this module (bumped when a binding changes):
   // a stale build from older sources is then reported as "rebuild", not as a TypeError.
-  m.attr("API_VERSION") = 5;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data); 5: margin
+  m.attr("API_VERSION") = 6;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data); 5: margin; 6: margins inside run
   auto [kinds, laws] = kuka::describe_builtin_laws();
   m.attr("KINDS") = kinds;  // {name: kind} of the compiled laws
   m.attr("LAWS") = laws;    // {name: {"kind", "space", "params", "stateful"}}
