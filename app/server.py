@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import viser
 
+from kuka_core.allocator import return_large_blocks
 from kuka_core.ik import solve_ik
 from kuka_core.robot import Robot, default_goals
 from kuka_core.user_controller import UserCode, set_call_guard
@@ -41,31 +42,6 @@ from .world import set_initial_camera
 SCENE_HZ = 40.0
 PLOT_HZ = 10.0
 log = logging.getLogger("kuka_lab.server")
-
-
-M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter number (malloc.h)
-MMAP_THRESHOLD_BYTES = 256 * 1024
-
-
-def fix_malloc_mmap_threshold(nbytes: int = MMAP_THRESHOLD_BYTES) -> bool:
-    """Serve every allocation ≥ `nbytes` by its own mmap, so freeing it returns the memory
-    to the system (glibc only; False elsewhere or if it refuses).
-
-    Why: glibc raises its mmap threshold each time a large mmapped block is freed (up to
-    32 MB). A robot switch frees the old arm's mesh buffers (MBs each), so the next arm's
-    buffers land in the heaps of viser's worker threads, which fragment and never shrink:
-    RSS grew ~25 MB per iiwa14 ↔ panda round trip with Python's own heap flat (measured
-    with tracemalloc). A fixed threshold also turns the dynamic adjustment off.
-    `bench/bench_robot_switches.py` measures the effect."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6")
-        return bool(libc.mallopt(M_MMAP_THRESHOLD, int(nbytes)))
-    except (OSError, AttributeError):  # not glibc (musl, …): leave the allocator alone
-        return False
 
 
 class PortInUse(RuntimeError):
@@ -108,7 +84,7 @@ class Dashboard:
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14",
                  settings: Settings | None = None, controller_files: list[str] | None = None) -> None:
-        fix_malloc_mmap_threshold()  # before the meshes are loaded (item 10 of issue 12)
+        return_large_blocks()  # before the meshes are loaded (item 10 of issue 12; kuka_core/allocator.py)
         settings = settings or Settings(robot=robot)
         settings.robot = robot
         # The user's files (read and imported now: UserCodeError if one is broken); the first

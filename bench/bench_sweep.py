@@ -108,8 +108,9 @@ def overhead(n: int) -> dict[str, Any]:
     from kuka_core import engines, runner
     from kuka_core.sweep.ids import canonical_json
     from kuka_core.sweep.study import jobs
-    from kuka_core.sweep.worker import run_payload
+    from kuka_core.sweep.worker import run_payload, tune_allocator
 
+    tune_allocator()  # (what every sweep worker does first)
     spent = {"engine": 0.0, "py_margin": 0.0, "setup": 0.0}
 
     def wrap(cls: Any, name: str, key: str) -> Any:

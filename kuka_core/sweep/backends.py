@@ -20,7 +20,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from .errors import SweepError
-from .worker import Payload, init_worker, run_payload
+from .worker import Payload, init_worker, run_in_worker, run_payload
 
 AHEAD = 2  # runs submitted per worker beyond the one it runs: keeps every worker busy between results
 RAY_CONNECT_TIMEOUT_S = 5.0  # how long a Ray address may take to accept a TCP connection [s]
@@ -137,7 +137,7 @@ class RayCluster(Backend):
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = workers if workers else cpus
         self.max_log_bytes = max_log_bytes
-        self.task = ray.remote(num_cpus=1)(run_payload)
+        self.task = ray.remote(num_cpus=1)(run_in_worker)
         self.pending: list[Any] = []
 
     def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:

@@ -18,6 +18,7 @@ from typing import Any
 import msgspec
 
 from .. import strict_json
+from ..allocator import reuse_large_blocks
 from ..controllers import GainError
 from ..runner import Runner
 from ..scenario import Scenario
@@ -30,10 +31,29 @@ Payload = tuple[int, str, bytes, bytes]  # (index, run_id, scenario JSON, varied
 def init_worker(robots: list[str]) -> None:
     """A pool process's start: Ctrl-C is the parent's to handle (it stops the sweep and
     terminates the workers; a worker that took the signal itself would die mid-run and break
-    the pool), and the study's robots are loaded now rather than inside the first runs."""
+    the pool), the study's robots are loaded now rather than inside the first runs, and
+    malloc keeps freed large blocks for the next run (`allocator.reuse_large_blocks`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    tune_allocator()
     for name in robots:
         robot(name)
+
+
+_TUNED: list[bool] = []  # (set once per process)
+
+
+def tune_allocator() -> None:
+    """`allocator.reuse_large_blocks` once in this worker process: run after run allocates the
+    same large arrays, which then reuse touched pages instead of faulting fresh ones in."""
+    if not _TUNED:
+        _TUNED.append(reuse_large_blocks())
+
+
+def run_in_worker(payload: Payload, max_log_bytes: int | None = None) -> dict[str, Any]:
+    """`run_payload` in a worker process that has no start hook (a Ray worker): the
+    allocator tuned on its first run."""
+    tune_allocator()
+    return run_payload(payload, max_log_bytes)
 
 
 def run_payload(payload: Payload, max_log_bytes: int | None = None) -> dict[str, Any]:
@@ -82,4 +102,4 @@ def flatten(obj: dict[str, Any], varied: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-__all__ = ["Payload", "flatten", "init_worker", "run_payload"]
+__all__ = ["Payload", "flatten", "init_worker", "run_in_worker", "run_payload", "tune_allocator"]
