@@ -40,6 +40,12 @@ def _growth(runner: RunState) -> dict[str, float | None]:
 SETTLE_TOL_M = 5e-3  # settling band for settling_time_s [m]
 
 
+def _row_norms_sq(a: np.ndarray) -> np.ndarray:
+    """Σ_j a[i, j]² per row (einsum: one pass, no (rows, width) temporary; a sweep takes the
+    metrics of every run, and numpy's reductions along a 3- or 7-wide axis are slow)."""
+    return np.einsum("ij,ij->i", a, a)
+
+
 def compute_metrics(runner: RunState) -> dict[str, Any]:
     """The metrics of a Runner's run (see `log_metrics`)."""
     goals = np.asarray(runner.plan.requested, dtype=float)
@@ -64,7 +70,7 @@ def log_metrics(log: Log, dt: float, goals: np.ndarray, goal_times: Sequence[flo
     t, x, x_des, q, q_des, tau = (log.column(k) for k in ("t", "x", "x_des", "q", "q_des", "tau"))
     # Per-row durations: the control period may change during a run ("dt" events).
     row_dt = np.diff(t, append=t[-1] + dt) if len(t) else np.zeros(0)
-    err = np.linalg.norm(x_des - x, axis=1)
+    err = np.sqrt(_row_norms_sq(x_des - x))
     goals = np.asarray(goals, dtype=float)
     if len(t) == 0:  # stopped before its first tick (a non-finite torque at t = 0): nothing to measure
         return {"error_at_goal_m": [None] * len(goals), "final_error_m": None, "rms_error_m": None,
@@ -79,7 +85,7 @@ def log_metrics(log: Log, dt: float, goals: np.ndarray, goal_times: Sequence[flo
         k = len(t) - 1 if k == len(t) and not diverged and tg <= t[-1] + dt + 1e-9 else k
         at_goal.append(float(np.linalg.norm(x[k] - g)) if k < len(t) else None)
     final_goal = goals[-1]
-    dist_final = np.linalg.norm(x - final_goal, axis=1)
+    dist_final = np.sqrt(_row_norms_sq(x - final_goal))
     after = t >= times[-1] - 1e-12
     settling = None
     if after.any() and not diverged:
@@ -99,7 +105,7 @@ def log_metrics(log: Log, dt: float, goals: np.ndarray, goal_times: Sequence[flo
         "final_error_m": float(dist_final[-1]),
         "rms_error_m": float(np.sqrt(np.mean(err ** 2))),
         "max_error_m": float(np.max(err)),
-        "effort": float(np.sum(np.sum(tau ** 2, axis=1) * row_dt)),
+        "effort": float(np.sum(_row_norms_sq(tau) * row_dt)),
         "settling_time_s": settling,
         "overshoot_m": overshoot,
         "saturation_time_s": float(np.sum(row_dt[log.column("saturated")])),
@@ -109,7 +115,7 @@ def log_metrics(log: Log, dt: float, goals: np.ndarray, goal_times: Sequence[flo
     }
     if joint_space:
         jerr = q_des - q
-        metrics["joint_rms_error_rad"] = float(np.sqrt(np.mean(np.sum(jerr ** 2, axis=1))))
+        metrics["joint_rms_error_rad"] = float(np.sqrt(np.mean(_row_norms_sq(jerr))))
         metrics["joint_max_error_rad"] = float(np.max(np.abs(jerr)))
     return metrics
 
