@@ -101,7 +101,8 @@ class CommandHandlers:
     def apply_continue_command(self, cmd: ContinueCommand) -> None:
         """A recorded task run of the given scenario (a replay continued from one of its ticks:
         its q0, q̇0, law state and settings). The Runner checks it before anything changes; then
-        the settings take its controller, gains and switches, so a later Reset keeps them."""
+        the settings take its controller, gains, switches, controller model and period, so a
+        later Reset keeps them (and the panel, redrawn from them, shows them)."""
         h, s = self.host, cmd.data
         if s.robot != h.settings.robot:
             raise CommandRefused(f"the run was recorded on {s.robot} and the live arm is {h.settings.robot}: "
@@ -112,8 +113,8 @@ class CommandHandlers:
         h.paused = False
         h.settings.controller = s.controller
         h.settings.gains[s.controller] = dict(s.gains)
-        for key in ("gravity_comp", "joint_damping", "saturate", "rotor_inertia"):
-            setattr(h.settings, key, getattr(s, key))
+        for key in ("gravity_comp", "joint_damping", "saturate", "rotor_inertia", "controller_model", "dt"):
+            setattr(h.settings, key, getattr(s, key))  # (dt: the recording's period, fixed; None stays auto)
 
     def apply_reset_command(self, cmd: ResetCommand) -> None:
         h = self.host

@@ -23,12 +23,13 @@ from kuka_core.stability import MARGIN_UNSTABLE
 
 from .client_hooks import install_client_hooks
 from .code_view import CodeView
-from .commands import AnyCommand
+from .commands import AnyCommand, ContinueCommand
 from .gains_panel import GainsPanel
 from .goals_panel import GoalsPanel
 from .loop import SimLoop, Status
 from .notices import Notices
 from .numbers import format_number, parse_in_range
+from .shown_values import show_value
 from .status import ResetReport
 from .status_view import status_html, status_rows
 from .switches_panel import CONTROLLER_MODELS, SwitchesPanel
@@ -42,6 +43,16 @@ SPRING_RANGE = (0.0, 2000.0)  # the push spring's k [N/m]
 SECONDARY: Final = "gray"  # every button but Run task: one primary action per panel
 # viser 1.1 defines a GUI input's `value` setter apart from its getter, so mypy reads `value`
 # as read-only; the assignments marked `# type: ignore[misc]` below are that, nothing else.
+
+
+def dt_label(dt: float | None) -> str:
+    """The *Control period* label for a period `dt` [s] (None: auto); a period that is not
+    one of DT_CHOICES (a recording's own) gets a label of the same form."""
+    for label, choice in DT_CHOICES.items():
+        if choice == dt or (choice is not None and dt is not None and math.isclose(choice, dt, rel_tol=1e-9)):
+            return label
+    assert dt is not None  # (None is DT_CHOICES' first label)
+    return f"{dt * 1e3:g} ms ({1.0 / dt:,.0f} Hz)"
 
 
 def reset_text(rep: ResetReport) -> str:
@@ -129,7 +140,8 @@ class ControlPanel:
             with gui.add_form(None) as self.segment_form:
                 self.segment_time = gui.add_text("Segment time [s]", format_number(s.segment_time),
                                                  hint="0.2 … 60 s; press Enter or leave the field to apply")
-            self.dt = gui.add_dropdown("Control period", tuple(DT_CHOICES), initial_value="auto (stable)")
+            self.dt_choices: dict[str, float | None] = dict(DT_CHOICES)  # (+ a continued recording's period)
+            self.dt = gui.add_dropdown("Control period", tuple(self.dt_choices), initial_value="auto (stable)")
             self.robot = gui.add_dropdown("Robot", tuple(available_robots()), initial_value=s.robot)
 
     def _build_push_tab(self, gui: viser.GuiApi) -> None:
@@ -154,8 +166,33 @@ class ControlPanel:
         self.notices.notify(level, message)
 
     def on_command_applied(self, cmd: AnyCommand) -> None:
-        """`SimLoop.on_applied` (sim thread): tell the other tabs what a viewer's command did."""
+        """`SimLoop.on_applied` (sim thread): tell the other tabs what a viewer's command did;
+        after a continued run started, every widget shows its settings."""
         self.notices.command_applied(cmd)
+        if isinstance(cmd, ContinueCommand):
+            self.ui.call(self.show_live_settings)
+
+    def show_live_settings(self) -> None:
+        """Redraw the widgets to what the live run runs with (viser's event loop), posting
+        nothing: the controller, its gains (every gain widget from the loop's settings, on the
+        plant as the rotor switch now says), the simulator's switches, the control period and
+        the robot. (*Continue from here*: the sim thread took the recording's settings at that
+        tick; writing them back as a user's changes would record events into the new run.)"""
+        r, s = self.loop.runner, self.loop.settings
+        name = r.controller.name
+        show_value(self.controller, name)
+        self.controller_help.content = self._controller_help(name)
+        self._clear_reset_note()
+        options = r.sim.options
+        self.switches.show(name, gravity_comp=bool(options.gravity_comp), joint_damping=bool(options.joint_damping),
+                           saturate=bool(options.saturate), rotor_inertia=bool(r.rotor_inertia))
+        label = dt_label(s.dt)
+        if label not in self.dt_choices:  # (a recording's period that is not one of the choices)
+            self.dt_choices[label] = s.dt
+            self.dt.options = tuple(self.dt_choices)
+        show_value(self.dt, label)
+        show_value(self.robot, s.robot)
+        self.gains.rebuild(self.switches.plant_robot())
 
     def rebuild_for_robot(self, robot_name: str) -> None:
         """After a robot switch (viser's event loop): that arm's switches and gain widgets,
@@ -223,7 +260,7 @@ class ControlPanel:
         self.reset_restore.on_click(on(restore_and_reset))
         self.speed.on_update(on(lambda e: loop.post("speed", {"speed": SPEEDS[self.speed.value]}, key="speed",
                                                     viewer=viewer_id(e.client))))
-        self.dt.on_update(on(lambda e: loop.post("settings", {"dt": DT_CHOICES[self.dt.value]}, key="dt",
+        self.dt.on_update(on(lambda e: loop.post("settings", {"dt": self.dt_choices[self.dt.value]}, key="dt",
                                                  viewer=viewer_id(e.client))))
         self.segment_form.on_submit(on(self._segment_typed))
         self.robot.on_update(on(lambda e: self._on_robot_change(self.robot.value, viewer_id(e.client))))
@@ -313,4 +350,4 @@ class ControlPanel:
         return self.switches.plant_robot()
 
 
-__all__ = ["CONTROLLER_MODELS", "DT_CHOICES", "SPEEDS", "ControlPanel", "reset_text"]
+__all__ = ["CONTROLLER_MODELS", "DT_CHOICES", "SPEEDS", "ControlPanel", "dt_label", "reset_text"]

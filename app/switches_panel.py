@@ -17,6 +17,7 @@ from kuka_core.controllers import CONTROLLERS
 from kuka_core.robot import ROBOTS, Robot
 
 from .loop import SimLoop
+from .shown_values import show_value
 from .status import Status
 from .ui_calls import UiCalls, viewer_id
 
@@ -118,6 +119,14 @@ class SwitchesPanel:
         self.gravity_comp.value = course  # type: ignore[misc]
         self.gravity_note.content = self.gravity_note_text(name, changed)
         return changed
+
+    def show(self, controller: str, *, gravity_comp: bool, joint_damping: bool, saturate: bool,
+             rotor_inertia: bool) -> None:
+        """Show these switches (the live run's, for `controller`) without posting them."""
+        for box, on in ((self.gravity_comp, gravity_comp), (self.joint_damping, joint_damping),
+                        (self.saturate, saturate), (self.rotor_inertia, rotor_inertia)):
+            show_value(box, on)
+        self.gravity_note.content = self.gravity_note_text(controller, changed=False)
 
     def gravity_note_text(self, name: str, changed: bool) -> str:
         on = self._gravity_for(name)
