@@ -179,3 +179,26 @@ def test_serve_open_replays_at_start_and_a_bad_path_exits_2_with_a_sentence(reco
     done = kuka_lab("serve", "--port", str(free_port()), "--open", str(tmp_path / "notes.txt"), "--run-seconds", "1")
     assert done.returncode == 2
     assert "notes.txt is not valid JSON" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_an_upload_refused_for_its_size_leaves_the_button_usable_and_one_notification(page, dash, recorded):
+    from kuka_lab_app.replay.upload import UPLOAD_CAP_BYTES
+
+    open_tab(page, "Replay")
+    dash.replay.cap = 10_000  # the zip is ~1 MB: refused as its transfer starts
+    upload(page, recorded["zip"])
+    notification(page, r"pd.zip is \d+\.\d MB, over the 0 MB cap").wait_for()
+    button = page.get_by_role("button", name="Open run")
+    # viser's client keeps the button disabled while a transfer is unacknowledged: usable again
+    page.wait_for_function("() => { const b = [...document.querySelectorAll('button')]"
+                           ".find(b => b.textContent.trim() === 'Open run'); return b && !b.disabled; }")
+    page.wait_for_timeout(1500)  # (the parts the tab still sends after the refusal are ignored)
+    assert button.is_enabled()
+    shown = page.locator(".mantine-Notification-root").filter(has_text=re.compile("pd.zip|Uploading"))
+    assert shown.count() == 1 and "over the 0 MB cap" in shown.first.inner_text()  # the refusal, no spinner left
+    # The same button, clicked as a user would, opens the file once it is within the cap.
+    dash.replay.cap = UPLOAD_CAP_BYTES
+    with page.expect_file_chooser() as chooser:
+        button.click()
+    chooser.value.set_files(str(recorded["zip"]))
+    wait_until(lambda: dash.replay.active and dash.replay.current.name == "pd", page, what="the replay of pd")
