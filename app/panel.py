@@ -1,6 +1,6 @@
 """The control panel: the status line, then tabs — Run (controller, task buttons, playback,
-task settings, robot), Gains (`gains_panel.py`), Switches (`switches_panel.py`), Push, Export,
-Code (`code_view.py`).
+task settings, robot), Gains (`gains_panel.py`), Switches (`switches_panel.py`), Push, Replay
+(Export, then what `app/replay` adds: open, timeline, compare), Code (`code_view.py`).
 
 Wiring only: every callback posts a command to the sim thread's mailbox (coalesced per
 widget, so slider spam collapses to its latest value) and never writes the simulation's
@@ -88,30 +88,32 @@ class ControlPanel:
         gui = server.gui
         s = loop.settings
         self.status = gui.add_html(status_html(None))
+        # Six tabs, labels without icons: one row in the panel at a 1280 px window (seven with
+        # icons took two rows). Export lives in Replay: both are runs on file (out and in).
         tabs = gui.add_tab_group()
-        with tabs.add_tab("Run", viser.Icon.PLAYER_PLAY):
+        with tabs.add_tab("Run"):
             self._build_run_tab(gui)
-        with tabs.add_tab("Gains", viser.Icon.ADJUSTMENTS) as gains_tab:
+        with tabs.add_tab("Gains") as gains_tab:
             pass
         self.gains = GainsPanel(gui, gains_tab, loop, lambda: self.controller.value, self.codes, self.notices.tell,
                                 on_restore=self.restore_defaults)
         self.gains.rebuild(loop.robot())
-        with tabs.add_tab("Switches", viser.Icon.TOGGLE_LEFT):
+        with tabs.add_tab("Switches"):
             self.switches = SwitchesPanel(gui, loop, self.ui, s.controller, self._course_gravity,
                                           lambda on: self.gains.rebuild(self.switches.plant_robot(on)))
-        with tabs.add_tab("Push", viser.Icon.HAND_FINGER):
+        with tabs.add_tab("Push"):
             self._build_push_tab(gui)
-        with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
-            gui.add_markdown("Downloads the run since the last *Run task* (its hold included) as one zip: "
-                             "`session.json` (gain changes and switches as timed events), `log.csv` and `log.npz` "
-                             "(one row per tick, the stability margin as the last column), `run.json`, "
-                             "`report.html` and `replay.html` (the arm in 3D, offline). Open it again in *Replay*.")
+        # (not "Runs": a tab found by name "Run" — a substring match — would be ambiguous); the
+        # rest of the tab is filled by app/replay (server.py), under the Export folder.
+        with tabs.add_tab("Replay") as self.runs_tab, gui.add_folder("Export the live run"):
+            gui.add_markdown("<small>Downloads the run since the last *Run task* (its hold included) as one "
+                             "zip: `session.json` (gain changes and switches as timed events), `log.csv` and "
+                             "`log.npz` (one row per tick, the stability margin as the last column), "
+                             "`run.json`, `report.html` and `replay.html` (the arm in 3D, offline). "
+                             "*Open run* below opens it again.</small>")
             self.export_button = gui.add_button("Export session", color=SECONDARY, icon=viser.Icon.DOWNLOAD)
             self.export_status = gui.add_markdown("")
-        with tabs.add_tab("Replay", viser.Icon.HISTORY) as self.runs_tab:  # filled by app/replay (server.py)
-            # (not "Runs": a tab found by name "Run" — a substring match — would be ambiguous)
-            pass
-        with tabs.add_tab("Code", viser.Icon.CODE):
+        with tabs.add_tab("Code"):
             self.probe_margin = gui.add_checkbox(
                 "Probe my controller's margin", s.probe_margin, visible=bool(self.codes),
                 hint="Computes your file's stability margin by extra calls of its code (15 every 0.1 s, on a copy of "

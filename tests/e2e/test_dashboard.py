@@ -125,7 +125,7 @@ def test_export_downloads_a_session_that_loads(page, dash):
     wait_until(lambda: any(e.kind == "gains" for e in dash.loop.recorded), what="the recorded gain change")
     changed = [e for e in dash.loop.recorded if e.kind == "gains"][-1]
 
-    open_tab(page, "Export")
+    open_tab(page, "Replay")  # (Export is the Replay tab's first folder)
     with page.expect_download(timeout=120_000) as info:
         # The click as events on the button (as `open_tab` does for tabs): Playwright's click
         # waits for the renderer's input ack, which a software-WebGL frame under load delays.
@@ -250,7 +250,7 @@ def test_closing_and_reopening_the_tab_keeps_the_loop_running(session_page, open
 
     # A tab that leaves in the middle of an export: the server says so and carries on.
     page2, errors = open_page()
-    open_tab(page2, "Export")
+    open_tab(page2, "Replay")
     page2.get_by_role("button", name="Export session").click()
     page2.close()
     # (the export job's last line: the tab left, or the file was sent before it closed)

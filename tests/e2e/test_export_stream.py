@@ -39,7 +39,7 @@ def test_two_tabs_pressing_export_together_each_get_their_own_file(open_page, da
     first.get_by_role("button", name="Run task").click()
     wait_until(lambda: dash.loop.task_running and dash.loop.status().t > 1.5, what="a task run")
     for page in (first, second):
-        open_tab(page, "Export")
+        open_tab(page, "Replay")
     with first.expect_download(timeout=120_000) as got_a, second.expect_download(timeout=120_000) as got_b:
         press_export(first)
         press_export(second)  # (well within a second of the first)
