@@ -26,16 +26,15 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager as ContextManager
 
 import numpy as np
-import pinocchio as pin
 import viser
 
 from kuka_core.robot import Robot
 
 from . import theme
+from .arm_nodes import add_arm, pose_arm
 from .goal_handle import GoalHandle
 from .markers import ForceArrow, PointMarker, Trail
-from .robot_geometry import add_geometry
-from .sanitize import PointLike, node_name
+from .sanitize import PointLike
 from .theme import Rgb
 from .world import Box, add_environment, workspace_box
 
@@ -82,28 +81,12 @@ class RobotScene:
     # -- robot ---------------------------------------------------------------
 
     def _build(self, robot: Robot) -> None:
-        if robot.visual_model is None:
-            raise ValueError(f"robot {robot.name!r} was loaded without visuals (with_visuals=False)")
+        nodes = add_arm(self.scene, robot, self.root, self._opacity, self._color_override)  # (ValueError: no visuals)
         self.robot = robot
         self.workspace: Box = workspace_box(robot)
         self._model = robot.model
         self._data = robot.model.createData()  # own Data: set_q runs on the UI thread
-        self._visual_model = robot.visual_model
-        scene = self.scene
-        root = scene.add_frame(self.root, show_axes=False)
-        self._robot_handles = [root]
-        self._joint_frames = []
-        parents: dict[int, str] = {0: self.root}
-        for j in range(1, self._model.njoints):
-            name = f"{self.root}/{node_name(self._model.names[j])}"
-            frame = scene.add_frame(name, show_axes=False)
-            parents[j] = name
-            self._joint_frames.append(frame)
-            self._robot_handles.append(frame)
-        for i, geom in enumerate(self._visual_model.geometryObjects):
-            parent = parents.get(int(geom.parentJoint), self.root)
-            self._robot_handles += add_geometry(scene, f"{parent}/{node_name(geom.name or f'geom_{i}')}",
-                                                geom, self._opacity, self._color_override)
+        self._robot_handles, self._joint_frames = nodes.handles, nodes.frames
         self._q = robot.home()
         self.set_q(self._q)
 
@@ -119,16 +102,10 @@ class RobotScene:
         """Pose every link for joint vector `q` [rad]; returns False (and changes nothing)
         when `q` has the wrong size or a non-finite entry."""
         arr = np.asarray(q, dtype=float).reshape(-1)
-        if arr.shape != (self._model.nq,) or not np.all(np.isfinite(arr)):
-            return False
-        with self._lock:
-            pin.forwardKinematics(self._model, self._data, arr)
-            poses = [pin.SE3ToXYZQUAT(self._data.oMi[j]) for j in range(1, self._model.njoints)]
+        with self._lock, self._atomic():
+            if not pose_arm(self._model, self._data, self._joint_frames, arr):
+                return False
             self._q = arr.copy()
-            with self._atomic():
-                for frame, v in zip(self._joint_frames, poses, strict=False):
-                    frame.position = v[:3]
-                    frame.wxyz = (v[6], v[3], v[4], v[5])
         return True
 
     @property
