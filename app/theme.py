@@ -54,6 +54,9 @@ def logo_data_url() -> str | None:
     return "data:image/svg+xml;base64," + base64.b64encode(svg.encode("utf-8")).decode("ascii")
 
 
+CONTROL_WIDTH_PX = 24 * 16  # the control panel [px]: viser's "large" (24 em of 16 px)
+
+
 def apply_theme(server: viser.ViserServer) -> None:
     """Brand the viser front end: kuka-lab logo in the titlebar, KUKA orange, light mode,
     a wide control panel, and no share button (sharing needs a network tunnel)."""
@@ -71,5 +74,10 @@ def apply_theme(server: viser.ViserServer) -> None:
         show_share_button=False,
         brand_color=KUKA_ORANGE,
     )
-    # Docked, not floating: the 3D view is never hidden under the panel.
-    server.gui.main_panel.dock_right()
+    # Docked, not floating: the 3D view is never hidden under the panel. Its width said too:
+    # a docked panel took viser's "medium" 320 px or the theme's "large" 384 px (24 em) by a
+    # race between the two messages (a reload or a replay opened at start got 320), and the
+    # panel's tabs fit on one row at 384.
+    main = server.gui.main_panel
+    main.dock_right()
+    main.set_width(CONTROL_WIDTH_PX)
