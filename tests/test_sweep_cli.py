@@ -245,3 +245,31 @@ def test_random_samples_from_the_command_line(tmp_path, capsys):
     assert len({r["P"] for r in rows}) == 5
     page = (out / "report.html").read_text()
     assert '"type":"scatter"' in page and "Stability map over D × P" in page  # (--grid axes, then --log-grid)
+
+
+def test_the_text_summary_of_a_user_file_s_sweep_says_its_margin_was_not_computed(tmp_path, capsys):
+    """A user's law is not probed by default, so its rows have no margin: the summary says so
+    (it raised a TypeError on formatting None, exit 1, after writing every file)."""
+    pd_file = Path(__file__).resolve().parents[1] / "examples" / "controllers" / "pd.py"
+    code, out, err = run(capsys, "sweep", "--controller", str(pd_file), *SHORT, "--grid", "P=50,100",
+                         "--workers", "0", "--out", str(tmp_path / "user"))
+    assert code == 0, err
+    best = [line for line in out.splitlines() if line.strip().startswith("best ")]
+    assert len(best) == 2 and all("margin not computed" in line for line in best), out
+
+
+def test_the_best_runs_put_sampled_unstable_ones_last_whatever_their_error():
+    """The order the CLI, report.html and the dashboard share (kuka_core/sweep/best.py): a run
+    whose margin reached 2 ends near its goals with its torques chattering at the limits; it
+    comes after every stable one, and one that diverged or failed is not ranked."""
+    from kuka_core.sweep.best import ranked_rows, verdict
+
+    rows = [{"run_id": "chatter", "max_goal_error_m": 1e-4, "rms_error_m": 1e-3, "max_stability_margin": 2.48,
+             "saturation_time_s": 7.46},
+            {"run_id": "stable", "max_goal_error_m": 3e-4, "rms_error_m": 2e-3, "max_stability_margin": 0.6},
+            {"run_id": "unprobed", "max_goal_error_m": 5e-4, "rms_error_m": 2e-3, "max_stability_margin": None},
+            {"run_id": "diverged", "max_goal_error_m": 1e-5, "diverged": True, "max_stability_margin": 3.0},
+            {"run_id": "failed", "max_goal_error_m": None, "error": "no such gain"}]
+    assert [r["run_id"] for r in ranked_rows(rows)] == ["stable", "unprobed", "chatter"]
+    assert verdict(rows[0]) == "unstable: margin 2.48 ≥ 2, saturated 7.46 s"
+    assert verdict(rows[1]) == "stable" and verdict(rows[2]) == "margin not computed"

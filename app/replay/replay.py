@@ -273,6 +273,7 @@ class Replay:
             playing = self.clock.playing
         self.tab.play.label = "Pause" if playing else "Play"
         self._dirty = True
+        self._next_plot = 0.0  # (the status and cursor now, not at the next 10 Hz slot: paused, none may come)
 
     def seek(self, t: float) -> None:
         """Go to `t` [s] of the replayed run (viser's event loop; the slider follows a seek
@@ -282,6 +283,7 @@ class Replay:
                 return
             t = self.clock.seek(t)
             self._dirty = True
+            self._next_plot = 0.0
         self.tab.time.value = round(t, 3)  # type: ignore[misc]
 
     def step(self, n: int) -> None:
@@ -290,6 +292,7 @@ class Replay:
                 return
             t = self.clock.step(n)
             self._dirty = True
+            self._next_plot = 0.0
         self.tab.play.label = "Play"
         self.tab.time.value = round(t, 3)  # type: ignore[misc]
 
@@ -316,6 +319,8 @@ class Replay:
             clock.advance(wall)
             moved = clock.time != before or self._dirty
             ended = before != clock.time and not clock.playing
+            if ended:
+                self._next_plot = 0.0  # (the status says paused now: no refresh comes while paused)
         if moved:
             self.ui.latest("replay-scene", self._show)
         if ended:

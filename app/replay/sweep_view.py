@@ -32,6 +32,7 @@ import numpy as np
 import viser
 
 from kuka_core.runs import OpenedRun, RunFileError, open_run
+from kuka_core.sweep.best import ranked, sampled_unstable, verdict
 from kuka_core.sweep.folder import FORMAT, JOURNAL, RUNS, STUDY, StudyFile, read_journal
 from kuka_core.sweep.grid import Axis
 from kuka_core.sweep.study import Study
@@ -205,12 +206,9 @@ class SweepGrid:
         return sorted(k for k, r in self.cells.items() if r.get("diverged"))
 
     def best(self, n: int = BEST_ROWS) -> list[tuple[int, int]]:
-        """Up to n cells whose run did not diverge, by the largest error at the goals, then the
-        rms error (the order of report.html's best runs)."""
-        ok = [(k, r) for k, r in self.cells.items()
-              if not r.get("diverged") and not r.get("error") and r.get("max_goal_error_m") is not None]
-        ok.sort(key=lambda kr: (kr[1]["max_goal_error_m"], kr[1].get("rms_error_m") or 0.0))
-        return [k for k, _ in ok[:n]]
+        """Up to n cells whose run reached its goals, in report.html's order (kuka_core/sweep/best.py:
+        the sampled-control stable ones first, each group by the error at the goals, then rms)."""
+        return [k for k, _ in ranked(self.cells.items(), lambda kr: kr[1])[:n]]
 
     def label(self, cell: tuple[int, int]) -> str:
         """"P = 100, D = 2: 3.1 mm" — a cell as the best-runs dropdown lists it."""
@@ -218,6 +216,8 @@ class SweepGrid:
         r = self.cells.get(cell, {})
         err = r.get("max_goal_error_m")
         tail = "diverged" if r.get("diverged") else "—" if err is None else f"{err * _MM:.3g} mm"
+        if sampled_unstable(r) and not r.get("diverged"):
+            tail += ", unstable (margin ≥ 2)"
         return f"{self.x.name} = {self.xs[i]:g}, {self.y.name} = {self.ys[j]:g}: {tail}"
 
 
@@ -344,7 +344,7 @@ class SweepView:
             self.info.content = "<small>No run at this cell.</small>"
         else:
             how = (f"diverged at {r.get('diverged_at_s') or 0:.3g} s ({r.get('diverged_reason') or '?'})"
-                   if r.get("diverged") else "stable")
+                   if r.get("diverged") else verdict(r))
             err, st = r.get("max_goal_error_m"), r.get("settling_time_s")
             self.info.content = (f"<small>run `{r['run_id']}`: {how}; error at the goals "
                                  f"{'—' if err is None else f'{err * _MM:.3g} mm'}, settling "

@@ -8,6 +8,7 @@ from typing import Any
 
 from .. import progress
 from ..controllers import CONTROLLERS
+from ..sweep.best import ranked_rows, verdict
 from ..sweep.driver import SweepInterrupted, SweepResult, run_sweep
 from ..sweep.errors import SweepError
 from ..sweep.grid import Axis, parse_axis
@@ -163,8 +164,7 @@ def _interrupted(result: SweepResult, out: str) -> str:
 def summary(result: SweepResult, study: Study, args: argparse.Namespace) -> dict[str, Any]:
     """sweep --json: counts, files, throughput and the best runs (the rows are in results.*)."""
     rows = result.table.to_pylist()
-    best = sorted((r for r in rows if not r.get("diverged") and not r.get("error")
-                   and r.get("max_goal_error_m") is not None), key=lambda r: r["max_goal_error_m"])
+    best = ranked_rows(rows)
     return {"out": args.out, "study": study.describe_count(), "runs": result.total, "recorded": len(rows),
             "ran": result.ran, "skipped": result.skipped, "diverged": result.diverged, "failed": result.failed,
             "lost": result.lost, "export_error": result.export_error, "backend": args.backend, "wall_s": result.wall_s,
@@ -180,7 +180,7 @@ def _print(obj: dict[str, Any], result: SweepResult, study: Study) -> None:
     for k, r in enumerate(obj["best"], start=1):
         values = " ".join(f"{n}={_fmt(r.get(n))}" for n in names)
         emit(f"  best {k}: {values}  goal error {r['max_goal_error_m'] * 1e3:.3f} mm · rms "
-             f"{r['rms_error_m'] * 1e3:.3f} mm · max margin {r['max_stability_margin']:.3g} · run {r['run_id']}")
+             f"{r['rms_error_m'] * 1e3:.3f} mm · {verdict(r)} · run {r['run_id']}")
     if obj["files"]:
         emit("wrote " + ", ".join(obj["files"]) + f" and {obj['recorded']} sessions in {obj['out']}/runs/")
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..report import _card, _fig_html, _layout, _mm, _num, _page
+from .best import ranked_rows, sampled_unstable
 from .grid import Axis
 from .study import Study
 
@@ -222,23 +223,26 @@ def _short(values: list[Any]) -> str:
 
 
 def _best_html(rows: list[dict[str, Any]], axes: list[Axis]) -> str:
-    ok = [r for r in rows if not r.get("diverged") and not r.get("error") and r.get("max_goal_error_m") is not None]
-    ok.sort(key=lambda r: (r["max_goal_error_m"], r.get("rms_error_m") or 0.0))
+    ok = ranked_rows(rows)
     names = [a.name for a in axes]
     head = "".join(f'<th class="num">{html.escape(n)}</th>' for n in [*names, "goal error mm", "rms mm",
-                                                                      "settling s", "max margin"])
+                                                                      "settling s", "max margin", "saturated s"])
     body = []
     for r in ok[:BEST_ROWS]:
         cells = [_fmt(r.get(n)) for n in names] + [_mm(r["max_goal_error_m"]), _mm(r.get("rms_error_m")),
                                                    _num(r.get("settling_time_s"), ".3f"),
-                                                   _num(r.get("max_stability_margin"), ".3g")]
+                                                   _num(r.get("max_stability_margin"), ".3g")
+                                                   + (" ✕ ≥ 2" if sampled_unstable(r) else ""),
+                                                   _num(r.get("saturation_time_s"), ".2f")]
         cmd = f"kuka-lab run --session runs/{r['run_id']}/session.json"
         body.append("<tr>" + "".join(f'<td class="num">{html.escape(c)}</td>' for c in cells)
                     + f"<td><code>{html.escape(cmd)}</code></td></tr>")
     if not body:
         return "<p>No run reached its goals without diverging.</p>"
     return (f'<div class="scroll"><table class="wide"><tr>{head}<th>re-run</th></tr>{"".join(body)}</table></div>'
-            + _caption("Sorted by the largest error at the goals, then the rms tracking error. Each run's "
+            + _caption("The runs that stayed sampled-control stable (largest margin < 2) first, then those "
+                       "whose margin reached 2 (✕: their torques chatter at the limits, not gains to pick); each "
+                       "group sorted by the largest error at the goals, then the rms tracking error. Each run's "
                        "session.json re-runs it bit for bit (paths relative to the results folder)."))
 
 

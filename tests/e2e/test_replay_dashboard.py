@@ -81,6 +81,10 @@ def test_an_uploaded_zip_is_replayed_from_its_log_and_back_to_live_resumes(page,
     # Play runs the clock; Back to live resumes the live run where it was.
     page.get_by_role("button", name="Play").click()
     wait_until(lambda: dash.replay.clock.time > 1.4, page, what="the replay playing")
+    # At the end the clock stops and the status says so, although no 10 Hz refresh comes while
+    # paused (the last frame's refresh could fall inside the 0.1 s after the one before: "playing").
+    wait_until(lambda: not dash.replay.clock.playing, page, what="the replay at its end")
+    page.get_by_test_id("kuka-status").filter(has_text="(paused)").wait_for(timeout=5000)
     t_live = float(dash.loop.snapshot()["t"])
     page.get_by_role("button", name="Back to live").click()
     wait_until(lambda: not dash.replay.active and not dash.loop.paused, page, what="back to live")
