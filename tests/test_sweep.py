@@ -290,3 +290,41 @@ def test_one_axis_of_more_than_a_million_values_is_refused_before_it_is_made():
     with pytest.raises(SweepError) as exc:
         parse_axis("P=1:2:1000001")
     assert "1,000,001 values on one axis" in str(exc.value) and "n ≤ 1,000,000" in str(exc.value)
+
+
+def _listener(reply: bytes):
+    """A TCP server on a free loopback port that answers every connection with `reply`."""
+    import socket
+    import threading
+
+    srv = socket.create_server(("127.0.0.1", 0))
+
+    def serve() -> None:
+        while True:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            with conn:
+                conn.recv(64)
+                conn.sendall(reply)
+
+    threading.Thread(target=serve, daemon=True).start()
+    return srv
+
+
+def test_a_ray_address_where_something_else_listens_is_refused_at_once():
+    """ray.init waits forever on a port where a web server listens (a dashboard's, say): the
+    address must be a gRPC server, which answers HTTP/2's preface with a SETTINGS frame."""
+    from kuka_core.sweep.backends import check_ray_address
+    from kuka_core.sweep.errors import SweepError
+
+    web = _listener(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n")
+    grpc_like = _listener(bytes([0, 0, 0, 4, 0, 0, 0, 0, 0]))  # an empty SETTINGS frame, as a gRPC server sends
+    try:
+        with pytest.raises(SweepError, match="not a Ray cluster"):
+            check_ray_address(f"127.0.0.1:{web.getsockname()[1]}")
+        check_ray_address(f"127.0.0.1:{grpc_like.getsockname()[1]}")  # (no error: ray.init may try it)
+    finally:
+        web.close()
+        grpc_like.close()

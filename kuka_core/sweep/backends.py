@@ -23,7 +23,9 @@ from .errors import SweepError
 from .worker import Payload, init_worker, run_in_worker, run_payload
 
 AHEAD = 2  # runs submitted per worker beyond the one it runs: keeps every worker busy between results
-RAY_CONNECT_TIMEOUT_S = 5.0  # how long a Ray address may take to accept a TCP connection [s]
+RAY_CONNECT_TIMEOUT_S = 5.0  # how long a Ray address may take to accept a TCP connection and answer [s]
+# HTTP/2's client connection preface and an empty SETTINGS frame (RFC 9113 §3.4, §6.5)
+H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
 
 
 class WorkerLost(SweepError):
@@ -168,8 +170,9 @@ class RayCluster(Backend):
 
 
 def check_ray_address(address: str) -> None:
-    """SweepError unless something accepts a TCP connection at `address` within
-    RAY_CONNECT_TIMEOUT_S (ray.init itself retries for minutes against a silent address)."""
+    """SweepError unless a gRPC server (Ray's GCS or Ray Client) answers at `address` within
+    RAY_CONNECT_TIMEOUT_S (ray.init itself retries for minutes against a silent address, and
+    waits forever on a port where something else listens)."""
     parts = urlsplit(address if "://" in address else f"ray-gcs://{address}")
     try:
         host, port = parts.hostname, parts.port
@@ -179,13 +182,26 @@ def check_ray_address(address: str) -> None:
         raise SweepError(f"--address {address!r} is not a Ray address; give HOST:PORT (the head's, e.g. "
                          f"127.0.0.1:6379), ray://HOST:10001, or auto")
     try:
-        with socket.create_connection((host, port), timeout=RAY_CONNECT_TIMEOUT_S):
-            pass
+        with socket.create_connection((host, port), timeout=RAY_CONNECT_TIMEOUT_S) as sock:
+            # Ray's GCS and Ray Client are gRPC servers: HTTP/2, which answers a client's
+            # connection preface with its own SETTINGS frame (type 4) at once. Anything else
+            # that listens there (a web server, a proxy) would leave ray.init waiting forever.
+            sock.settimeout(RAY_CONNECT_TIMEOUT_S)
+            sock.sendall(H2_PREFACE)
+            head = b""
+            while len(head) < 9:
+                chunk = sock.recv(9 - len(head))
+                if not chunk:
+                    break
+                head += chunk
     except OSError as exc:
         reason = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc)).lower()
         raise SweepError(f"the Ray cluster at {address} does not answer ({reason}); start one with "
                          f"`ray start --head` and pass the address it prints, or leave out --address to "
                          f"start a local Ray") from None
+    if len(head) < 9 or head[3] != 0x04:
+        raise SweepError(f"something listens at {address} but it is not a Ray cluster (no gRPC server answers "
+                         f"there); give the address `ray start --head` prints (the GCS port, 6379 by default)")
 
 
 def _first_line(exc: BaseException) -> str:
