@@ -13,12 +13,16 @@ goals and due times recovered from the scenario's events (`timeline`). What the 
 say — the stability margin, why a run stopped — comes from the export's run.json when it
 has one (exports since this version), else it is unknown (None).
 
-Every refusal is one `RunFileError` sentence naming the file: a zip that is not a run, a
-truncated or damaged log, a log that disagrees with its session (its rows, its robot), a
-zip bomb (the members' declared sizes are checked against a cap before anything is
-decompressed, and reads stop at the cap), a member name pointing outside the archive, a
-robot this kuka-lab does not have, a file over the size cap. Zip members are read in
-memory: nothing is ever extracted to disk.
+Every refusal is one `RunFileError` sentence naming the file and saying what to do: a zip
+that is not a run, a truncated or damaged log, a log that disagrees with its session (its
+rows, its robot), a zip bomb (the number of members the zip's end record declares is
+checked before zipfile reads its directory, the members' declared sizes against a cap before
+anything is decompressed, reads stop at the cap, and each array of log.npz must hold the
+bytes its header declares before numpy allocates them), a member name pointing outside the
+archive or a member that is a symbolic link, a robot this kuka-lab does not have, a file
+over the size cap. Zip members are read in memory: nothing is ever extracted to disk. A log
+with fewer rows than its session runs is opened (a run stopped early: diverged, its code
+failed, or interrupted) with a warning that says where it stops.
 """
 
 from __future__ import annotations
@@ -26,12 +30,13 @@ from __future__ import annotations
 import io
 import json
 import math
+import stat
 import zipfile
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 import numpy as np
 
@@ -52,6 +57,8 @@ MAX_ZIP_MEMBERS = 64  # an export holds six files; a zip with many more is not o
 FK_TOL_M = 1e-6  # the logged end-effector position is the plant's FK of the logged q [m]
 LOG_FIELDS = ("t", *LOG_VECTORS, "saturated", "at_limit")
 _FLAGS = ("saturated", "at_limit")
+_REEXPORT = "open the files kuka-lab wrote (the dashboard's Export, or a run --out folder zipped as it is)"
+_NOT_THIS = "the log is not this session's: open the session.json and the log that were exported together"
 
 Kind = Literal["zip", "folder", "session"]
 
@@ -133,22 +140,53 @@ def _folder_reader(folder: Path, cap: int) -> Reader:
     return read
 
 
+def _too_many(n: int, where: str) -> RunFileError:
+    return RunFileError(f"{where} has {n} members, more than the {MAX_ZIP_MEMBERS} a run's export can have, so it "
+                        f"is not a kuka-lab run: {_REEXPORT}")
+
+
+def _zip_file(f: str | Path | IO[bytes], where: str) -> zipfile.ZipFile:
+    """`zipfile.ZipFile(f)` after checking the member count its end record declares:
+    zipfile reads its whole central directory at once (≈ 600 B of memory and ~6 µs per member:
+    a 200 MB upload of empty members would take ~1.5 GB and seconds of the GIL), so a zip
+    with far more members than an export is refused before that."""
+    try:
+        if isinstance(f, (str, Path)):
+            with open(f, "rb") as fp:
+                end = zipfile._EndRecData(fp)  # type: ignore[attr-defined]  # (private, in every CPython 3)
+        else:
+            end = zipfile._EndRecData(f)  # type: ignore[attr-defined]
+            f.seek(0)
+        declared = None if end is None else int(end[zipfile._ECD_ENTRIES_TOTAL])  # type: ignore[attr-defined]
+    except (AttributeError, IndexError, TypeError, ValueError):
+        declared = None  # (another zipfile: its own parse below, then the count check after it)
+    except OSError as exc:
+        raise RunFileError(f"cannot read {where}: {exc.strerror or exc}") from None
+    if declared is not None and declared > MAX_ZIP_MEMBERS:
+        raise _too_many(declared, where)
+    return zipfile.ZipFile(f)
+
+
 def _check_members(zf: zipfile.ZipFile, where: str, cap: int) -> list[zipfile.ZipInfo]:
     """The zip's members after the checks that need no decompression: their number, their
-    names (none may point outside the archive), their declared total size (a zip bomb)."""
+    names (none may point outside the archive), their kind (no symbolic link), their
+    declared total size (a zip bomb)."""
     infos = zf.infolist()
     if len(infos) > MAX_ZIP_MEMBERS:
-        raise RunFileError(f"{where} has {len(infos)} members, more than the {MAX_ZIP_MEMBERS} a run's export can "
-                           f"have: not a kuka-lab run")
+        raise _too_many(len(infos), where)
     for info in infos:
         name = info.filename
         parts = PurePosixPath(name.replace("\\", "/")).parts
         if name.startswith(("/", "\\")) or ".." in parts or (parts and ":" in parts[0]):
-            raise RunFileError(f"{where} has a member named {name!r}, which points outside the archive: refusing it")
+            raise RunFileError(f"{where} has a member named {name!r}, which points outside the archive: refusing "
+                               f"it; {_REEXPORT}")
+        if stat.S_ISLNK(info.external_attr >> 16):  # (unzip would make it a link; an export never has one)
+            raise RunFileError(f"{where} has a member {name!r} that is a symbolic link, which a run's export never "
+                               f"has: refusing it; {_REEXPORT}")
     total = sum(i.file_size for i in infos)
     if total > cap:
-        raise RunFileError(f"{where} would unpack to {_mb(total)}, over the {_mb(cap)} cap (a zip bomb?): "
-                           f"refusing it")
+        raise RunFileError(f"{where} would unpack to {_mb(total)}, over the {_mb(cap)} cap (a zip bomb?): refusing "
+                           f"it; {_REEXPORT}, or a large run's folder with kuka-lab serve --open DIR")
     return infos
 
 
@@ -221,7 +259,9 @@ def _open_session_file(path: Path, cap: int) -> OpenedRun:
 def _open_zip(path: Path, cap: int) -> OpenedRun:
     where = str(path)
     try:
-        zf = zipfile.ZipFile(path)
+        zf = _zip_file(path, where)
+    except RunFileError:
+        raise
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
         raise RunFileError(f"{where} is not a readable zip file ({exc})") from None
     with zf:
@@ -269,7 +309,7 @@ def _parse_session(data: bytes, where: str) -> Session:
         robot = (raw.get("scenario") or {}).get("robot", "iiwa14") if isinstance(raw.get("scenario"), dict) else None
         if isinstance(robot, str) and robot not in ROBOTS:
             raise RunFileError(f"{where} is a run of the robot {robot!r}, which this kuka-lab does not have "
-                               f"(it has: {', '.join(ROBOTS)})")
+                               f"(it has: {', '.join(ROBOTS)}): open it with the kuka-lab that recorded it")
     try:
         return parse_session(raw, f"session.json in {where}")
     except SessionError as exc:
@@ -292,8 +332,9 @@ def _run_json(data: bytes | None) -> dict[str, Any] | None:
 def _npz_arrays(data: bytes, where: str, cap: int) -> dict[str, np.ndarray]:
     buf = io.BytesIO(data)
     try:
-        with zipfile.ZipFile(buf) as zf:  # a .npz is a zip: the same bomb checks first
-            _check_members(zf, where, cap)
+        with _zip_file(buf, where) as zf:  # a .npz is a zip: the same bomb checks first
+            for info in _check_members(zf, where, cap):
+                _check_npy_header(zf, info, where)
         buf.seek(0)
         with np.load(buf, allow_pickle=False) as npz:
             missing = [k for k in LOG_FIELDS if k not in npz.files]
@@ -304,6 +345,34 @@ def _npz_arrays(data: bytes, where: str, cap: int) -> dict[str, np.ndarray]:
         raise
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
         raise RunFileError(f"{where} is truncated or damaged ({exc})") from None
+
+
+def _check_npy_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> None:
+    """An array of the .npz holds the bytes its header declares, and numbers: numpy
+    allocates shape × itemsize from the header before it reads (a 100-byte member can ask
+    for 80 GB), and a text or structured array is no log's."""
+    from numpy.lib import format as npy
+
+    if not info.filename.endswith(".npy"):
+        return
+    key = info.filename[:-4]
+    try:
+        with zf.open(info) as f:
+            version = npy.read_magic(f)
+            read_header = {(1, 0): npy.read_array_header_1_0, (2, 0): npy.read_array_header_2_0}.get(version)
+            if read_header is None:
+                raise ValueError(f"npy format version {version}")
+            shape, _, dtype = read_header(f)
+            header = f.tell()
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, SyntaxError) as exc:
+        raise RunFileError(f"{where} is truncated or damaged ({key}: {exc})") from None
+    if dtype.kind not in "biuf" or dtype.fields is not None or dtype.subdtype is not None:
+        raise RunFileError(f"{where} is not a kuka-lab log: its {key} holds {dtype} values, not numbers")
+    declared = math.prod(shape) * dtype.itemsize
+    if declared > info.file_size - header:
+        raise RunFileError(f"{where} is truncated or damaged: its {key} declares {_mb(declared)} of data "
+                           f"({'×'.join(map(str, shape))} {dtype}) but holds {_mb(max(info.file_size - header, 0))}; "
+                           f"{_REEXPORT}")
 
 
 def _csv_arrays(data: bytes, where: str) -> dict[str, np.ndarray]:
@@ -361,7 +430,7 @@ def _check_log(arrays: dict[str, np.ndarray], session: Session, where: str) -> L
         if a.shape != expected:
             if key == "q" and a.ndim == 2 and a.shape[0] == rows:
                 raise RunFileError(f"{where} has {a.shape[1]} joints, but its session's robot {scenario.robot} has "
-                                   f"{n}: the log is not this session's")
+                                   f"{n}: {_NOT_THIS}")
             raise RunFileError(f"{where} is inconsistent: {key} has shape {a.shape}, expected {expected}")
         if key not in _FLAGS and not np.all(np.isfinite(a)):
             bad = int(np.flatnonzero(~np.all(np.isfinite(a.reshape(rows, -1)), axis=1))[0])
@@ -423,7 +492,7 @@ def _check_session_match(arrays: dict[str, np.ndarray], robot: Robot, session: S
     expected = _expected_rows(session)
     if rows > expected + 1:
         raise RunFileError(f"{where} has {rows} rows, more than the {expected} ticks its session runs "
-                           f"({sc.total_time():g} s at dt {dt * 1e3:g} ms): the log is not this session's")
+                           f"({sc.total_time():g} s at dt {dt * 1e3:g} ms): {_NOT_THIS}")
 
 
 # -- metrics -------------------------------------------------------------------------------
@@ -476,6 +545,12 @@ def _opened(source: Path, kind: Kind, name: str, session: Session, log: Log,
     if stopped and reason is None:
         warnings.append(f"the log stops at t = {stopped_at or 0.0:.3f} s, before the session's end at "
                         f"{sc.total_time():g} s: the run was stopped (diverged, or its controller failed)")
+    elif not stopped and not complete:  # run.json says it was not stopped, yet the log is short
+        stopped_at = float(t[-1]) if len(t) else 0.0
+        warnings.append(f"the log has {len(t)} of the {_expected_rows(session)} rows its session runs (it stops at "
+                        f"t = {stopped_at:.3f} s of {sc.total_time():g} s) though its run.json says the run was not "
+                        f"stopped: it was interrupted, or the log was cut short, and what you see ends there; open "
+                        f"the complete export to see the whole run")
     return OpenedRun(source=source, kind=kind, name=name, session=session, log=log, metrics=metrics,
                      diverged=stopped, stopped_at_s=stopped_at, stop_reason=reason, warnings=warnings,
                      run_json=run_json)

@@ -429,7 +429,7 @@ class Replay:
         last = [e for e in self._events if e.t <= m.t + 1e-12]
         event = (f"<b>last event</b> t = {last[-1].t:.3f} s {last[-1].kind}: {last[-1].text}" if last
                  else "<b>last event</b> none yet")
-        ending = "complete" if not run.diverged else f"stopped at {run.stopped_at_s or 0.0:.3f} s"
+        ending = "complete" if run.stopped_at_s is None else f"stopped at {run.stopped_at_s:.3f} s"
         return [f"<b>t</b> {m.t:7.3f} s of {rec.duration:.3f} s &nbsp; <b>replay of {rec.name}</b> ({state})",
                 (f"<b>{run.label}</b> @ {1.0 / run.dt:,.0f} Hz on {run.scenario.robot} · recorded, {ending}; "
                  "nothing is re-simulated"),

@@ -6,8 +6,9 @@ the transfer's first message (which declares the file's size) after viser's own:
 over the cap is dropped there (its buffered state removed, so the parts that follow are
 ignored) and the tab is told in one sentence — the bytes never accumulate. The callback
 checks the size again (a client that lied about it). The bytes are then written to a
-private temporary folder and read by `kuka_core.runs.open_run` (the same caps and checks as
-a file on disk; nothing is extracted: a zip's members are read in memory).
+private temporary folder (removed after) and read by `kuka_core.runs.open_run` (the same caps
+and checks as a file on disk; nothing is extracted: a zip's members are read in memory); a
+refusal names the upload by the name the browser gave, not by its temporary copy.
 """
 
 from __future__ import annotations
@@ -66,12 +67,18 @@ def open_uploaded(name: str, content: bytes, cap: int = UPLOAD_CAP_BYTES) -> Ope
         raise RunFileError(too_big(name, len(content), cap))
     if not content:
         raise RunFileError(f"{name} is empty: not a kuka-lab run")
-    safe = PurePosixPath(name.replace("\\", "/")).name or "upload"
+    safe = PurePosixPath(name.replace("\\", "/")).name
+    safe = safe if safe not in ("", ".", "..") else "upload"  # (the browser's name: never a path out of the folder)
     folder = Path(tempfile.mkdtemp(prefix="kuka-lab-upload-"))
+    path = folder / safe
     try:
-        path = folder / safe
         path.write_bytes(content)
         run = open_run(path, max_bytes=cap * 4)  # (a zip's content may unpack to more than its size)
+    except OSError as exc:
+        raise RunFileError(f"cannot keep {name} in a temporary folder to open it ({exc.strerror or exc}): free some "
+                           f"space in {tempfile.gettempdir()}, or open it with kuka-lab serve --open PATH") from None
+    except RunFileError as exc:  # its sentence names the upload as the user knows it, not the temporary copy
+        raise RunFileError(str(exc).replace(str(path), name).replace(str(folder), name)) from None
     finally:
         with contextlib.suppress(OSError):
             shutil.rmtree(folder)
