@@ -448,6 +448,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_
         dash.replay.open_run(run)
         print(f"  opened {run.name} ({run.label} on {run.session.scenario.robot}, {len(run.log)} rows): "
               f"replaying it (Replay tab; Back to live returns)", flush=True)
+        for w in run.warnings:  # (what an upload shows as a warning card: no tab is open yet)
+            print(f"kuka-lab: warning: {run.name}: {w}", file=sys.stderr, flush=True)
     print(f"kuka-lab dashboard: {dash.url}   (robot {robot}; Ctrl-C to stop)", flush=True)
     for label, f in dash.user_files.files.items():
         print(f"  your controller {label}: {f.path} (reloads when you save it)", flush=True)

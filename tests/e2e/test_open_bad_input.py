@@ -349,3 +349,30 @@ def test_serve_open_with_bad_input_exits_2_with_one_sentence(valid, tmp_path, ca
     assert re.search(REFUSED[case].replace(f"{case}.zip", re.escape(str(path))), lines[0]), lines[0]
     assert "kuka-lab dashboard:" not in done.stdout  # refused before the server started
     assert not canary.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["bad"]
+
+
+def test_serve_open_with_a_short_log_opens_it_and_prints_the_warning_once(valid, tmp_path):
+    path = bad_file("rows_fewer", valid["folder"], tmp_path, tmp_path / "canary.txt")
+    done = kuka_lab("serve", "--port", str(free_port()), "--open", str(path), "--run-seconds", "1")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.count("opened rows_fewer (pd on iiwa14, 800 rows)") == 1
+    warnings = [ln for ln in done.stderr.splitlines() if ln.startswith("kuka-lab: warning: rows_fewer: ")]
+    assert len(warnings) == 1 and "the log has 800 of the 1600 rows its session runs" in warnings[0]
+    assert "Traceback" not in done.stderr
+
+
+def test_a_zip_declaring_more_members_than_an_export_is_refused_before_zipfile_reads_its_directory(
+        valid, tmp_path, monkeypatch):
+    """zipfile reads a zip's whole directory when it opens it (a 178 MB zip of 2 million
+    empty members: +1.2 GB and 45 s, under the 200 MB upload cap); the end record's count
+    is checked first, so that read never starts for such a zip, and still does for an export."""
+    from kuka_core.runs import RunFileError, open_run
+
+    path = bad_file("bomb_members", valid["folder"], tmp_path, tmp_path / "canary.txt")
+    reads = []
+    real = zipfile.ZipFile._RealGetContents  # type: ignore[attr-defined]
+    monkeypatch.setattr(zipfile.ZipFile, "_RealGetContents", lambda self: (reads.append(self.filename), real(self)))
+    with pytest.raises(RunFileError, match="has 100001 members, more than the 64"):
+        open_run(path)
+    assert reads == []
+    assert open_run(valid["zip"]).name == "pd" and reads[0] == str(valid["zip"])  # (then log.npz's, in memory)
