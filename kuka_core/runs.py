@@ -367,7 +367,7 @@ def _check_npy_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) ->
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, SyntaxError) as exc:
         raise RunFileError(f"{where} is truncated or damaged ({key}: {exc})") from None
     if dtype.kind not in "biuf" or dtype.fields is not None or dtype.subdtype is not None:
-        raise RunFileError(f"{where} is not a kuka-lab log: its {key} holds {dtype} values, not numbers")
+        raise RunFileError(f"{where} is not a kuka-lab log: its {key} holds {dtype} values, not numbers; {_REEXPORT}")
     declared = math.prod(shape) * dtype.itemsize
     if declared > info.file_size - header:
         raise RunFileError(f"{where} is truncated or damaged: its {key} declares {_mb(declared)} of data "

@@ -1,6 +1,6 @@
 """Bad input given to the dashboard's *Open run* (issue 18, item 6), in a browser: a zip bomb
 (a member of 10 GB of zeros, 100 000 members, a bomb inside log.npz, an array header that
-declares 80 GB), path-traversal member names (`../../evil.txt`, an absolute path, a symbolic
+declares 80 GB), a log of text, path-traversal member names (`../../evil.txt`, an absolute path, a symbolic
 link), a session of a robot the server does not have, and a log that disagrees with its
 session (more rows, fewer rows, another number of joints).
 
@@ -161,6 +161,8 @@ def bad_file(case: str, valid: Path, out: Path, canary: Path) -> Path:
         data = zip_of({"session.json": files["session.json"], "log.npz": inner.getvalue()})
     elif case == "npy_header_bomb":
         data = zip_of({"session.json": files["session.json"], "log.npz": npy_header_bomb(arrays)})
+    elif case == "text_log":  # the times as text: numpy reads it, no arithmetic takes it
+        data = zip_of({**files, "log.npz": npz_of({**arrays, "t": arrays["t"].astype(str)})})
     elif case == "traversal":
         data = zip_of({**files, "../../evil.txt": b"owned"})
     elif case == "absolute":
@@ -196,6 +198,7 @@ REFUSED = {
                     r"kuka-lab run: open the files kuka-lab wrote",
     "bomb_in_npz": r"log.npz in bomb_in_npz.zip would unpack to 2.15 GB, over the (800.0 MB|2.00 GB) cap \(a zip bomb\?\)",
     "npy_header_bomb": r"log.npz in npy_header_bomb.zip is truncated or damaged: its t declares 80.00 GB of data",
+    "text_log": r"log.npz in text_log.zip is not a kuka-lab log: its t holds <U\d+ values, not numbers; open the files",
     "traversal": r"traversal.zip has a member named '../../evil.txt', which points outside the archive: refusing it; "
                  r"open the files kuka-lab wrote",
     "absolute": r"absolute.zip has a member named '/.*/canary.txt', which points outside the archive: refusing it",
