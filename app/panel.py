@@ -73,6 +73,9 @@ class ControlPanel:
         self.notices = Notices(server, self.ui, lambda: loop.runner.controller.name)
         self.codes = dict(loop.settings.user_code)  # the UI's copy of the user's files (watcher thread updates it)
         self._reset_check: tuple[int, viser.ClientHandle | None] | None = None
+        # True while a recorded run owns the status line (server.py sets it to the replay's state): a
+        # live status queued just before a replay entered must not overwrite "replay of NAME".
+        self.status_taken: Callable[[], bool] = lambda: False
         install_client_hooks(server)
         gui = server.gui
         s = loop.settings
@@ -302,7 +305,7 @@ class ControlPanel:
 
         def on_loop() -> None:
             html = status_html(st, len(self.server.get_clients()))
-            if html != self.status.content:
+            if html != self.status.content and not self.status_taken():
                 self.status.content = html
             self._check_reset()
             self.code.update(controller)

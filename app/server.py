@@ -155,6 +155,7 @@ class Dashboard:
         for k, goal in enumerate(self.goals):
             goals_panel.show(k, goal.position, True)
         self.replay = Replay(self, self.panel.runs_tab, self.panel.notices, self.panel.status)  # the Runs tab
+        self.panel.status_taken = lambda: self.replay.active
         self.sweeps: list[SweepView] = []  # sweeps opened with serve --open
         self.user_files.on_reload.append(self._user_code_reloaded)
         self.user_files.on_error.append(lambda label, message: self.panel.notify("error", message))

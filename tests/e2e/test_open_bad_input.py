@@ -379,3 +379,16 @@ def test_a_zip_declaring_more_members_than_an_export_is_refused_before_zipfile_r
         open_run(path)
     assert reads == []
     assert open_run(valid["zip"]).name == "pd" and reads[0] == str(valid["zip"])  # (then log.npz's, in memory)
+
+
+def test_a_live_status_queued_as_a_replay_enters_does_not_overwrite_the_replay_status(dash, valid):
+    """The flake this file found under load: the UI thread queued the live status line, the
+    replay entered and wrote "replay of pd", then the queued live line overwrote it (a paused
+    replay does not rewrite it)."""
+    dash.replay.open_path(valid["zip"])
+    wait_until(lambda: dash.replay.active and "replay of pd" in dash.panel.status.content, what="the replay")
+    done = []
+    dash.panel.update_status(dash.loop.status())  # what the UI thread queues for the live run
+    dash.ui.call(done.append, True)  # (runs after it on viser's event loop)
+    wait_until(lambda: done, what="the queued writes")
+    assert "replay of pd" in dash.panel.status.content and "RTF" not in dash.panel.status.content
