@@ -131,6 +131,7 @@ class Dashboard:
         for k, goal in enumerate(self.goals):
             goals_panel.show(k, goal.position, True)
         self.replay = Replay(self, self.panel.runs_tab, self.panel.notices, self.panel.status)  # the Runs tab
+        self.panel.status_taken = lambda: self.replay.active
         self.sweeps: list[SweepView] = []  # sweeps opened with serve --open
         self.user_files.on_reload.append(self._user_code_reloaded)
         self.user_files.on_error.append(lambda label, message: self.panel.notify("error", message))
@@ -424,6 +425,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, robot: str = "iiwa14", run_
         dash.replay.open_run(run)
         print(f"  opened {run.name} ({run.label} on {run.session.scenario.robot}, {len(run.log)} rows): "
               f"replaying it (Replay tab; Back to live returns)", flush=True)
+        for w in run.warnings:  # (what an upload shows as a warning card: no tab is open yet)
+            print(f"kuka-lab: warning: {run.name}: {w}", file=sys.stderr, flush=True)
     print(f"kuka-lab dashboard: {dash.url}   (robot {robot}; Ctrl-C to stop)", flush=True)
     for label, f in dash.user_files.files.items():
         print(f"  your controller {label}: {f.path} (reloads when you save it)", flush=True)
