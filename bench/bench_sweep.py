@@ -14,8 +14,8 @@ folder (journal, sessions, Parquet, CSV and report included).
     the process itself spent, so the other load on a shared machine counts less than in wall
     time): the whole run as a worker does it
     (`worker.run_payload`: decode, Runner, run, metrics, session.json, row) against the ticks
-    alone (`Engine.run` in a second pass over the same runs with the margin updates off: one block
-    per run);
+    alone (`Engine.run` of the same run done again at once with the margin updates off: one
+    block per run), medians over the runs;
     the rest split into setup (Runner construction: models, plan, IK), the margin updates
     (the compiled engine takes them inside its blocks), and the rest (the block loop,
     metrics, session, row). Issue target: ≤ 5 ms.
@@ -99,12 +99,13 @@ def throughput(n: int, repeats: int) -> dict[str, Any]:
 
 
 def overhead(n: int) -> dict[str, Any]:
-    """Per-run CPU time of `worker.run_payload` beyond the ticks themselves, in two passes
-    over the same runs: (A) as a sweep runs them, timing the engine's blocks (the ticks and
-    the stability margins the compiled engine takes inside them) and Runner construction;
-    (B) the same runs with every margin update switched off, timing the engine's blocks:
-    the ticks alone. Overhead = whole(A) − ticks(B); the margins = engine(A) − ticks(B)
-    plus the margin updates made in Python in (A)."""
+    """Per-run CPU time of `worker.run_payload` beyond the ticks themselves. Each run is done
+    twice, back to back: (A) as a sweep runs it, timing the engine's blocks (the ticks and the
+    stability margins the compiled engine takes inside them) and Runner construction; (B) with
+    every margin update switched off, timing the engine's block: the ticks alone. Medians over
+    the runs (the machine may be shared: a difference of two 40 ms figures is sensitive to
+    what else runs). Overhead = whole(A) − ticks(B); the margins = engine(A) − ticks(B) plus
+    the margin updates made in Python in (A)."""
     from kuka_core import engines, runner
     from kuka_core.sweep.ids import canonical_json
     from kuka_core.sweep.study import jobs
@@ -126,41 +127,46 @@ def overhead(n: int) -> dict[str, Any]:
         setattr(cls, name, timed)
         return original
 
-    def timed_pass(payloads: list[Any]) -> tuple[float, dict[str, float]]:
+    def timed_run(p: Any) -> dict[str, float]:
         spent.update(engine=0.0, py_margin=0.0, setup=0.0)
         t0 = time.process_time()
-        for p in payloads:
-            row = run_payload(p)["row"]
-            assert row["error"] is None and not row["diverged"]
-        return (time.process_time() - t0) / len(payloads), {k: v / len(payloads) for k, v in spent.items()}
+        row = run_payload(p)["row"]
+        assert row["error"] is None and not row["diverged"]
+        return {"whole": time.process_time() - t0, **spent}
 
     patched = [(engines.NativeEngine, "run", wrap(engines.NativeEngine, "run", "engine")),
                (engines.PythonEngine, "run", wrap(engines.PythonEngine, "run", "engine")),
                (runner.Runner, "_update_margin", wrap(runner.Runner, "_update_margin", "py_margin")),
                (runner.Runner, "__init__", wrap(runner.Runner, "__init__", "setup"))]
+    every, with_margins = runner.MARGIN_EVERY_S, runner.Runner._update_margin
+    a_runs: list[dict[str, float]] = []
+    b_runs: list[dict[str, float]] = []
     try:
         payloads = [(j.index, j.run_id, canonical_json(j.scenario), msgspec.json.encode(j.varied))
                     for j in jobs(study(n + 1))]
         run_payload(payloads[0])  # warm: robot loaded, modules imported (a worker's state after its first run)
-        whole, a = timed_pass(payloads[1:])
-        # (B): no margin anywhere: one update per 1e9 s (none after t = 0, which is a no-op),
-        # so a run is one engine block of ticks only
-        every = runner.MARGIN_EVERY_S
-        runner.MARGIN_EVERY_S = 1e9
-        runner.Runner._update_margin = lambda self: None  # type: ignore[method-assign]
-        try:
-            _, b = timed_pass(payloads[1:])
-        finally:
-            runner.MARGIN_EVERY_S = every
+        for p in payloads[1:]:
+            a_runs.append(timed_run(p))
+            # (B): no margin anywhere: one update per 1e9 s (none after t = 0, which is a
+            # no-op), so the run is one engine block of ticks only
+            runner.MARGIN_EVERY_S = 1e9
+            runner.Runner._update_margin = lambda self: None  # type: ignore[method-assign]
+            try:
+                b_runs.append(timed_run(p))
+            finally:
+                runner.MARGIN_EVERY_S = every
+                runner.Runner._update_margin = with_margins  # type: ignore[method-assign]
     finally:
         for cls, name, original in patched:
             setattr(cls, name, original)
-    ticks = b["engine"]
-    margins = a["engine"] - ticks + a["py_margin"]
-    return {"runs": n, "whole_ms": whole * 1e3, "ticks_ms": ticks * 1e3,
-            "overhead_beyond_ticks_ms": (whole - ticks) * 1e3, "setup_ms": a["setup"] * 1e3,
-            "margin_updates_ms": margins * 1e3,
-            "after_run_ms": (whole - ticks - a["setup"] - margins) * 1e3,
+
+    def med(runs: list[dict[str, float]], key: str) -> float:
+        return statistics.median(r[key] for r in runs) * 1e3
+
+    whole, ticks, setup = med(a_runs, "whole"), med(b_runs, "engine"), med(a_runs, "setup")
+    margins = statistics.median(a["engine"] - b["engine"] + a["py_margin"] for a, b in zip(a_runs, b_runs, strict=True)) * 1e3
+    return {"runs": n, "whole_ms": whole, "ticks_ms": ticks, "overhead_beyond_ticks_ms": whole - ticks,
+            "setup_ms": setup, "margin_updates_ms": margins, "after_run_ms": whole - ticks - setup - margins,
             "load": load()}
 
 
