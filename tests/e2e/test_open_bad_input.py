@@ -56,7 +56,7 @@ def zip_of(members: dict[str, bytes]) -> bytes:
 
 def npz_of(arrays: dict[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]  # (numpy's stub types allow_pickle as **kwds)
     return buf.getvalue()
 
 
@@ -155,8 +155,8 @@ def bad_file(case: str, valid: Path, out: Path, canary: Path) -> Path:
     elif case == "bomb_in_npz":  # the outer zip is small and honest; log.npz inside holds 2 GiB of zeros
         inner = io.BytesIO()
         with zipfile.ZipFile(inner, "w", zipfile.ZIP_DEFLATED) as zf:
-            for k, v in arrays.items():
-                zf.writestr(f"{k}.npy", _npy(v))
+            for key, v in arrays.items():
+                zf.writestr(f"{key}.npy", _npy(v))
             zeros_member(zf, "pad.npy", 2 * GB)
         data = zip_of({"session.json": files["session.json"], "log.npz": inner.getvalue()})
     elif case == "npy_header_bomb":
