@@ -228,7 +228,7 @@ def test_a_run_the_runner_refuses_is_a_row_with_its_error_and_exit_1(tmp_path, c
                             "--grid", "robot=iiwa14-course,panda", "--grid", "rotor_inertia=off,on",
                             "--workers", "0", "--out", str(out), "--json")
     assert code == 1
-    assert err.strip().startswith("kuka-lab: error: 1 runs were refused by the Runner") and "no rotor inertia" in err
+    assert err.strip().startswith("kuka-lab: error: 1 run was refused by the Runner") and "no rotor inertia" in err
     rows = pq.read_table(out / "results.parquet").to_pylist()
     assert [(r["robot"], r["rotor_inertia"], r["error"] is None) for r in rows] == [
         ("iiwa14-course", False, True), ("iiwa14-course", True, True), ("panda", False, True), ("panda", True, False)]

@@ -150,7 +150,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"kuka-lab: error: {result.export_error}", file=sys.stderr)
     if result.failed:
         first = next(e for e in result.table.column("error").to_pylist() if e)
-        print(f"kuka-lab: error: {result.failed} runs were refused by the Runner (their rows have \"error\"); the "
+        print(f"kuka-lab: error: {result.failed} {'run was' if result.failed == 1 else 'runs were'} refused by the Runner (their rows have \"error\"); the "
               f"first: {first}", file=sys.stderr)
     return EXIT_FAILED if (result.lost or result.failed or result.export_error) else EXIT_OK
 
@@ -182,7 +182,7 @@ def _print(obj: dict[str, Any], result: SweepResult, study: Study) -> None:
         emit(f"  best {k}: {values}  goal error {r['max_goal_error_m'] * 1e3:.3f} mm · rms "
              f"{r['rms_error_m'] * 1e3:.3f} mm · {verdict(r)} · run {r['run_id']}")
     if obj["files"]:
-        emit("wrote " + ", ".join(obj["files"]) + f" and {obj['recorded']} sessions in {obj['out']}/runs/")
+        emit("wrote " + ", ".join(obj["files"]) + f" and {obj['recorded']} session{'' if obj['recorded'] == 1 else 's'} in {obj['out']}/runs/")
 
 
 def _fmt(v: Any) -> str:

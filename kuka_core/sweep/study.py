@@ -91,9 +91,10 @@ class Study(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tru
     def describe_count(self) -> str:
         """"4 P × 3 D = 12 runs" (or "200 samples"), for messages."""
         if self.samples is not None:
-            return f"{self.samples:,} samples"
+            return f"{self.samples:,} sample{'' if self.samples == 1 else 's'}"
         parts = [f"{len(a.values):,} {a.name}" for a in self.axes]
-        return (" × ".join(parts) + " = " if parts else "") + f"{self.count():,} runs"
+        n = self.count()
+        return (" × ".join(parts) + " = " if parts else "") + f"{n:,} run{'' if n == 1 else 's'}"
 
 
 @dataclass(frozen=True)
