@@ -143,16 +143,19 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
                 fig.add_trace(go.Contour(x=xv, y=yv, z=raw, contours={"start": MARGIN_BOUND, "end": MARGIN_BOUND,
                                                                        "size": 1, "coloring": "lines"},
                                          line={"color": "rgb(220,40,40)", "width": 3}, showscale=False,
+                                         # (one colour end to end: the legend draws the line red, not a ramp)
+                                         colorscale=[[0.0, "rgb(220,40,40)"], [1.0, "rgb(220,40,40)"]],
                                          hoverinfo="skip", name="margin = 2 (predicted)", showlegend=k == 0),
                               row=r, col=c)
         if what == "margin":
             div = [g for g in group if g.get("diverged")]
             ok = [g for g in group if g.get("diverged") is False]
-            for runs, symbol, name, color in ((div, "x", "diverged (measured)", "rgb(220,40,40)"),
-                                              (ok, "circle-open", "stable (measured)", "#ffffff")):
+            # (a white disc with a dark rim: seen on the heatmap's dark and light cells and in the legend)
+            for runs, symbol, name, color, rim in ((div, "x", "diverged (measured)", "rgb(220,40,40)", "rgb(220,40,40)"),
+                                                   (ok, "circle", "stable (measured)", "#ffffff", "#333333")):
                 fig.add_trace(go.Scatter(x=[g[x.name] for g in runs], y=[g[y.name] for g in runs], mode="markers",
                                          marker={"symbol": symbol, "size": 8, "color": color,
-                                                 "line": {"width": 1.5, "color": color}}, name=name,
+                                                 "line": {"width": 1.5, "color": rim}}, name=name,
                                          showlegend=k == 0, hoverinfo="skip"), row=r, col=c)
         fig.update_xaxes(title_text=x.name, type="log" if x.log else "linear", row=r, col=c)
         fig.update_yaxes(title_text=y.name, type="log" if y.log else "linear", row=r, col=c)
