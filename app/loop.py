@@ -215,7 +215,9 @@ class SimLoop:
                       engine=r.engine, model=r.model_label, rotor_inertia=r.rotor_inertia,
                       rtf=self.real_time_factor(), speed=self.speed if math.isfinite(self.speed) else -1.0,
                       margin=float(margin), saturated=bool(r.sim.flags.saturated), at_limit=bool(r.sim.flags.at_limit),
-                      paused=self.paused, task_running=self.task_running,
+                      # (a stopped run is paused: the sim thread idles from the tick it stopped, and
+                      # `paused` is only set once the lock is released; a reader in between saw both)
+                      paused=self.paused or d is not None, task_running=self.task_running,
                       diverged=None if d is None else d.reason, diverged_at=None if d is None else float(d.t),
                       stopped_by=r.stopped_by, dt_auto=self.settings.dt is None,
                       controller_model=r.scenario.controller_model,

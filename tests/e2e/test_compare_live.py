@@ -28,7 +28,10 @@ def test_the_table_gets_the_live_runs_column_when_its_task_has_finished(page, da
     page.get_by_role("button", name="Back to live").click()
     wait_until(lambda: not dash.replay.active, page, what="back to live")
     table = page.get_by_test_id("kuka-compare")
-    assert "current:" not in table.inner_text()  # no live task yet: the reference alone
+    # No live task yet: the reference alone (the replayed run's column goes with the table
+    # Back to live rewrites, which reaches the browser a moment after the replay ends).
+    wait_until(lambda: "ref 1" in table.inner_text() and "current:" not in table.inner_text(), page,
+               what="the table without the replayed run's column")
     dash.loop.post("settings", {"segment_time": 0.5})
     dash.loop.post("speed", {"speed": 2.0})  # (faster still, the live session to re-run grows long)
     dash.loop.post("run_task")
