@@ -21,6 +21,8 @@
     = the kuka run's logged plan rows (q_des, q̇_des), one thread, the state of every step
     returned (its log). Both trajectories are printed against each other (the same physics).
     Also the engine alone: the same ticks as one `NativeEngine.run` block (no margin updates).
+    A first run (not timed) makes the motion's tables, which the timed runs share as the runs
+    of a sweep do: the plan's rows and the desired ee points they imply.
 
 The machine may be shared: the load average is printed with every section.
 

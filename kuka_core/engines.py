@@ -227,6 +227,22 @@ class NativeEngine(Engine):
         p, v, a = controller.schedule.sample(t)
         return float(self._eng.margin(q=q, dq=dq, p=p, v=v, a=a, dt=dt, eps_q=STIFFNESS_FD_EPS, eps_dq=DAMPING_FD_EPS))
 
+    def _desired_ee_rows(self, controller: Controller, n: int) -> np.ndarray | None:
+        """The block's rows of the desired ee points (x_des, ẋ_des) of a joint-space law's
+        tabulated plan, or None (a task-space law, a plan not tabulated on this grid: the
+        tick computes them). The table is made by the engine with the tick's own code (the
+        same bits) once per motion and arm, and shared by every run of it in this process
+        (`Schedule.derived`): in a sweep over gains, ~0.7 µs of FK and Jacobian per moving
+        tick done once instead of in every run."""
+        sim, schedule = self.sim, controller.schedule
+        if (controller.space != "joint" or schedule is None
+                or not schedule.tabulated(sim.t0, sim.options.dt, sim.steps, n)):
+            return None
+        robot = sim.robot  # (the ee point is kinematics: the plant's joints and ee frame)
+        table = schedule.derived(("desired_ee", str(robot.urdf_path), robot.ee_frame, robot.nq),
+                                 lambda P, V, A: self._eng.desired_ee(p=P, v=V))
+        return None if table is None else table[sim.steps:sim.steps + n]
+
     def run(self, n: int, controller: Controller, force: np.ndarray | None, margin: float,
             chatter_ticks: int, margin_every: int = 0, next_margin: int = 0, margin_dt: float = 0.0) -> TickResult:
         if n < 1 or chatter_ticks < 1:
@@ -242,12 +258,14 @@ class NativeEngine(Engine):
                            state=cols.get("state", np.zeros((log.capacity, 0))), ring=log.ring)
             self._log_id = id(log.t)
         assert controller.schedule is not None, "plan() or hold() first"
-        P, V, A = controller.schedule.samples(sim.t0, sim.options.dt, sim.steps, n)
+        schedule = controller.schedule
+        P, V, A = schedule.samples(sim.t0, sim.options.dt, sim.steps, n)
+        x_des_rows = self._desired_ee_rows(controller, n)
         if margin_every and not self.takes_margins(controller):
             raise ValueError("this law's margins are taken in Python, not inside a block (takes_margins is False)")
         r = eng.run(p=P, v=V, a=A, n=n, log_count=log.count, force=force, margin_unstable=margin >= 2.0,
                     chatter_ticks=chatter_ticks, margin_every=margin_every, next_margin=next_margin,
-                    margin_dt=margin_dt, eps_q=STIFFNESS_FD_EPS, eps_dq=DAMPING_FD_EPS)
+                    margin_dt=margin_dt, eps_q=STIFFNESS_FD_EPS, eps_dq=DAMPING_FD_EPS, x_des_rows=x_des_rows)
         margins = tuple((int(row), float(m), float(t)) for row, m, t in r.margins)
         margin = margins[-1][1] if margins else margin  # (the chatter stop's reason quotes the latest)
         log.count += r.rows

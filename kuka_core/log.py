@@ -28,12 +28,17 @@ class Log:
 
     def __init__(self, n: int, capacity: int, ring: bool = False, n_state: int = 0) -> None:
         self.n, self.capacity, self.ring, self.n_state = n, int(capacity), ring, int(n_state)
-        self.t = np.zeros(self.capacity)
+        # A headless log is read only up to its count (`column`), and every row below it is
+        # written whole (by `append` or the engine), so its arrays start uninitialised: zeroing
+        # 12 000 rows is a 4.6 MB memset per run where a sweep worker reuses freed blocks
+        # (~0.4 ms). A ring (the dashboard) is read by index too: it starts at zero.
+        alloc = np.zeros if ring else np.empty
+        self.t = alloc(self.capacity)
         widths = {**LOG_VECTORS, **({"state": self.n_state} if self.n_state else {})}
-        self.arrays: dict[str, np.ndarray] = {k: np.zeros((self.capacity, n if isinstance(d, str) else d))
+        self.arrays: dict[str, np.ndarray] = {k: alloc((self.capacity, n if isinstance(d, str) else d))
                                               for k, d in widths.items()}
-        self.saturated = np.zeros(self.capacity, dtype=bool)
-        self.at_limit = np.zeros(self.capacity, dtype=bool)
+        self.saturated = alloc(self.capacity, dtype=bool)
+        self.at_limit = alloc(self.capacity, dtype=bool)
         self.count = 0  # ticks appended in total
         # (row from which it holds, margin): rows are absolute tick counts, so a ring keeps
         # the marks of its window only (the last one before it included).

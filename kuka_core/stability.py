@@ -9,8 +9,8 @@ stability exactly when dt·d + dt²·k/2 < 2 (with k, d ≥ 0). For the arm,
     K_eff = −∂τ/∂q,  D_eff = −∂τ/∂q̇,
 
 (k = 0 gives the velocity-only dt·λmax(M⁻¹D_eff)). `stability_margin` takes K_eff and D_eff
-by central finite differences of `compute` (plus the simulator's held gravity compensation
-g(q) where it acts), so it works unchanged for any controller, including a user's own. The
+by central finite differences of `compute` (minus the analytic ∂g/∂q of the simulator's held
+gravity compensation g(q) where it acts), so it works unchanged for any controller, including a user's own. The
 pencil is taken on the symmetric parts (skew parts, e.g. Coriolis, neither damp nor
 stiffen), so for couplings that are far from symmetric it is an estimate.
 
@@ -74,8 +74,12 @@ def damping_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarr
 
 def stiffness_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.ndarray,
                      gravity: Robot | None = None, eps: float = STIFFNESS_FD_EPS) -> np.ndarray:
-    """K_eff = −∂τ/∂q by central differences [N·m/rad] of `controller.compute`, plus the
-    held gravity compensation g(q) of `gravity` (the plant) when the simulator adds it."""
+    """K_eff = −∂τ/∂q [N·m/rad]: central differences of `controller.compute`, minus ∂g/∂q of
+    the held gravity compensation g(q) of `gravity` (the plant) when the simulator adds it,
+    which is Pinocchio's analytic derivative (as in the compiled engine's margin):
+
+        K_eff[:, i] = −(τ(q + eps·e_i, q̇) − τ(q − eps·e_i, q̇)) / 2eps − ∂g/∂q[:, i]
+    """
     n = q.size
     K = np.empty((n, n))
     for i in range(n):
@@ -83,12 +87,9 @@ def stiffness_matrix(controller: Controller, t: float, q: np.ndarray, dq: np.nda
         qm = q.copy()
         qp[i] += eps
         qm[i] -= eps
-        tp = controller.compute(t, qp, dq)
-        tm = controller.compute(t, qm, dq)
-        if gravity is not None:
-            tp = tp + gravity.gravity(qp)
-            tm = tm + gravity.gravity(qm)
-        K[:, i] = -(tp - tm) / (2 * eps)
+        K[:, i] = -(controller.compute(t, qp, dq) - controller.compute(t, qm, dq)) / (2 * eps)
+    if gravity is not None:
+        K -= gravity.gravity_jacobian(q)
     return K
 
 

@@ -8,6 +8,7 @@ Works on any array shape: joint vectors (n,) or ee points (3,).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,6 +80,9 @@ def moving_start(start: np.ndarray, velocity: np.ndarray, end: np.ndarray, durat
 # Tabulated plans by (waypoints, times, tick grid): `Schedule.tabulate`'s, a few kept per process.
 _TABLES: dict[tuple[object, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 _TABLES_KEPT = 4
+# Tables derived from a tabulated (P, V, A) (`Schedule.derived`: the ee points a joint-space
+# plan implies), by (table key, name); dropped with their table.
+_DERIVED: dict[tuple[tuple[object, ...], Hashable], np.ndarray] = {}
 
 
 @dataclass
@@ -99,6 +103,7 @@ class Schedule:
         self._cache_t: float | None = None
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._table: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._table_key: tuple[object, ...] = ()
         self._table_t0, self._table_dt, self._table_n = 0.0, 1.0, 0
         self.points = np.atleast_2d(np.asarray(self.points, dtype=float))
         self.times = np.asarray(self.times, dtype=float).reshape(-1)
@@ -149,9 +154,34 @@ class Schedule:
                 column.flags.writeable = False
             _TABLES[key] = table
             while len(_TABLES) > _TABLES_KEPT:  # (oldest first: dicts keep insertion order)
-                del _TABLES[next(iter(_TABLES))]
-        self._table = table
+                old = next(iter(_TABLES))
+                del _TABLES[old]
+                for k in [k for k in _DERIVED if k[0] == old]:
+                    del _DERIVED[k]
+        self._table, self._table_key = table, key
         self._table_t0, self._table_dt, self._table_n = float(t0), float(dt), int(n)
+
+    def tabulated(self, t0: float, dt: float, k0: int, n: int) -> bool:
+        """Whether the samples at t0 + k·dt, k0 ≤ k < k0 + n, are rows of the table."""
+        return (self._table is not None and t0 == self._table_t0 and dt == self._table_dt
+                and k0 + n <= self._table_n)
+
+    def derived(self, name: Hashable, make: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+                ) -> np.ndarray | None:
+        """A table computed from the tabulated (P, V, A) by `make` (row k from row k), made once
+        and shared read-only like the table itself by every schedule of the same motion and
+        grid, under `name` (which says what `make` computes: the same name, the same table);
+        None when this schedule is not tabulated."""
+        if self._table is None:
+            return None
+        key = (self._table_key, name)
+        out = _DERIVED.get(key)
+        if out is None:
+            out = make(*self._table)
+            out.flags.writeable = False
+            if self._table_key in _TABLES:  # (a table already dropped keeps no derived one: it would never be)
+                _DERIVED[key] = out
+        return out
 
     def _evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(P, V, A) at the ascending times t, vectorised; the same expressions, in the same
@@ -193,7 +223,7 @@ class Schedule:
     def samples(self, t0: float, dt: float, k0: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(P, V, A), each (n, d): `sample` at t0 + k·dt for k0 ≤ k < k0 + n — rows of the
         table when it was tabulated on that grid, else evaluated (the same values)."""
-        if self._table is not None and t0 == self._table_t0 and dt == self._table_dt and k0 + n <= self._table_n:
+        if self._table is not None and self.tabulated(t0, dt, k0, n):
             P, V, A = self._table
             return P[k0:k0 + n], V[k0:k0 + n], A[k0:k0 + n]
         if n > 1 and self.start_velocity is None:

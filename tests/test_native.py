@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 
+import msgspec
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -196,6 +197,39 @@ def test_blocks_equal_ticks_bit_for_bit():
     for k in _fields(blocks.log):
         assert np.array_equal(blocks.log.column(k), ticks.log.column(k)), k
     assert blocks.margin == ticks.margin
+
+
+@needs_native
+@pytest.mark.parametrize(("controller", "gains"), [("pd", {"D": 9.0}), ("computed_torque", {"Kd": 30.0}),
+                                                  ("pid", {"P": 150.0})])
+def test_the_shared_table_of_desired_ee_points_logs_the_bits_the_tick_computes(controller, gains, monkeypatch):
+    """A joint-space law's x_des, ẋ_des come from one table per motion (desired_ee, shared by
+    the runs of a sweep): the same bits as computed tick by tick, made once for two runs
+    with other gains, and not used for a task-space law."""
+    from kuka_core import engines, trajectory
+
+    scenario = Scenario(controller=controller, robot="iiwa14-course", dt=1e-3, segment_time=[0.4, 0.3],
+                        goals=[[0.5, 0.2, 0.6], [0.4, -0.2, 0.7]], hold_time=0.2,
+                        events=[make_event(300, "gains", gains)])
+    trajectory._DERIVED.clear()
+    table = Runner(scenario)
+    table.run()
+    assert len(trajectory._DERIVED) == 1
+    again = Runner(msgspec.structs.replace(scenario, events=[]))
+    again.run()
+    assert not np.array_equal(again.log.column("q"), table.log.column("q"))
+    assert len(trajectory._DERIVED) == 1  # (the same motion: its table again, not a new one)
+    with monkeypatch.context() as m:
+        m.setattr(engines.NativeEngine, "_desired_ee_rows", lambda self, controller, n: None)
+        per_tick = Runner(scenario)
+        per_tick.run()
+    assert table.ticks == per_tick.ticks == 900
+    for k in _fields(table.log):
+        assert np.array_equal(table.log.column(k), per_tick.log.column(k)), k
+    moving = np.abs(table.log.column("dx_des")).max()
+    assert moving > 0.05  # (the table's rows are not a hold's: the motion reaches 5 cm/s)
+    task = Runner(Scenario(controller="rrc", robot="iiwa14-course", dt=1e-3, duration=0.2))
+    assert task.backend._desired_ee_rows(task.controller, 10) is None  # type: ignore[attr-defined]
 
 
 @needs_native

@@ -198,3 +198,32 @@ def test_block_samples_are_bitwise_the_per_call_samples():
         for i in range(n):
             p, v, a = reference.sample(t0 + (k0 + i) * dt)
             assert np.array_equal(p, P[i]) and np.array_equal(v, V[i]) and np.array_equal(a, A[i])
+
+
+def test_a_derived_table_is_made_once_per_table_and_dropped_with_it():
+    """`Schedule.derived`: one table per (motion, grid, name), shared; dropped when its plan
+    table is (four kept), and never kept for a plan table already dropped."""
+    from kuka_core import trajectory
+
+    trajectory._TABLES.clear()
+    trajectory._DERIVED.clear()
+    calls = []
+
+    def make(P, V, A):
+        calls.append(1)
+        return P * 2.0
+
+    def schedule(end: float) -> Schedule:
+        s = Schedule(np.array([[0.0, 0.0], [end, 1.0]]), np.array([0.0, 1.0]))
+        s.tabulate(0.0, 0.1, 11)
+        return s
+
+    first, again = schedule(1.0), schedule(1.0)
+    np.testing.assert_array_equal(first.derived("twice", make), 2.0 * first.samples(0.0, 0.1, 0, 11)[0])
+    assert again.derived("twice", make) is first.derived("twice", make) and len(calls) == 1
+    for k in range(4):  # four newer motions: the first one's table and its derived table go
+        schedule(2.0 + k).derived("twice", make)
+    assert len(trajectory._TABLES) == 4 and len(trajectory._DERIVED) == 4
+    first.derived("twice", make)  # (still computed for it, not kept)
+    assert len(trajectory._DERIVED) == 4 and len(calls) == 6
+    assert Schedule(np.zeros((1, 2)), np.zeros(1)).derived("twice", make) is None  # not tabulated

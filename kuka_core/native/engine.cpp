@@ -170,7 +170,7 @@ class Engine {
   // arms the chatter stop from that tick on.
   py::object run(const RowArray &p, const RowArray &v, const RowArray &a, long n, long log_count,
                  const py::object &force, bool margin_unstable, long chatter_ticks, long margin_every,
-                 long next_margin, double margin_dt, double eps_q, double eps_dq) {
+                 long next_margin, double margin_dt, double eps_q, double eps_dq, const py::object &x_des_rows) {
     if (!log_.attached()) throw std::logic_error("attach_log() first");
     if (margin_every > 0 && (user_ || next_margin < 1))
       throw std::invalid_argument("margins inside a block need a compiled law and next_margin >= 1");
@@ -179,6 +179,18 @@ class Engine {
       if (r->ndim() != 2 || r->shape(0) < n || r->shape(1) != d)
         throw std::invalid_argument("plan rows p, v, a must be arrays of at least " + std::to_string(n) + " rows of " +
                                     std::to_string(d) + " values");
+    // The desired ee point of each plan row, (x_des, ẋ_des) as 6 values a row (desired_ee's
+    // table, shared by the runs of one motion), or None: computed here, tick by tick.
+    RowArray xd_rows;
+    const double *XD = nullptr;
+    if (!x_des_rows.is_none()) {
+      if (!joint_space_) throw std::invalid_argument("x_des_rows are for a joint-space law");
+      xd_rows = py::cast<RowArray>(x_des_rows);
+      if (xd_rows.ndim() != 2 || xd_rows.shape(0) < n || xd_rows.shape(1) != 6)
+        throw std::invalid_argument("x_des_rows must be an array of at least " + std::to_string(n) +
+                                    " rows of 6 values (x_des, dx_des)");
+      XD = xd_rows.data();
+    }
     if (!log_.ring && log_count + n > log_.capacity)
       throw std::invalid_argument("the log holds " + std::to_string(log_.capacity) + " rows, too few for " +
                                   std::to_string(log_count) + " + " + std::to_string(n));
@@ -232,7 +244,7 @@ class Engine {
         }
         tau = sim_.command_torque(std::move(tau));
         const bool sat = sim_.saturated;
-        log_row(log_.row(log_count + rows), t, tau, ref, sat);
+        log_row(log_.row(log_count + rows), t, tau, ref, sat, XD != nullptr ? XD + 6 * i : nullptr);
         rows += 1;
         if (stateful) {  // (advance overwrites the state the law's update starts from)
           q_start = sim_.q;
@@ -280,14 +292,15 @@ class Engine {
                                 dq, eps);
   }
 
+  // K_eff = −∂τ_law/∂q by central differences, minus the simulator's held gravity compensation's
+  // ∂g/∂q when it is on: Pinocchio's analytic derivative (one pass, ~1.5 µs, where the 14
+  // g(q) calls of its central differences took ~10 µs of each margin update); the Python's
+  // stability.stiffness_matrix takes the same derivative.
   Mat stiffness_at(const Vec &q, const Vec &dq, const Reference &ref, double eps) {
-    return kuka::stiffness_matrix(
-        [&](const Vec &qq, const Vec &dqq) {
-          Vec tau = control_torque(0.0, qq, dqq, ref);
-          if (sim_.options.gravity_comp) tau += sim_.gravity(qq);  // the simulator's, held over the tick
-          return tau;
-        },
-        q, dq, eps);
+    Mat K = kuka::stiffness_matrix([&](const Vec &qq, const Vec &dqq) { return control_torque(0.0, qq, dqq, ref); },
+                                   q, dq, eps);
+    if (sim_.options.gravity_comp) K -= sim_.gravity_jacobian(q);
+    return K;
   }
 
   // Runner._update_margin for a compiled law, in one call: the plant's M(q) (CRBA), K_eff and
@@ -359,12 +372,22 @@ class Engine {
 
   // One log row: the state at t, the motor torque held over [t, t + dt), the reference
   // (Controller.desired) and the ee state (Simulator.ee_state).
-  void log_row(long row, double t, const Vec &tau, const Reference &ref, bool saturated) {
+  // `xd_row`: this row's (x_des, ẋ_des) from desired_ee's table, or nullptr (computed now).
+  void log_row(long row, double t, const Vec &tau, const Reference &ref, bool saturated,
+               const double *xd_row = nullptr) {
     log_.t[row] = t;
     std::memcpy(log_.q + row * n_, sim_.q.data(), sizeof(double) * n_);
     std::memcpy(log_.dq + row * n_, sim_.dq.data(), sizeof(double) * n_);
     std::memcpy(log_.tau + row * n_, tau.data(), sizeof(double) * n_);
-    desired(sim_.q, ref, log_.q_des + row * n_, log_.dq_des + row * n_, log_.x_des + row * 3, log_.dx_des + row * 3);
+    if (xd_row != nullptr) {  // (a joint-space law: its row and the ee point of the table)
+      std::memcpy(log_.q_des + row * n_, ref.p, sizeof(double) * n_);
+      std::memcpy(log_.dq_des + row * n_, ref.v, sizeof(double) * n_);
+      std::memcpy(log_.x_des + row * 3, xd_row, sizeof(double) * 3);
+      std::memcpy(log_.dx_des + row * 3, xd_row + 3, sizeof(double) * 3);
+    } else {
+      desired(sim_.q, ref, log_.q_des + row * n_, log_.dq_des + row * n_, log_.x_des + row * 3,
+              log_.dx_des + row * 3);
+    }
     Vec3 x, dx;
     sim_.ee_state(x, dx);
     std::memcpy(log_.x + row * 3, x.data(), sizeof(double) * 3);
@@ -389,17 +412,9 @@ class Engine {
     Eigen::Map<Vec> qd_out(q_des, n), dqd_out(dq_des, n);
     Eigen::Map<Vec3> xd_out(x_des), dxd_out(dx_des);
     if (joint_space_) {
-      Eigen::Map<const Vec> qd(ref.p, n), dqd(ref.v, n);
-      // A hold repeats the same q_des every tick: FK only when it changes.
-      if (!des_cache_valid_ || std::memcmp(des_q_.data(), ref.p, sizeof(double) * n) != 0) {
-        des_q_ = qd;
-        ee_kinematics(sim_.model, dd_, sim_.ee, des_q_, des_x_, des_J_);
-        des_cache_valid_ = true;
-      }
-      qd_out = qd;
-      dqd_out = dqd;
-      xd_out = des_x_;
-      dxd_out = des_J_ * dqd;
+      qd_out = Eigen::Map<const Vec>(ref.p, n);
+      dqd_out = Eigen::Map<const Vec>(ref.v, n);
+      desired_point(ref.p, ref.v, x_des, dx_des);
       return;
     }
     Eigen::Map<const Vec3> xd(ref.p), dxd(ref.v);
@@ -417,6 +432,39 @@ class Engine {
     dxd_out = dxd;
   }
 
+  // The ee point a joint-space plan row implies: x_des = fk(q_des), ẋ_des = J(q_des)·q̇_des
+  // [m, m/s], written to x_out[0..3), dx_out[0..3). One function for the tick and the table
+  // (desired_ee), so both give the same bits. A hold repeats the same q_des: FK only when it
+  // changes.
+  void desired_point(const double *qd, const double *dqd, double *x_out, double *dx_out) {
+    const Eigen::Index n = n_;
+    if (!des_cache_valid_ || std::memcmp(des_q_.data(), qd, sizeof(double) * n) != 0) {
+      des_q_ = Eigen::Map<const Vec>(qd, n);
+      ee_kinematics(sim_.model, dd_, sim_.ee, des_q_, des_x_, des_J_);
+      des_cache_valid_ = true;
+    }
+    Eigen::Map<Vec3> x(x_out), dx(dx_out);
+    x = des_x_;
+    dx = des_J_ * Eigen::Map<const Vec>(dqd, n);
+  }
+
+ public:
+  // The table of desired_point over plan rows p, v (m × n, C order): m × 6 (x_des, ẋ_des),
+  // for run's x_des_rows. A sweep's runs share one motion: its ee points are computed once
+  // per process (engines.desired_ee_table), not at every moving tick of every run.
+  py::array_t<double> desired_ee(const RowArray &p, const RowArray &v) {
+    if (!joint_space_) throw std::invalid_argument("desired_ee is for a joint-space law");
+    if (p.ndim() != 2 || v.ndim() != 2 || p.shape(1) != n_ || v.shape(1) != n_ || p.shape(0) != v.shape(0))
+      throw std::invalid_argument("p and v must be arrays of the same rows of " + std::to_string(n_) + " values");
+    const long m = static_cast<long>(p.shape(0));
+    py::array_t<double> out({m, 6L});
+    double *o = out.mutable_data();
+    const double *P = p.data(), *V = v.data();
+    for (long i = 0; i < m; ++i) desired_point(P + i * n_, V + i * n_, o + 6 * i, o + 6 * i + 3);
+    return out;
+  }
+
+ private:
   Simulator sim_;  // the plant and its state
   int n_ = 0;
   Model cmodel_;  // the controller's model (same joints and frames; inertias may differ)
@@ -516,13 +564,18 @@ PYBIND11_MODULE(_engine, m) {
       .def("run", &Engine::run, py::arg("p"), py::arg("v"), py::arg("a"), py::arg("n"), py::arg("log_count"),
            py::arg("force"), py::arg("margin_unstable"), py::arg("chatter_ticks"), py::arg("margin_every") = 0,
            py::arg("next_margin") = 0, py::arg("margin_dt") = 0.0, py::arg("eps_q") = 0.0, py::arg("eps_dq") = 0.0,
+           py::arg("x_des_rows") = py::none(),
            "Run up to n control ticks tracking plan rows p, v, a (at least n rows each, n or 3 wide), writing log "
            "rows from log_count on; force: a push at the ee point [N] (3 values) or None; a tick stops the block "
            "as chattering after chatter_ticks consecutive saturated ticks if margin_unstable. margin_every > 0 (a "
            "compiled law without state): also take the stability margin (see margin(), control period margin_dt "
            "[s], steps eps_q, eps_dq) before block ticks next_margin, next_margin + margin_every, ...; a margin "
-           ">= 2 sets margin_unstable from there. The GIL is released for blocks of 64 ticks or more. Returns a "
-           "RunResult.")
+           ">= 2 sets margin_unstable from there. x_des_rows (a joint-space law): the rows' desired ee points "
+           "from desired_ee (n x 6: x_des, dx_des), logged as they are instead of computed per tick; None: "
+           "computed. The GIL is released for blocks of 64 ticks or more. Returns a RunResult.")
+      .def("desired_ee", &Engine::desired_ee, py::arg("p"), py::arg("v"),
+           "The ee point each joint-space plan row implies, (m, 6): x_des = fk(q_des) [m] and dx_des = "
+           "J(q_des) dq_des [m/s], as the tick logs them (the same bits), for plan rows p [rad], v [rad/s] (m x n).")
       .def("damping_matrix", &Engine::damping_matrix, py::arg("q"), py::arg("dq"), py::arg("p"), py::arg("v"),
            py::arg("a"), py::arg("eps"),
            "D_eff = -d tau / d dq [N m s/rad] at q [rad], dq [rad/s] on plan row p, v, a, by central differences "
@@ -558,7 +611,7 @@ PYBIND11_MODULE(_engine, m) {
 
   // What kuka_core/native/__init__.py expects of this module (bumped when a binding changes):
   // a stale build from older sources is then reported as "rebuild", not as a TypeError.
-  m.attr("API_VERSION") = 6;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data); 5: margin; 6: margins inside run
+  m.attr("API_VERSION") = 7;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data); 5: margin; 6: margins inside run; 7: desired_ee, run's x_des_rows
   auto [kinds, laws] = kuka::describe_builtin_laws();
   m.attr("KINDS") = kinds;  // {name: kind} of the compiled laws
   m.attr("LAWS") = laws;    // {name: {"kind", "space", "params", "stateful"}}

@@ -18,6 +18,7 @@
 #include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/rnea-derivatives.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 
 #include <limits>
@@ -97,6 +98,13 @@ class Simulator {
 
   // g(q) of the plant [N·m] (what gravity compensation adds).
   Vec gravity(const Vec &at) { return pin::computeGeneralizedGravity(model, data, at); }
+
+  // ∂g/∂q of the plant at `at` [N·m/rad] (n×n): Pinocchio's analytic derivative.
+  Mat gravity_jacobian(const Vec &at) {
+    Mat dg = Mat::Zero(model.nv, model.nv);
+    pin::computeGeneralizedGravityDerivatives(model, data, at, dg);
+    return dg;
+  }
 
   // Simulator.command_torque: sat(τ_ctrl + g(q)·[gravity_comp]) at the current q [N·m];
   // sets `saturated`. After begin_tick() g(q) is the one that pass computed (no new pass).
