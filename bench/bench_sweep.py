@@ -22,10 +22,12 @@ folder (journal, sessions, Parquet, CSV and report included).
 (c) Ray vs local for 200 runs on 2 CPUs, when ray is installed: a local Ray is started first
     (its start is not counted), then the same study on each backend. Issue target: Ray
     within 1.3× of local.
+(d) Whether two processes slow each other's runs (the cores, shared caches): µs per tick of
+    the task's runs back to back in one process alone, in two at once, and alone again.
 
 The machine may be shared: the load average is printed with every section.
 
-    python bench/bench_sweep.py [--runs 120] [--repeats 2] [--sections throughput,overhead,ray] [--json]
+    python bench/bench_sweep.py [--runs 120] [--repeats 2] [--sections throughput,overhead,ray,pair] [--json]
 """
 
 from __future__ import annotations
@@ -189,11 +191,43 @@ def ray_vs_local(n: int) -> dict[str, Any]:
             "ray_over_local": on_ray["wall_s"] / local["wall_s"], "load": load()}
 
 
+def _pair_child(seconds: float) -> float:
+    """µs per tick of the task's runs done back to back for `seconds` in this process (a first
+    run untimed: the tables, the imports)."""
+    from kuka_core import Runner, Scenario
+    from kuka_core.sweep.worker import tune_allocator
+
+    tune_allocator()
+    scenario = Scenario(**TASK)
+    Runner(scenario).run()
+    t0, ticks = time.perf_counter(), 0
+    while time.perf_counter() - t0 < seconds:
+        runner = Runner(scenario)
+        runner.run()
+        ticks += runner.ticks
+    return (time.perf_counter() - t0) / ticks * 1e6
+
+
+def pair(seconds: float = 4.0) -> dict[str, Any]:
+    """(d) Whether two processes slow each other's runs: µs per tick (setup and metrics
+    included) of the task's runs back to back in one process alone, then in two at once, then
+    one alone again. Equal figures: the cores do not contend, and what keeps 2 workers under
+    2× lies in the sweep itself (its own process, what does not divide)."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(2) as pool:
+        alone = pool.apply(_pair_child, (seconds,))
+        both = pool.starmap(_pair_child, [(seconds,), (seconds,)])
+        again = pool.apply(_pair_child, (seconds,))
+    return {"alone_us": [alone, again], "together_us": both, "load": load()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=120, help="runs per throughput sweep (default 120)")
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--sections", default="throughput,overhead,ray")
+    ap.add_argument("--sections", default="throughput,overhead,ray,pair")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     sections = args.sections.split(",")
@@ -217,6 +251,11 @@ def main() -> None:
         else:
             print(f"(c) 200 runs on 2 CPUs: Ray {r['ray_wall_s']:.2f} s, local {r['local_wall_s']:.2f} s → "
                   f"{r['ray_over_local']:.2f}× (Ray's start {r['ray_start_s']:.1f} s, not counted); load {r['load']}")
+    if "pair" in sections:
+        report["pair"] = r = pair()
+        print(f"(d) the task's runs back to back: one process alone {r['alone_us'][0]:.2f} µs/tick, two at once "
+              f"{r['together_us'][0]:.2f} and {r['together_us'][1]:.2f}, alone again {r['alone_us'][1]:.2f}; "
+              f"load {r['load']}", flush=True)
     if args.json:
         print(json.dumps(report, indent=2))
 

@@ -77,8 +77,11 @@ class UserCode(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     sha256: str = ""
 
     @classmethod
-    def from_file(cls, spec: str) -> UserCode:
-        """Read `path.py` or `path.py:function` (the user named it: this is consent to run it)."""
+    def from_file(cls, spec: str, base: Path | None = None) -> UserCode:
+        """Read `path.py` or `path.py:function` (the user named it: this is consent to run it).
+        `base`: the folder a relative path is read from (a study file's own; default: the
+        working directory); the path is recorded as given, so a study's run ids do not depend
+        on where it is run from."""
         path_text, _, function = spec.partition(".py:")
         path = Path(path_text + ".py" if function else spec)
         function = function or "controller"
@@ -86,12 +89,13 @@ class UserCode(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise UserCodeError(f"{spec}: {function!r} is not a Python function name")
         if path.suffix != ".py":
             raise UserCodeError(f"{spec}: a controller file must be a .py file")
+        read = path if base is None or path.is_absolute() else base / path
         try:
-            source = path.read_text(encoding="utf-8")
+            source = read.read_text(encoding="utf-8")
         except FileNotFoundError:
-            raise UserCodeError(f"controller file not found: {path}") from None
+            raise UserCodeError(f"controller file not found: {read}") from None
         except (OSError, UnicodeDecodeError) as exc:
-            raise UserCodeError(f"cannot read controller file {path}: {getattr(exc, 'strerror', None) or exc}") from None
+            raise UserCodeError(f"cannot read controller file {read}: {getattr(exc, 'strerror', None) or exc}") from None
         return cls(filename=str(path), function=function, source=source, sha256=sha256(source))
 
     @property

@@ -117,8 +117,8 @@ def check(suite: str, argv: list[str]) -> int:
             else:
                 names = sorted(p.name for p in out_dir.iterdir())
                 assert not any(n.startswith(".kuka-lab-export") for n in names), where
-                if argv[0] == "run":
-                    assert names == sorted(run_files(replay=False)), where
+                if argv[0] == "run":  # (a mutation may have dropped --no-replay: then replay.html is there too)
+                    assert names == sorted(run_files(replay="--no-replay" not in argv)), where
             shutil.rmtree(out_dir, ignore_errors=True)
     OUTCOMES[(suite, {0: "result", 2: "refused", 3: "diverged"}[code])] += 1
     return code

@@ -195,6 +195,22 @@ def test_the_folder_has_parquet_csv_report_and_a_session_per_run(swept):
     assert len(read_journal(out / JOURNAL)) == 6
 
 
+
+def test_a_sampled_study_maps_every_run_in_one_panel_and_a_gridded_one_slices_by_the_other_axis():
+    """With --samples every run draws its own values, so the axes beyond the map's two are no
+    panels (one run each, as it was); a grid's third axis still makes one panel per value."""
+    from kuka_core.sweep.driver import run_sweep
+    from kuka_core.sweep.report import sweep_report
+
+    sampled = study_from_mapping({**TASK, "grid": {"P": "50:300", "D": "1:6", "D[6]": "0.5:2"}, "samples": 6,
+                                  "seed": 3})
+    page = sweep_report(run_sweep(sampled, None, workers=0).table, sampled)
+    assert "all runs" in page and "D[6] = " not in page
+    assert "D[6] was drawn for each run too" in page
+    grid = study_from_mapping({**TASK, "grid": {"P": [50, 100], "D": [1, 2], "D[6]": [0.5, 1.25]}})
+    page = sweep_report(run_sweep(grid, None, workers=0).table, grid)
+    assert "D[6] = 0.5" in page and "D[6] = 1.25" in page and "all runs" not in page
+
 def test_a_row_s_session_re_runs_its_log_bit_for_bit(swept):
     out, table = swept
     row = table.to_pylist()[2]

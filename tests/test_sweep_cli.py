@@ -156,6 +156,32 @@ def test_a_study_file_and_flags_over_it(tmp_path, capsys):
     assert sorted({r["D"] for r in rows}) == [3.0, 4.0, 5.0]
 
 
+
+def test_a_study_file_s_controller_paths_are_read_from_its_folder(tmp_path, capsys, monkeypatch):
+    """study.toml in another folder names `my_pd.py` beside it: read from there whatever the
+    working directory, recorded as written (the run ids do not depend on where the sweep
+    runs), and a --controller flag's path is still read from the working directory."""
+    pd_file = Path(__file__).resolve().parents[1] / "examples" / "controllers" / "pd.py"
+    (tmp_path / "study").mkdir()
+    (tmp_path / "study" / "my_pd.py").write_text(pd_file.read_text())
+    spec = tmp_path / "study" / "study.toml"
+    spec.write_text('controller = ["pd", "my_pd.py"]\nrobot = "iiwa14-course"\ndt = 0.001\n'
+                    'segment_time = 0.3\nhold_time = 0.2\n[grid]\nP = [50, 100]\n')
+    rows = {}
+    for where in (tmp_path, tmp_path / "study"):
+        monkeypatch.chdir(where)
+        code, _out, err = run(capsys, "sweep", "--spec", str(spec), "--workers", "0",
+                                "--out", str(tmp_path / f"d-{where.name}"), "--json")
+        assert code == 0, err
+        rows[where.name] = pq.read_table(tmp_path / f"d-{where.name}" / "results.parquet").to_pylist()
+    assert sorted({r["controller"] for r in rows[tmp_path.name]}) == ["my_pd.py", "pd"]
+    assert [r["run_id"] for r in rows[tmp_path.name]] == [r["run_id"] for r in rows["study"]]
+    assert [r["max_goal_error_m"] for r in rows[tmp_path.name]] == [r["max_goal_error_m"] for r in rows["study"]]
+    monkeypatch.chdir(tmp_path)  # (a flag's file, relative to here: there is no my_pd.py here)
+    code, _, err = run(capsys, "sweep", "--spec", str(spec), "--controller", "my_pd.py", "--workers", "0",
+                       "--out", str(tmp_path / "flag"))
+    assert_refused(code, err, "controller file not found: my_pd.py")
+
 # -- signals: a real `kuka-lab sweep` process ---------------------------------------------------
 def _start(out: Path, n: int) -> subprocess.Popen[bytes]:
     cmd = [sys.executable, "-m", "kuka_core.cli", "sweep", *LONG, "--grid", f"P=50:200:{n}", "--workers", "2",
@@ -273,3 +299,23 @@ def test_the_best_runs_put_sampled_unstable_ones_last_whatever_their_error():
     assert [r["run_id"] for r in ranked_rows(rows)] == ["stable", "unprobed", "chatter"]
     assert verdict(rows[0]) == "unstable: margin 2.48 ≥ 2, saturated 7.46 s"
     assert verdict(rows[1]) == "stable" and verdict(rows[2]) == "margin not computed"
+
+
+def test_samples_that_repeat_a_draw_are_counted_as_the_distinct_runs_they_are(tmp_path, capsys):
+    """10 draws from P ∈ {50, 100} are 2 runs: the summary says so (it said 10 runs and
+    recorded 2), and the progress total is the 2."""
+    code, stdout, err = run(capsys, "sweep", *SHORT, "--samples", "10", "--seed", "3", "--grid", "P=50,100",
+                            "--workers", "0", "--out", str(tmp_path / "s"), "--json")
+    assert code == 0, err
+    obj = json.loads(stdout)
+    assert obj["runs"] == obj["recorded"] == obj["ran"] == 2
+    assert obj["study"] == "10 samples (2 distinct runs; the others repeated a draw)"
+
+
+def test_a_gain_a_run_s_law_does_not_have_prints_as_a_dash_in_the_best_runs(tmp_path, capsys):
+    code, stdout, err = run(capsys, "sweep", *SHORT, "--controller", "pd", "--controller", "computed_torque",
+                            "--grid", "D=1,3", "--workers", "0", "--out", str(tmp_path / "d"))
+    assert code == 0, err
+    best = [line for line in stdout.splitlines() if line.strip().startswith("best ")]
+    assert any("D=— controller=computed_torque" in line for line in best), stdout
+    assert "None" not in stdout

@@ -188,3 +188,29 @@ def test_another_varied_value_makes_one_grid_per_slice(tmp_path):
     assert all(r["rotor_inertia"] is True for r in first.cells.values())
     # The same gains, another plant: the error at the goals differs cell by cell.
     assert not np.array_equal(off.z(ERROR), first.z(ERROR))
+
+
+def test_a_sampled_study_s_grid_holds_every_run_whatever_else_it_drew(tmp_path):
+    """--samples over three ranges: the third is drawn per run, so it makes no slices (each
+    would hold one run): the grid has every run, one cell each."""
+    out = tmp_path / "sampled"
+    kuka_core.sweep(out=out, workers=0, grid={"P": "50:300", "D": "1:6", "D[6]": "0.5:2"}, samples=5, seed=2, **TASK)
+    grid = SweepGrid.build(open_sweep(out))
+    assert grid.slices == ["all runs"] and len(grid.cells) == 5
+
+
+def test_a_sampled_study_is_a_scatter_of_its_runs_and_a_dropdown_always_reaches_a_run(tmp_path):
+    """Random samples on a category grid were 30 × 30 cells, 870 of them empty: the figure is a
+    scatter on numeric axes instead, and choosing one value selects the run that has it."""
+    out = tmp_path / "sampled"
+    kuka_core.sweep(out=out, workers=0, grid={"P": "50:300", "D": "1:6"}, samples=6, seed=4, **TASK)
+    grid = SweepGrid.build(open_sweep(out))
+    assert grid.sampled and len(grid.cells) == 6
+    fig = heatmap_figure(grid, ERROR, next(iter(grid.cells)))
+    runs = fig.data[0]
+    assert runs.type == "scatter" and len(runs.x) == 6 and not any(t.type == "heatmap" for t in fig.data)
+    assert fig.layout.xaxis.type == "linear"
+    start = next(iter(grid.cells))
+    other = next(c for c in grid.cells if c[0] != start[0])
+    assert grid.choose(other[0], start[1], start) == other  # a new P: the run with that P, its own D
+    assert grid.choose(start[0], other[1], start) == other  # a new D: the run with that D

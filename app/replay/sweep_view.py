@@ -34,7 +34,7 @@ import viser
 from kuka_core.runs import OpenedRun, RunFileError, open_run
 from kuka_core.sweep.best import ranked, sampled_unstable, verdict
 from kuka_core.sweep.folder import FORMAT, JOURNAL, RUNS, STUDY, StudyFile, read_journal
-from kuka_core.sweep.grid import Axis
+from kuka_core.sweep.grid import Axis, shown_value
 from kuka_core.sweep.study import Study
 
 if TYPE_CHECKING:
@@ -166,6 +166,7 @@ class SweepGrid:
     cells: dict[tuple[int, int], dict[str, Any]]
     slices: list[str] = field(default_factory=list)
     slice: str = ""
+    sampled: bool = False  # random samples: each run its own x and y, a scatter rather than a grid
 
     @classmethod
     def build(cls, sweep: OpenedSweep, slice_label: str | None = None) -> SweepGrid:
@@ -177,7 +178,7 @@ class SweepGrid:
                                f"({', '.join(a.name for a in numeric) or 'none'}): a heatmap needs two "
                                f"(its report.html shows it)")
         x, y = numeric[:2]
-        rest = [a for a in sweep.study.axes if a not in (x, y)]
+        rest = [a for a in sweep.study.axes if a not in (x, y) and not sweep.study.drawn(a)]
         groups: dict[str, list[dict[str, Any]]] = {}
         for r in sweep.rows:
             label = ", ".join(f"{a.name} = {_key(r.get(a.name))}" for a in rest) or "all runs"
@@ -188,7 +189,17 @@ class SweepGrid:
         ys = sorted({float(r[y.name]) for r in rows})
         ix, iy = {v: i for i, v in enumerate(xs)}, {v: j for j, v in enumerate(ys)}
         cells = {(ix[float(r[x.name])], iy[float(r[y.name])]): r for r in rows}
-        return cls(x, y, xs, ys, cells, list(groups), chosen)
+        return cls(x, y, xs, ys, cells, list(groups), chosen, sweep.study.samples is not None)
+
+    def choose(self, i: int, j: int, previous: tuple[int, int]) -> tuple[int, int]:
+        """The cell that the dropdowns' (i, j) selects, coming from `previous`. On a grid, (i, j)
+        itself. For random samples, where almost every (x, y) pair is empty, the run that has the
+        value just chosen (x if it changed, else y), so a dropdown always leads to a run."""
+        if not self.sampled or (i, j) in self.cells:
+            return i, j
+        if i != previous[0]:
+            return next((c for c in self.cells if c[0] == i), (i, j))
+        return next((c for c in self.cells if c[1] == j), (i, j))
 
     def z(self, metric: Metric) -> np.ndarray:
         """The metric per cell, shape (len(ys), len(xs)) as plotly's z, in the metric's unit;
@@ -255,6 +266,8 @@ def heatmap_figure(grid: SweepGrid, metric: Metric, cell: tuple[int, int] | None
     ✕ on the diverged cells, a white square around `cell`."""
     import plotly.graph_objects as go
 
+    if grid.sampled:
+        return _scatter_figure(grid, metric, cell)
     z = grid.z(metric)
     with np.errstate(divide="ignore", invalid="ignore"):
         colour = np.log10(np.maximum(z, 1e-9)) if metric.log else z
@@ -282,6 +295,44 @@ def heatmap_figure(grid: SweepGrid, metric: Metric, cell: tuple[int, int] | None
                       title={"text": metric.label, "font": {"size": 12}, "x": 0.02, "y": 0.99},
                       xaxis={"title": grid.x.name, "type": "category"},
                       yaxis={"title": grid.y.name, "type": "category"})
+    return fig
+
+
+def _scatter_figure(grid: SweepGrid, metric: Metric, cell: tuple[int, int] | None) -> go.Figure:
+    """Random samples: one marker per run at its (x, y) on numeric axes (log for a log-drawn
+    axis), coloured by `metric` as the heatmap is; ✕ on the diverged runs, a ring around `cell`."""
+    import plotly.graph_objects as go
+
+    keys = sorted(grid.cells)
+    xs = [grid.xs[i] for i, _ in keys]
+    ys = [grid.ys[j] for _, j in keys]
+    z = grid.z(metric)
+    values = [float(z[j, i]) for i, j in keys]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        colour = [math.log10(max(v, 1e-9)) if metric.log and math.isfinite(v) else v for v in values]
+    unit = f" {metric.unit}" if metric.unit else ""
+    fig = go.Figure(go.Scatter(
+        x=xs, y=ys, mode="markers", customdata=[None if math.isnan(v) else v for v in values],
+        marker={"size": 11, "color": [None if math.isnan(c) else c for c in colour], "colorscale": "Viridis",
+                "showscale": True, "line": {"width": 0.5, "color": "#666"},
+                "colorbar": {"title": {"text": f"log₁₀{unit or ' value'}" if metric.log else unit.strip() or "value",
+                                       "side": "right"}, "thickness": 12}},
+        name="runs", hovertemplate=f"{grid.x.name} %{{x:.4g}}<br>{grid.y.name} %{{y:.4g}}<br>"
+                                   f"%{{customdata:.4g}}{unit}<extra></extra>"))
+    div = grid.diverged()
+    if div:
+        fig.add_trace(go.Scatter(x=[grid.xs[i] for i, _ in div], y=[grid.ys[j] for _, j in div], mode="markers",
+                                 marker={"symbol": "x", "size": 14, "color": "rgb(220,40,40)"},
+                                 name="diverged", hoverinfo="name"))
+    if cell is not None and cell in grid.cells:
+        fig.add_trace(go.Scatter(x=[grid.xs[cell[0]]], y=[grid.ys[cell[1]]], mode="markers", hoverinfo="skip",
+                                 marker={"size": 20, "color": "rgba(0,0,0,0)", "line": {"width": 3, "color": "#ff6c0a"}},
+                                 name="chosen", showlegend=False))
+    fig.update_layout(margin={"l": 50, "r": 10, "t": 30, "b": 45}, height=330, showlegend=bool(div),
+                      legend={"orientation": "h", "y": 1.08, "x": 0}, paper_bgcolor="rgba(0,0,0,0)",
+                      title={"text": metric.label, "font": {"size": 12}, "x": 0.02, "y": 0.99},
+                      xaxis={"title": grid.x.name, "type": "log" if grid.x.log else "linear"},
+                      yaxis={"title": grid.y.name, "type": "log" if grid.y.log else "linear"})
     return fig
 
 
@@ -346,7 +397,10 @@ class SweepView:
             how = (f"diverged at {r.get('diverged_at_s') or 0:.3g} s ({r.get('diverged_reason') or '?'})"
                    if r.get("diverged") else verdict(r))
             err, st = r.get("max_goal_error_m"), r.get("settling_time_s")
-            self.info.content = (f"<small>run `{r['run_id']}`: {how}; error at the goals "
+            # (the run's other varied values: a sampled run drew its own of each)
+            others = ", ".join(f"{a.name} = {shown_value(r.get(a.name))}" for a in self.sweep.study.axes
+                               if a not in (g.x, g.y))
+            self.info.content = (f"<small>run `{r['run_id']}`{f' ({others})' if others else ''}: {how}; error at the goals "
                                  f"{'—' if err is None else f'{err * _MM:.3g} mm'}, settling "
                                  f"{'—' if st is None else f'{st:.3g} s'}</small>")
         self.load.disabled = r is None
@@ -360,8 +414,9 @@ class SweepView:
     def _axis_chosen(self) -> None:
         i = snap(self.grid.xs, float(self.x_dd.value))
         j = snap(self.grid.ys, float(self.y_dd.value))
-        if (i, j) != self.cell:
-            self.cell = (i, j)
+        cell = self.grid.choose(i, j, self.cell)
+        if cell != self.cell:
+            self.cell = cell
             self._show()
 
     def _best_chosen(self) -> None:

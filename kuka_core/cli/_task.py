@@ -153,7 +153,10 @@ def user_code_arg(value: str) -> UserCode | None:
 
 def _add_plant_args(p: argparse.ArgumentParser) -> None:
     """The plant's switches shared by run and sweep (compare runs every law on the default plant)."""
-    p.add_argument("--no-gravity-comp", action="store_true", help="the simulator adds no g(q) (default: on for pd/rrc/computed_torque)")
+    # (from the laws themselves: the help said computed_torque, which compensates in its own law)
+    held = "/".join(name for name, cls in CONTROLLERS.items() if cls.sim_gravity_comp)
+    p.add_argument("--no-gravity-comp", action="store_true",
+                   help=f"the simulator adds no g(q) (default: on for {held}; the others compensate in their law)")
     p.add_argument("--no-saturate", action="store_true", help="do not clip torques at the effort limits")
     p.add_argument("--joint-limits", choices=["clamp", "ignore"], help="at a joint limit: inelastic stop (default) or ignore")
 

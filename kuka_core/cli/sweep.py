@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from .. import progress
@@ -11,8 +12,8 @@ from ..controllers import CONTROLLERS
 from ..sweep.best import ranked_rows, verdict
 from ..sweep.driver import SweepInterrupted, SweepResult, run_sweep
 from ..sweep.errors import SweepError
-from ..sweep.grid import Axis, parse_axis
-from ..sweep.spec import make_study, read_study_file, study_parts
+from ..sweep.grid import Axis, parse_axis, shown_value
+from ..sweep.spec import controller_files, make_study, read_study_file, study_parts
 from ..sweep.study import CONFIRM_ABOVE, Study
 from ._common import EXIT_FAILED, EXIT_OK, Interrupted, UsageError, emit, emit_json
 from ._task import _add_plant_args, _add_task_args, _max_log_bytes, _parse_gains, _plant_changes, _task_changes
@@ -81,12 +82,16 @@ def study_from_args(args: argparse.Namespace) -> Study:
     try:
         fixed, axes, samples, seed = (study_parts(read_study_file(args.spec), args.spec) if args.spec
                                       else ({}, [], None, 0))
+        # (the study file's controller paths are read from its folder; the flags' from here)
+        folders = {name: Path(args.spec).parent for name in controller_files(fixed, axes)} if args.spec else {}
         flag_axes = [parse_axis(t) for t in args.grid] + [parse_axis(t, log=True, flag="--log-grid")
                                                           for t in args.log_grid]
     except SweepError as exc:
         raise UsageError(str(exc)) from None
     changes = _task_changes(args)
     changes.update(_plant_changes(args))
+    for name in args.controller:
+        folders.pop(name, None)
     if len(args.controller) == 1:
         changes["controller"] = args.controller[0]
     elif args.controller:
@@ -104,7 +109,7 @@ def study_from_args(args: argparse.Namespace) -> Study:
     if args.seed is not None:
         seed = args.seed
     try:
-        return make_study(fixed, axes, samples, seed)
+        return make_study(fixed, axes, samples, seed, folders)
     except SweepError as exc:
         raise UsageError(str(exc)) from None
 
@@ -165,7 +170,10 @@ def summary(result: SweepResult, study: Study, args: argparse.Namespace) -> dict
     """sweep --json: counts, files, throughput and the best runs (the rows are in results.*)."""
     rows = result.table.to_pylist()
     best = ranked_rows(rows)
-    return {"out": args.out, "study": study.describe_count(), "runs": result.total, "recorded": len(rows),
+    described = study.describe_count()
+    if study.samples is not None and result.total < study.samples:  # (draws that repeated one: the same run)
+        described += f" ({result.total} distinct run{'' if result.total == 1 else 's'}; the others repeated a draw)"
+    return {"out": args.out, "study": described, "runs": result.total, "recorded": len(rows),
             "ran": result.ran, "skipped": result.skipped, "diverged": result.diverged, "failed": result.failed,
             "lost": result.lost, "export_error": result.export_error, "backend": args.backend, "wall_s": result.wall_s,
             "runs_per_s": result.ran / result.wall_s if result.wall_s > 0 else None, "files": result.files,
@@ -178,14 +186,9 @@ def _print(obj: dict[str, Any], result: SweepResult, study: Study) -> None:
          f"{obj['wall_s']:.1f} s{rate} ({obj['backend']})")
     names = [a.name for a in study.axes]
     for k, r in enumerate(obj["best"], start=1):
-        values = " ".join(f"{n}={_fmt(r.get(n))}" for n in names)
+        values = " ".join(f"{n}={shown_value(r.get(n))}" for n in names)  # (— : a gain this run's law does not have)
         emit(f"  best {k}: {values}  goal error {r['max_goal_error_m'] * 1e3:.3f} mm · rms "
              f"{r['rms_error_m'] * 1e3:.3f} mm · {verdict(r)} · run {r['run_id']}")
     if obj["files"]:
         emit("wrote " + ", ".join(obj["files"]) + f" and {obj['recorded']} session{'' if obj['recorded'] == 1 else 's'} in {obj['out']}/runs/")
 
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, bool):
-        return "on" if v else "off"
-    return f"{v:.4g}" if isinstance(v, float) else str(v)

@@ -52,7 +52,7 @@ def sweep(study: Study | str | Path | None = None, *, out: str | Path | None = N
     elif spec:
         raise SweepError(f"give either a study or its keys, not both (got {', '.join(spec)})")
     elif not isinstance(study, Study):
-        study = study_from_mapping(read_study_file(study), str(study))
+        study = study_from_mapping(read_study_file(study), str(study), Path(study).parent)
     return run_sweep(study, out, backend=backend, workers=workers, address=address, yes=yes).table
 
 

@@ -35,7 +35,7 @@ class SweepResult:
     how many were already in the folder, and how it ended."""
 
     table: pa.Table
-    total: int  # runs in the study
+    total: int  # runs in the study (distinct runs: with --samples, a repeated draw is one run)
     ran: int = 0  # finished in this call
     skipped: int = 0  # already recorded in the folder
     wall_s: float = 0.0  # this call's running time (after the checks) [s]
@@ -81,6 +81,8 @@ def run_sweep(study: Study, out: str | Path | None = None, backend: str = "local
     if total > CONFIRM_ABOVE and not yes:
         raise SweepError(f"this study has {study.describe_count()}, more than {CONFIRM_ABOVE:,}; pass --yes "
                          f"(Python: yes=True) to run them all, or use --samples N")
+    if study.samples is not None:  # a repeated draw is the same run, made once: count the distinct runs
+        total = sum(1 for _ in jobs(study))
     folder = ResultsFolder(out, study, total) if out is not None else None
     done = folder.done() if folder is not None else set()
     robots = study.robots()

@@ -198,4 +198,14 @@ def _value(kind: str, v: Any, where: str) -> Any:
     return v
 
 
-__all__ = ["FIELD_KINDS", "GAIN_PREFIX", "MAX_AXIS", "Axis", "make_axis", "parse_axis"]
+def shown_value(v: Any) -> str:
+    """A varied value as the sweep's summary, report.html and the dashboard print it: a switch
+    on/off, a float with 4 digits, — for none (a gain the run's law does not have)."""
+    if isinstance(v, bool):
+        return "on" if v else "off"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "—" if v is None else str(v)
+
+
+__all__ = ["FIELD_KINDS", "GAIN_PREFIX", "MAX_AXIS", "Axis", "make_axis", "parse_axis", "shown_value"]

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..report import _card, _fig_html, _layout, _mm, _num, _page
 from .best import ranked_rows, sampled_unstable
-from .grid import Axis
+from .grid import Axis, shown_value
 from .study import Study
 
 if TYPE_CHECKING:
@@ -42,12 +42,16 @@ def sweep_report(table: pa.Table, study: Study) -> str:
     body = [_card("Study", _study_html(study, rows))]
     if len(numeric) >= 2:
         x, y = numeric[:2]
-        rest = [a for a in study.axes if a not in (x, y)]
+        rest = [a for a in study.axes if a not in (x, y) and not study.drawn(a)]
         slices = _slices(rows, rest)
+        drawn = [a.name for a in study.axes if a not in (x, y) and study.drawn(a)]
+        also = (f" Each point is one run; {', '.join(drawn)} {'was' if len(drawn) == 1 else 'were'} drawn for "
+                f"each run too, so {'it varies' if len(drawn) == 1 else 'they vary'} from point to point "
+                f"(results.csv has them)." if drawn else "")
         body.append(_card(f"Error at the goals [mm] over {x.name} × {y.name}",
                           _fig_html(_maps(rows, x, y, slices, "error", study.samples is not None), "fig-error")
                           + _caption("The largest error ‖x − goal‖ at the goals' due times (log colour scale); "
-                                     "blank: the run diverged or stopped before a goal was due.")))
+                                     "blank: the run diverged or stopped before a goal was due." + also)))
         body.append(_card(f"Settling time [s] over {x.name} × {y.name}",
                           _fig_html(_maps(rows, x, y, slices, "settling", study.samples is not None), "fig-settling")
                           + _caption("Time after the last goal is due until the arm stays within 5 mm of it; "
@@ -59,7 +63,7 @@ def sweep_report(table: pa.Table, study: Study) -> str:
                                      "markers: measured — ✕ diverged, ○ stable.")))
     elif len(numeric) == 1:
         x = numeric[0]
-        slices = _slices(rows, [a for a in study.axes if a is not x])
+        slices = _slices(rows, [a for a in study.axes if a is not x and not study.drawn(a)])
         body.append(_card(f"Error, settling and stability over {x.name}", _fig_html(_curves(rows, x, slices),
                                                                                     "fig-curves")))
     body.append(_card("Best runs", _best_html(rows, study.axes)))
@@ -79,7 +83,7 @@ def _slices(rows: list[dict[str, Any]], rest: list[Axis]) -> list[tuple[str, lis
         groups.setdefault(tuple(_key(r.get(a.name)) for a in rest), []).append(r)
     out = []
     for key, group in itertools.islice(groups.items(), MAX_SLICES):
-        title = ", ".join(f"{a.name} = {v}" for a, v in zip(rest, key, strict=True) if v is not None) or "all runs"
+        title = ", ".join(f"{a.name} = {shown_value(v)}" for a, v in zip(rest, key, strict=True) if v is not None) or "all runs"
         out.append((title, group))
     if len(groups) > MAX_SLICES:  # (the table has them all)
         out[-1] = (f"{out[-1][0]} (panel {MAX_SLICES} of {len(groups)}; the rest are in results.parquet)",
@@ -232,7 +236,7 @@ def _best_html(rows: list[dict[str, Any]], axes: list[Axis]) -> str:
                                                                       "settling s", "max margin", "saturated s"])
     body = []
     for r in ok[:BEST_ROWS]:
-        cells = [_fmt(r.get(n)) for n in names] + [_mm(r["max_goal_error_m"]), _mm(r.get("rms_error_m")),
+        cells = [shown_value(r.get(n)) for n in names] + [_mm(r["max_goal_error_m"]), _mm(r.get("rms_error_m")),
                                                    _num(r.get("settling_time_s"), ".3f"),
                                                    _num(r.get("max_stability_margin"), ".3g")
                                                    + (" ✕ ≥ 2" if sampled_unstable(r) else ""),
@@ -241,20 +245,12 @@ def _best_html(rows: list[dict[str, Any]], axes: list[Axis]) -> str:
         body.append("<tr>" + "".join(f'<td class="num">{html.escape(c)}</td>' for c in cells)
                     + f"<td><code>{html.escape(cmd)}</code></td></tr>")
     if not body:
-        return "<p>No run reached its goals without diverging.</p>"
+        return "<p>No run reached its goals: every run diverged, was refused, or ended before a goal was due.</p>"
     return (f'<div class="scroll"><table class="wide"><tr>{head}<th>re-run</th></tr>{"".join(body)}</table></div>'
             + _caption("The runs that stayed sampled-control stable (largest margin < 2) first, then those "
                        "whose margin reached 2 (✕: their torques chatter at the limits, not gains to pick); each "
                        "group sorted by the largest error at the goals, then the rms tracking error. Each run's "
                        "session.json re-runs it bit for bit (paths relative to the results folder)."))
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, bool):
-        return "on" if v else "off"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return "—" if v is None else str(v)
 
 
 __all__ = ["MARGIN_BOUND", "sweep_report"]

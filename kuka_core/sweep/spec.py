@@ -22,8 +22,9 @@
     n = 200
     seed = 1
 
-A top-level list is an axis for the fields that take one value (controller, robot, dt,
-hold_time, the switches, …); `segment_time` and `goals` take lists themselves, so they vary
+A controller file's relative path is read from the study file's folder (and recorded as
+written). A top-level list is an axis for the fields that take one value (controller, robot,
+dt, hold_time, the switches, …); `segment_time` and `goals` take lists themselves, so they vary
 only under [grid]. The TOML is read with the standard library's tomllib (the tomli backport
 on Python 3.10).
 """
@@ -116,27 +117,36 @@ def _fixed_or_axis(fixed: dict[str, Any], axes: list[Axis], key: str, value: Any
         fixed[key] = value
 
 
-def make_study(fixed: dict[str, Any], axes: list[Axis], samples: int | None = None, seed: int = 0) -> Study:
-    """A Study, with every user file named (as `controller`, fixed or varied) read now; a
-    controller value `x.py` or `x.py:fn` names a file."""
-    files: dict[str, UserCode] = {}
+def controller_files(fixed: dict[str, Any], axes: list[Axis]) -> list[str]:
+    """The user files a study names as its controller, fixed or varied (`x.py`, `x.py:fn`)."""
     names = [fixed["controller"]] if "controller" in fixed else []
     names += [v for a in axes if a.name == "controller" for v in a.values]
-    for name in names:
-        if isinstance(name, str) and (name.endswith(".py") or ".py:" in name) and name not in files:
-            try:
-                files[name] = UserCode.from_file(name)
-            except UserCodeError as exc:
-                raise SweepError(str(exc)) from None
+    return list(dict.fromkeys(n for n in names if isinstance(n, str) and (n.endswith(".py") or ".py:" in n)))
+
+
+def make_study(fixed: dict[str, Any], axes: list[Axis], samples: int | None = None, seed: int = 0,
+               folders: dict[str, Path] | None = None) -> Study:
+    """A Study, with every user file named (as `controller`, fixed or varied) read now; a
+    controller value `x.py` or `x.py:fn` names a file, read relative to `folders[name]` when
+    given (a study file's folder, for the names it holds), else to the working directory."""
+    files: dict[str, UserCode] = {}
+    for name in controller_files(fixed, axes):
+        try:
+            files[name] = UserCode.from_file(name, (folders or {}).get(name))
+        except UserCodeError as exc:
+            raise SweepError(str(exc)) from None
     for key in fixed:
         if key not in _KEYS:
             raise SweepError(f"unknown field {key!r}; a study fixes Scenario fields ({', '.join(sorted(_KEYS))})")
     return Study(fixed=dict(fixed), axes=list(axes), samples=samples, seed=seed, files=files)
 
 
-def study_from_mapping(spec: dict[str, Any], where: str = "study") -> Study:
-    """`make_study` of a study file's keys."""
-    return make_study(*study_parts(spec, where))
+def study_from_mapping(spec: dict[str, Any], where: str = "study", folder: Path | None = None) -> Study:
+    """`make_study` of a study file's keys; `folder`: the study file's, which its relative
+    controller paths are read from."""
+    fixed, axes, samples, seed = study_parts(spec, where)
+    folders = {} if folder is None else {name: folder for name in controller_files(fixed, axes)}
+    return make_study(fixed, axes, samples, seed, folders)
 
 
-__all__ = ["SWITCHES", "make_study", "read_study_file", "study_from_mapping", "study_parts"]
+__all__ = ["SWITCHES", "controller_files", "make_study", "read_study_file", "study_from_mapping", "study_parts"]

@@ -59,6 +59,11 @@ class Study(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tru
                                                        for a in self.axes])
         return hashlib.sha256(msgspec.json.encode(same, order="sorted")).hexdigest()[:16]
 
+    def drawn(self, axis: Axis) -> bool:
+        """Whether every run draws its own value of `axis` from a range (random samples): no
+        two runs share one, so a map does not slice by it (report.html, the dashboard)."""
+        return self.samples is not None and axis.low is not None
+
     @property
     def gain_axes(self) -> list[Axis]:
         return [a for a in self.axes if a.is_gain]
