@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -413,3 +414,52 @@ def test_the_compiled_margin_equals_numpy_s(controller):
             slow = Engine.margin(runner.backend, runner.controller, 0.1, q, dq, dt)
             assert 0 < fast < math.inf
             assert fast == pytest.approx(slow, rel=1e-11)
+
+
+@needs_native
+@pytest.mark.parametrize("robot", available_robots())
+def test_the_written_out_chain_dynamics_agree_with_pinocchio(robot):
+    """The fused tick's ABA and g(q) for a chain of RX/RY/RZ joints (chain.hpp) against
+    pinocchio's Python aba and computeGeneralizedGravity (the local-convention algorithms,
+    another order of sums) on random states, with the arm's armature; Pinocchio's
+    world-convention passes (the tick's path for other arms) too."""
+    r = load_robot(robot, with_visuals=False)  # (iiwa14 with its rotor inertia as armature)
+    eng = native.make_engine(r)
+    assert eng.chain  # every bundled arm is such a chain
+    rng = np.random.default_rng(11)
+    worst = {True: 0.0, False: 0.0}
+    for _ in range(50):
+        q, dq, u = rng.uniform(r.q_lower, r.q_upper), 2 * rng.normal(size=r.nq), 20 * rng.normal(size=r.nq)
+        ddq_ref = pin.aba(r.model, r.data, q, dq, u)
+        g_ref = pin.computeGeneralizedGravity(r.model, r.data, q)
+        for chain in (True, False):
+            g, ddq = eng.tick_dynamics(q, dq, u, chain)
+            worst[chain] = max(worst[chain], np.abs(ddq - ddq_ref).max() / np.abs(ddq_ref).max(),
+                               np.abs(g - g_ref).max() / np.abs(g_ref).max())
+    # (measured: 1.4e-15 on iiwa14, up to 1.6e-13 where a light wrist without armature makes
+    # M badly conditioned, for either world-convention path alike)
+    assert worst[True] <= 1e-12 and worst[False] <= 1e-12, worst
+
+
+@needs_native
+def test_an_arm_with_an_unaligned_axis_takes_pinocchio_s_passes(tmp_path):
+    """A joint about a tilted axis is not an RX/RY/RZ joint: the tick then runs Pinocchio's
+    world-convention passes, which still agree with pinocchio.aba; the written-out chain
+    refuses the arm in one sentence."""
+    from kuka_core.robot import load_urdf
+
+    src = (Path(native.__file__).parents[1] / "models" / "iiwa14-course.urdf").read_text()
+    urdf = tmp_path / "tilted.urdf"
+    urdf.write_text(src.replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0.6 0.8"/>', 1))
+    r = load_urdf(urdf, "ee", with_visuals=False)
+    assert r.model.joints[1].shortname() == "JointModelRevoluteUnaligned"
+    eng = native.make_engine(r)
+    assert not eng.chain
+    rng = np.random.default_rng(5)
+    q, dq, u = rng.uniform(r.q_lower, r.q_upper), rng.normal(size=r.nq), 10 * rng.normal(size=r.nq)
+    g, ddq = eng.tick_dynamics(q, dq, u, False)
+    ddq_ref = pin.aba(r.model, r.data, q, dq, u)
+    assert np.abs(ddq - ddq_ref).max() <= 1e-12 * np.abs(ddq_ref).max()
+    assert np.abs(g - pin.computeGeneralizedGravity(r.model, r.data, q)).max() <= 1e-12 * np.abs(g).max()
+    with pytest.raises(ValueError, match="not a chain of RX/RY/RZ joints"):
+        eng.tick_dynamics(q, dq, u, True)

@@ -19,7 +19,7 @@ import numpy as np
 from ..controllers import BUILTINS, Controller
 from ..robot import Robot
 
-API_VERSION = 7
+API_VERSION = 8
 """The bindings this wrapper calls (engine.cpp's API_VERSION): an extension built from older
 sources (a checkout updated without a rebuild) is reported as such and not used."""
 

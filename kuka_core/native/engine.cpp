@@ -13,6 +13,8 @@
 //   model.hpp              the model types, the arm rebuilt from arrays      (robot.py)
 //   kinematics.hpp         x, J, damped J⁺, the 3×3 inverse                  (base.py, ik.py)
 //   sim.hpp                the plant: command torque, ABA, integrators, guard (sim.py)
+//   chain.hpp              the fused tick's ABA and g(q), written out for a chain of
+//                          RX/RY/RZ joints (sim.hpp uses it; Pinocchio's passes otherwise)
 //   controllers/*.hpp      one law per header, its formula in the comment   (controllers/*.py)
 //   controllers/registry.hpp  the list of compiled laws (kinds, names, parameters)
 //   user.hpp               a user's Python controller called per tick       (user_controller.py)
@@ -324,6 +326,14 @@ class Engine {
   }
   Vec aba(const Vec &q, const Vec &dq, const Vec &tau) { return pin::aba(sim_.model, sim_.data, q, dq, tau); }
 
+  // Simulator::tick_dynamics (for tests): (g(q), q̈) as the fused tick computes them.
+  py::tuple tick_dynamics(const Vec &q, const Vec &dq, const Vec &u, bool chain) {
+    Vec g, qdd;
+    sim_.tick_dynamics(q, dq, u, chain, g, qdd);
+    return py::make_tuple(g, qdd);
+  }
+  bool chain() const { return sim_.chain(); }
+
   Vec q() const { return sim_.q; }
   Vec dq() const { return sim_.dq; }
   Vec ddq() const { return sim_.ddq; }
@@ -593,6 +603,12 @@ PYBIND11_MODULE(_engine, m) {
       .def("torque", &Engine::torque, py::arg("q"), py::arg("dq"), py::arg("p"), py::arg("v"), py::arg("a"),
            "The controller's torque [N m] at q [rad], dq [rad/s] on plan row p, v, a (without the simulator's "
            "gravity compensation and saturation).")
+      .def("tick_dynamics", &Engine::tick_dynamics, py::arg("q"), py::arg("dq"), py::arg("u"), py::arg("chain"),
+           "(g(q) [N m], ddq [rad/s^2]) at q [rad], dq [rad/s] with joint torques u [N m] as the fused tick "
+           "computes them: chain=True from the written-out chain dynamics (chain.hpp; raises for an arm that is "
+           "not a chain of RX/RY/RZ joints), chain=False from Pinocchio's world-convention passes. For tests.")
+      .def_property_readonly("chain", &Engine::chain,
+                             "Whether the fused tick runs the written-out chain dynamics (chain.hpp) for this arm.")
       .def("aba", &Engine::aba, py::arg("q"), py::arg("dq"), py::arg("tau"),
            "The plant's forward dynamics ddq = ABA(q, dq, tau) [rad/s^2] (q [rad], dq [rad/s], tau [N m]; "
            "no damping, no saturation).")
@@ -611,7 +627,7 @@ PYBIND11_MODULE(_engine, m) {
 
   // What kuka_core/native/__init__.py expects of this module (bumped when a binding changes):
   // a stale build from older sources is then reported as "rebuild", not as a TypeError.
-  m.attr("API_VERSION") = 7;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data); 5: margin; 6: margins inside run; 7: desired_ee, run's x_des_rows
+  m.attr("API_VERSION") = 8;  // 3: law state (set_law_state/law_state); 4: set_controller_params (gains as data); 5: margin; 6: margins inside run; 7: desired_ee, run's x_des_rows; 8: tick_dynamics, chain
   auto [kinds, laws] = kuka::describe_builtin_laws();
   m.attr("KINDS") = kinds;  // {name: kind} of the compiled laws
   m.attr("LAWS") = laws;    // {name: {"kind", "space", "params", "stateful"}}

@@ -26,6 +26,7 @@
 #include <string>
 #include <vector>
 
+#include "chain.hpp"
 #include "kinematics.hpp"
 #include "model.hpp"
 
@@ -71,6 +72,8 @@ class Simulator {
     q_next_ = Vec::Zero(n);
     dq_next_ = Vec::Zero(n);
     fg_.assign(static_cast<size_t>(this->model.njoints), pin::Force::Zero());
+    chain_ok_ = ChainDynamics::accepts(this->model);
+    if (chain_ok_) chain_.init(this->model);
   }
 
   // The control period and switches (sim.SimOptions); the integrator by name.
@@ -130,6 +133,12 @@ class Simulator {
     if (tick_begun_) {  // begin_tick's pass: oMf = oMi·placement as updateFramePlacement forms it;
       // ẋ of the frame's origin from the world-frame spatial velocity: v_O + ω × x.
       const auto &frame = model.frames[ee];
+      if (chain_ok_) {
+        const int b = static_cast<int>(frame.parentJoint);
+        x = chain_.rotation(b) * frame.placement.translation() + chain_.translation(b);
+        dx = chain_.velocity(b).head<3>() + chain_.velocity(b).tail<3>().cross(x);
+        return;
+      }
       const pin::Motion &v = data.ov[frame.parentJoint];
       x = (data.oMi[frame.parentJoint] * frame.placement).translation();
       dx = v.linear() + v.angular().cross(x);
@@ -202,34 +211,27 @@ class Simulator {
   // tick needs, at the same (q, q̇): g(q) for the command, the ee point's x and ẋ for the log,
   // and q̈ = ABA(q, q̇, τ). Each of computeGeneralizedGravity, forwardKinematics and ABA
   // starts with the same joint pass (sin/cos, placements, world poses): three passes where
-  // one does. So the tick runs Pinocchio's world-convention ABA (its own passes, the
-  // pinocchio::impl steps of the pinned headers, the driver of abaWorldConvention split
-  // after the first pass, which reads q and q̇ but not τ):
-  //   begin_tick():  pass 1 at (q, q̇)  → oMi, ov, world inertias oI_i, J (world columns);
-  //                  g(q) = Jᵢᵀ Σ_{k ⪰ i} oI_k·(−g)   (RNEA's gravity term, one backward sum);
+  // one does. So the tick runs a world-convention ABA (every quantity at the world origin),
+  // split after its first pass, which reads q and q̇ but not τ:
+  //   begin_tick():  pass 1 at (q, q̇)  → world poses, velocities and inertias oI_i, axes Sᵢ;
+  //                  g(q) = Sᵢᵀ Σ_{k ⪰ i} oI_k·(−g)   (RNEA's gravity term, one backward sum);
   //                  x = (oMi·placement).translation, ẋ = v_O + ω × x  (the ee frame's).
   //   finish_tick(τ): passes 2 and 3 with u = τ − D·q̇·[joint_damping] → q̈, then the step.
-  // The numbers agree with the separate calls to rounding (≤ 1e-15 relative; the world
-  // convention sums in another order than the local one), not bit for bit.
+  // For a chain of RX/RY/RZ joints (every bundled arm) the passes are chain.hpp's, written out
+  // in fixed-size types (0.8 µs for ABA and g(q) on iiwa14, against 1.9 + 0.6 µs for
+  // pinocchio::aba and computeGeneralizedGravity); for any other arm they are Pinocchio's
+  // (pinocchio_pass1/pinocchio_pass23: the pinocchio::impl steps of the pinned headers).
+  // Either agrees with the separate calls to rounding (≤ 1e-15 relative on iiwa14; the sums
+  // run in another order than the local convention's), not bit for bit.
   bool fused() const { return !options.rk4 && options.substeps == 1; }
 
   void begin_tick() {
-    using Pass1 = pin::impl::AbaWorldConventionForwardStep1<double, 0, JointCollectionRevoluteTpl, Vec, Vec>;
-    data.oa_gf[0] = -model.gravity;
-    data.of[0].setZero();
-    const auto njoints = static_cast<pin::JointIndex>(model.njoints);
-    for (pin::JointIndex i = 1; i < njoints; ++i)
-      Pass1::run(model.joints[i], data.joints[i], typename Pass1::ArgsType(model, data, q, dq));
-    if (options.gravity_comp) {
-      const pin::Motion a0 = -model.gravity;  // the base's acceleration that stands for gravity
-      for (pin::JointIndex i = 1; i < njoints; ++i) fg_[i] = data.oinertias[i] * a0;
-      for (pin::JointIndex i = njoints - 1; i > 0; --i) {
-        const auto &jm = model.joints[i];
-        g_[jm.idx_v()] = data.J.col(jm.idx_v()).dot(fg_[i].toVector());  // (one DOF per joint)
-        if (model.parents[i] > 0) fg_[model.parents[i]] += fg_[i];
-      }
-    }
     tick_begun_ = true;
+    if (chain_ok_) {  // (chain.hpp: the same passes, written out for a chain of RX/RY/RZ joints)
+      chain_.begin(model, q.data(), dq.data(), options.gravity_comp ? g_.data() : nullptr);
+      return;
+    }
+    pinocchio_pass1(q, dq, options.gravity_comp);
   }
 
   // A begun tick that will not be finished (the controller's torque was not finite).
@@ -238,17 +240,12 @@ class Simulator {
   // The rest of the fused tick with `tau_motor` held (advance's semi-implicit Euler step,
   // guard and limits). Returns the guard code; on a trip the state is left untouched.
   Guard finish_tick(const Vec &tau_motor) {
-    using Pass2 = pin::impl::AbaWorldConventionBackwardStep<double, 0, JointCollectionRevoluteTpl>;
-    using Pass3 = pin::impl::AbaWorldConventionForwardStep2<double, 0, JointCollectionRevoluteTpl>;
     tick_begun_ = false;
     tau_applied = tau_motor;
     if (options.joint_damping) data.u = tau_motor - damping_.cwiseProduct(dq);
     else data.u = tau_motor;
-    const auto njoints = static_cast<pin::JointIndex>(model.njoints);
-    for (pin::JointIndex i = njoints - 1; i > 0; --i)
-      Pass2::run(model.joints[i], data.joints[i], typename Pass2::ArgsType(model, data));
-    for (pin::JointIndex i = 1; i < njoints; ++i)
-      Pass3::run(model.joints[i], data.joints[i], typename Pass3::ArgsType(model, data));
+    if (chain_ok_) chain_.finish(model, data.u.data(), data.ddq.data());
+    else pinocchio_pass23();
     const double h = options.dt;
     dq_next_ = dq + h * data.ddq;
     q_next_ = q + h * dq_next_;
@@ -274,6 +271,30 @@ class Simulator {
     at_limit = hit_limit;
     return NONE;
   }
+
+  // The fused tick's dynamics at (at_q, at_dq) with joint torques u, for tests: g(q) [N·m]
+  // and q̈ [rad/s²] from chain.hpp (`chain`, which needs a chain: chain()) or from Pinocchio's
+  // world-convention passes (the tick's path for any other arm). Leaves the state alone.
+  void tick_dynamics(const Vec &at_q, const Vec &at_dq, const Vec &u, bool chain, Vec &g, Vec &qdd) {
+    if (chain && !chain_ok_) throw std::invalid_argument("this arm is not a chain of RX/RY/RZ joints");
+    g = Vec::Zero(model.nv);
+    qdd = Vec::Zero(model.nv);
+    if (chain) {
+      chain_.begin(model, at_q.data(), at_dq.data(), g.data());
+      chain_.finish(model, u.data(), qdd.data());
+      return;
+    }
+    const Vec keep = g_;
+    pinocchio_pass1(at_q, at_dq, true);
+    g = g_;
+    g_ = keep;
+    data.u = u;
+    pinocchio_pass23();
+    qdd = data.ddq;
+  }
+
+  // Whether the fused tick runs chain.hpp's dynamics (every bundled arm) or Pinocchio's passes.
+  bool chain() const { return chain_ok_; }
 
   // Simulator._guard: which check a rejected step failed, with the joint (0-based) and value.
   Guard guard(const Vec &at_q, const Vec &at_dq, const Vec &at_ddq) {
@@ -312,11 +333,45 @@ class Simulator {
   double guard_value = 0.0;
 
  private:
+  // Pinocchio's world-convention ABA, the driver of abaWorldConvention split after its first
+  // pass (which reads q and q̇ but not τ) with g(q) from that pass's world inertias:
+  //   pass 1 at (q, q̇) → oMi, ov, oI_i, J (world columns); g(q) = Jᵢᵀ Σ_{k ⪰ i} oI_k·(−g₀);
+  //   passes 2 and 3 with data.u → data.ddq.
+  void pinocchio_pass1(const Vec &at_q, const Vec &at_dq, bool with_gravity) {
+    using Pass1 = pin::impl::AbaWorldConventionForwardStep1<double, 0, JointCollectionRevoluteTpl, Vec, Vec>;
+    data.oa_gf[0] = -model.gravity;
+    data.of[0].setZero();
+    const auto njoints = static_cast<pin::JointIndex>(model.njoints);
+    for (pin::JointIndex i = 1; i < njoints; ++i)
+      Pass1::run(model.joints[i], data.joints[i], typename Pass1::ArgsType(model, data, at_q, at_dq));
+    if (with_gravity) {
+      const pin::Motion a0 = -model.gravity;  // the base's acceleration that stands for gravity
+      for (pin::JointIndex i = 1; i < njoints; ++i) fg_[i] = data.oinertias[i] * a0;
+      for (pin::JointIndex i = njoints - 1; i > 0; --i) {
+        const auto &jm = model.joints[i];
+        g_[jm.idx_v()] = data.J.col(jm.idx_v()).dot(fg_[i].toVector());  // (one DOF per joint)
+        if (model.parents[i] > 0) fg_[model.parents[i]] += fg_[i];
+      }
+    }
+  }
+  void pinocchio_pass23() {
+    using Pass2 = pin::impl::AbaWorldConventionBackwardStep<double, 0, JointCollectionRevoluteTpl>;
+    using Pass3 = pin::impl::AbaWorldConventionForwardStep2<double, 0, JointCollectionRevoluteTpl>;
+    const auto njoints = static_cast<pin::JointIndex>(model.njoints);
+    for (pin::JointIndex i = njoints - 1; i > 0; --i)
+      Pass2::run(model.joints[i], data.joints[i], typename Pass2::ArgsType(model, data));
+    for (pin::JointIndex i = 1; i < njoints; ++i)
+      Pass3::run(model.joints[i], data.joints[i], typename Pass3::ArgsType(model, data));
+  }
+
   Vec tau_max_, inv_tau_max_, q_lower_, q_upper_, q_mid_, q_half_, damping_;
   // the fused tick's: g(q) and the subtree gravity forces of begin_tick, the next state
   bool tick_begun_ = false;
   Vec g_, q_next_, dq_next_;
   std::vector<pin::Force> fg_;
+  // the fused tick's dynamics for a chain of RX/RY/RZ joints (chain.hpp), else Pinocchio's passes
+  bool chain_ok_ = false;
+  ChainDynamics chain_;
 };
 
 }  // namespace kuka
