@@ -76,7 +76,8 @@ class LocalPool(Backend):
         self.max_log_bytes = max_log_bytes
         context = multiprocessing.get_context(start_method)
         if start_method == "forkserver":
-            context.set_forkserver_preload(["kuka_core.sweep.worker"])
+            # numpy.random too: IK's restarts import it lazily, ~9 ms of each worker's first run
+            context.set_forkserver_preload(["kuka_core.sweep.worker", "numpy.random"])
         self.executor = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=init_worker,
                                             initargs=(robots,))
 

@@ -13,6 +13,7 @@ when the folder is opened again. The same command run again skips every run id i
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 from pathlib import Path
@@ -79,6 +80,7 @@ class ResultsFolder:
         dropping a half-written last line left by a killed sweep."""
         try:
             self.path.mkdir(parents=True, exist_ok=True)
+            (self.path / RUNS).mkdir(exist_ok=True)
             if not (self.path / STUDY).exists():
                 write_atomic(self.path / STUDY, msgspec.json.format(msgspec.json.encode(self._study), indent=2) + b"\n")
             journal = self.path / JOURNAL
@@ -96,9 +98,15 @@ class ResultsFolder:
         in the journal only when both are on disk)."""
         assert self._fd is not None, "open() first"
         if session is not None:
-            folder = self.path / RUNS / str(row["run_id"])
-            folder.mkdir(parents=True, exist_ok=True)
-            write_atomic(folder / "session.json", session)
+            # os calls, not pathlib's (this runs once per run in the sweep's own process, whose
+            # CPU the workers share), and written in place rather than through a rename: the
+            # journal line written after it is what records the run, and a run that is not in
+            # the journal (a kill fell in between) is run and its file written again.
+            folder = os.path.join(self.path, RUNS, str(row["run_id"]))
+            with contextlib.suppress(FileExistsError):  # (a killed sweep's run, not in the journal)
+                os.mkdir(folder)
+            with open(os.path.join(folder, "session.json"), "wb") as f:
+                f.write(session)
         line = msgspec.json.encode(row) + b"\n"
         os.write(self._fd, line)
         os.fsync(self._fd)
