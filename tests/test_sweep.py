@@ -94,6 +94,11 @@ def test_a_gain_axis_varies_only_the_controllers_that_have_it():
     assert study.count() == len(runs) == 3 + 1  # computed_torque has Kp/Kd, not P: one run
     assert [j.scenario.controller for j in runs] == ["pd", "pd", "pd", "computed_torque"]
     assert "P" not in runs[-1].scenario.gains and "P" not in runs[-1].varied
+    # (the product 2 × 3 is not the count: the message says so, with the count per controller)
+    assert study.describe_count() == ("2 controller × 3 P → 4 runs (pd 3, computed_torque 1: a gain is varied "
+                                      "only for the controllers that have it)")
+    assert study.describe_recorded(4) == study.describe_count()
+    assert study.describe_recorded(1).startswith("1 recorded of 2 controller × 3 P → 4 runs")
 
 
 def test_samples_are_seeded_and_drawn_inside_the_ranges():

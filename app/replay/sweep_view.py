@@ -351,7 +351,7 @@ class SweepView:
         self.loading = threading.Lock()
         gui = dash.server.gui
         with dash.panel.runs_tab, gui.add_folder(f"Sweep {sweep.name}") as self.folder:
-            gui.add_markdown(f"<small>{len(sweep.rows)} runs of {sweep.study.describe_count()}; ✕ diverged. "
+            gui.add_markdown(f"<small>{sweep.study.describe_recorded(len(sweep.rows))}; ✕ diverged. "
                              f"Choose a cell with the two values (or a best run), then load its gains into "
                              f"the live controller.</small>")
             self.metric_dd = gui.add_dropdown("Show", tuple(METRICS), initial_value=self.metric.label)

@@ -67,7 +67,7 @@ def sweep_report(table: pa.Table, study: Study) -> str:
         body.append(_card(f"Error, settling and stability over {x.name}", _fig_html(_curves(rows, x, slices),
                                                                                     "fig-curves")))
     body.append(_card("Best runs", _best_html(rows, study.axes)))
-    return _page("kuka-lab sweep", "sweep", f"{len(rows)} runs · {study.describe_count()}", "".join(body), "")
+    return _page("kuka-lab sweep", "sweep", study.describe_recorded(len(rows)), "".join(body), "")
 
 
 def _numeric(axis: Axis, rows: list[dict[str, Any]]) -> bool:

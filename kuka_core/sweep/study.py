@@ -86,20 +86,36 @@ class Study(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tru
         product of the field axes and of the gain axes that controller has; else `samples`."""
         if self.samples is not None:
             return self.samples
-        others = math.prod(len(a.values) for a in self.field_axes if a.name != "controller")
-        total = 0
-        for c in self.controllers():
-            names = gain_names(c, self)
-            total += others * math.prod(len(a.values) for a in self.gain_axes if a.gain in names)
-        return total
+        return sum(self._count_for(c) for c in self.controllers())
+
+    def _count_for(self, controller: str) -> int:
+        """A grid's runs of one controller: the field axes (but the controller's) times the gain
+        axes that controller has."""
+        names = gain_names(controller, self)
+        return (math.prod(len(a.values) for a in self.field_axes if a.name != "controller")
+                * math.prod(len(a.values) for a in self.gain_axes if a.gain in names))
 
     def describe_count(self) -> str:
-        """"4 P × 3 D = 12 runs" (or "200 samples"), for messages."""
+        """"4 P × 3 D = 12 runs" (or "200 samples"), for messages. Where a gain axis does not
+        apply to every controller the product is not the count: "3 D × 2 controller → 4 runs
+        (pd 3, rrc 1: …)"."""
         if self.samples is not None:
             return f"{self.samples:,} sample{'' if self.samples == 1 else 's'}"
         parts = [f"{len(a.values):,} {a.name}" for a in self.axes]
         n = self.count()
-        return (" × ".join(parts) + " = " if parts else "") + f"{n:,} run{'' if n == 1 else 's'}"
+        runs = f"{n:,} run{'' if n == 1 else 's'}"
+        if not parts:
+            return runs
+        if math.prod(len(a.values) for a in self.axes) == n:
+            return " × ".join(parts) + " = " + runs
+        per = ", ".join(f"{c} {self._count_for(c):,}" for c in self.controllers())
+        return f"{' × '.join(parts)} → {runs} ({per}: a gain is varied only for the controllers that have it)"
+
+    def describe_recorded(self, recorded: int) -> str:
+        """The study's count with how many of its runs a folder holds, for titles: "4 P × 3 D =
+        12 runs" when all are there, else "7 recorded of 4 P × 3 D = 12 runs"."""
+        described = self.describe_count()
+        return described if recorded == self.count() else f"{recorded:,} recorded of {described}"
 
 
 @dataclass(frozen=True)
