@@ -9,6 +9,7 @@ from typing import Any
 
 from .. import progress
 from ..controllers import CONTROLLERS
+from ..sweep.backends import cpu_count
 from ..sweep.best import ranked_rows, verdict
 from ..sweep.driver import SweepInterrupted, SweepResult, run_sweep
 from ..sweep.errors import SweepError
@@ -175,15 +176,24 @@ def summary(result: SweepResult, study: Study, args: argparse.Namespace) -> dict
         described += f" ({result.total} distinct run{'' if result.total == 1 else 's'}; the others repeated a draw)"
     return {"out": args.out, "study": described, "runs": result.total, "recorded": len(rows),
             "ran": result.ran, "skipped": result.skipped, "diverged": result.diverged, "failed": result.failed,
-            "lost": result.lost, "export_error": result.export_error, "backend": args.backend, "wall_s": result.wall_s,
+            "lost": result.lost, "export_error": result.export_error, "backend": args.backend,
+            "workers": (cpu_count() if args.workers is None else args.workers) if args.backend == "local" else args.workers,
+            "wall_s": result.wall_s,
             "runs_per_s": result.ran / result.wall_s if result.wall_s > 0 else None, "files": result.files,
             "best": best[:BEST_SHOWN]}
+
+
+def _where(backend: str, workers: int | None) -> str:
+    """Where the runs ran, for the summary line: "local, 2 workers", "in this process", "ray"."""
+    if backend != "local":
+        return backend if workers is None else f"{backend}, {workers} CPUs"
+    return "in this process" if workers == 0 else f"local, {workers} worker{'' if workers == 1 else 's'}"
 
 
 def _print(obj: dict[str, Any], result: SweepResult, study: Study) -> None:
     rate = f", {obj['runs_per_s']:.1f} runs/s" if obj["runs_per_s"] else ""
     emit(f"sweep: {obj['study']} · ran {obj['ran']}, {obj['skipped']} already done · {obj['diverged']} diverged · "
-         f"{obj['wall_s']:.1f} s{rate} ({obj['backend']})")
+         f"{obj['wall_s']:.1f} s{rate} ({_where(obj['backend'], obj['workers'])})")
     names = [a.name for a in study.axes]
     for k, r in enumerate(obj["best"], start=1):
         values = " ".join(f"{n}={shown_value(r.get(n))}" for n in names)  # (— : a gain this run's law does not have)
