@@ -214,3 +214,21 @@ def test_a_sampled_study_is_a_scatter_of_its_runs_and_a_dropdown_always_reaches_
     other = next(c for c in grid.cells if c[0] != start[0])
     assert grid.choose(other[0], start[1], start) == other  # a new P: the run with that P, its own D
     assert grid.choose(start[0], other[1], start) == other  # a new D: the run with that D
+
+
+def test_a_sampled_study_with_diverged_runs_draws_them_without_a_colour(tmp_path):
+    """Runs that diverged before their goals were due have no error: a scatter of the others
+    coloured by their error, hollow rings at the valueless ones and ✕ on the diverged (a None
+    colour made plotly refuse the whole figure, and the dashboard would not open)."""
+    out = tmp_path / "sampled"
+    kuka_core.sweep(out=out, workers=0, grid={"P": "50:300", "D": "1:40"}, samples=8, seed=3, **TASK)
+    grid = SweepGrid.build(open_sweep(out))
+    div = grid.diverged()
+    assert div and len(div) < len(grid.cells)  # (D up to 40 N·m·s/rad: 6 of these 8 diverge)
+    fig = heatmap_figure(grid, ERROR, None)
+    runs, rings = fig.data[0], next(t for t in fig.data if t.name.startswith("no value"))
+    z = grid.z(ERROR)
+    valued = [c for c in grid.cells if math.isfinite(z[c[1], c[0]])]
+    assert len(runs.x) == len(valued) and len(rings.x) == len(grid.cells) - len(valued) >= 1
+    assert np.all(np.isfinite(np.asarray(runs.marker.color, dtype=float)))
+    assert next(t for t in fig.data if t.name == "diverged").x is not None

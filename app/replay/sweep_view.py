@@ -311,14 +311,22 @@ def _scatter_figure(grid: SweepGrid, metric: Metric, cell: tuple[int, int] | Non
     with np.errstate(divide="ignore", invalid="ignore"):
         colour = [math.log10(max(v, 1e-9)) if metric.log and math.isfinite(v) else v for v in values]
     unit = f" {metric.unit}" if metric.unit else ""
+    # (a run without this metric, e.g. one that diverged before its goals were due, is a hollow
+    # ring: a NaN colour would draw it grey, like a value at the scale's dark end)
+    has = [k for k, c in enumerate(colour) if math.isfinite(c)]
     fig = go.Figure(go.Scatter(
-        x=xs, y=ys, mode="markers", customdata=[None if math.isnan(v) else v for v in values],
-        marker={"size": 11, "color": [None if math.isnan(c) else c for c in colour], "colorscale": "Viridis",
-                "showscale": True, "line": {"width": 0.5, "color": "#666"},
+        x=[xs[k] for k in has], y=[ys[k] for k in has], mode="markers", customdata=[values[k] for k in has],
+        marker={"size": 11, "color": np.asarray([colour[k] for k in has], dtype=float), "colorscale": "Viridis",
+                "showscale": bool(has), "line": {"width": 0.5, "color": "#666"},
                 "colorbar": {"title": {"text": f"log₁₀{unit or ' value'}" if metric.log else unit.strip() or "value",
                                        "side": "right"}, "thickness": 12}},
         name="runs", hovertemplate=f"{grid.x.name} %{{x:.4g}}<br>{grid.y.name} %{{y:.4g}}<br>"
                                    f"%{{customdata:.4g}}{unit}<extra></extra>"))
+    none = [k for k in range(len(colour)) if k not in set(has)]
+    if none:
+        fig.add_trace(go.Scatter(x=[xs[k] for k in none], y=[ys[k] for k in none], mode="markers",
+                                 marker={"size": 9, "color": "rgba(0,0,0,0)", "line": {"width": 1.5, "color": "#888"}},
+                                 name="no value (e.g. diverged first)", hoverinfo="name"))
     div = grid.diverged()
     if div:
         fig.add_trace(go.Scatter(x=[grid.xs[i] for i, _ in div], y=[grid.ys[j] for _, j in div], mode="markers",
@@ -328,7 +336,7 @@ def _scatter_figure(grid: SweepGrid, metric: Metric, cell: tuple[int, int] | Non
         fig.add_trace(go.Scatter(x=[grid.xs[cell[0]]], y=[grid.ys[cell[1]]], mode="markers", hoverinfo="skip",
                                  marker={"size": 20, "color": "rgba(0,0,0,0)", "line": {"width": 3, "color": "#ff6c0a"}},
                                  name="chosen", showlegend=False))
-    fig.update_layout(margin={"l": 50, "r": 10, "t": 30, "b": 45}, height=330, showlegend=bool(div),
+    fig.update_layout(margin={"l": 50, "r": 10, "t": 30, "b": 45}, height=330, showlegend=bool(div or none),
                       legend={"orientation": "h", "y": 1.08, "x": 0}, paper_bgcolor="rgba(0,0,0,0)",
                       title={"text": metric.label, "font": {"size": 12}, "x": 0.02, "y": 0.99},
                       xaxis={"title": grid.x.name, "type": "log" if grid.x.log else "linear"},
