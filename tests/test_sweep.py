@@ -17,7 +17,7 @@ import kuka_core
 from kuka_core import Scenario, load_session, run_scenario
 from kuka_core.export import log_csv
 from kuka_core.sweep import SweepError, make_axis
-from kuka_core.sweep.folder import JOURNAL, read_journal
+from kuka_core.sweep.folder import JOURNAL, ResultsFolder, read_journal
 from kuka_core.sweep.grid import parse_axis
 from kuka_core.sweep.ids import run_id
 from kuka_core.sweep.spec import make_study, study_from_mapping
@@ -349,3 +349,21 @@ def test_a_ray_address_where_something_else_listens_is_refused_at_once():
     finally:
         web.close()
         grpc_like.close()
+
+
+def test_a_second_sweep_into_a_folder_in_use_is_refused_and_changes_nothing(tmp_path):
+    """Two sweeps on one folder at once ran the same runs twice (409 journal lines for 400
+    runs): the first holds a lock on the journal while it runs, the second is one sentence."""
+    study = make_study(TASK, [make_axis("P", [50, 100])])
+    out = tmp_path / "d"
+    first = ResultsFolder(out, study, study.count())
+    first.open()
+    try:
+        before = (out / JOURNAL).read_bytes()
+        with pytest.raises(SweepError, match="another sweep is writing to .* now"):
+            kuka_core.sweep(out=out, workers=0, grid={"P": [50, 100]}, **TASK)
+        assert (out / JOURNAL).read_bytes() == before and not (out / "results.parquet").exists()
+    finally:
+        first.close()
+    table = kuka_core.sweep(out=out, workers=0, grid={"P": [50, 100]}, **TASK)  # (released: it runs)
+    assert table.num_rows == 2

@@ -97,6 +97,7 @@ def test_pool_workers_may_start_processes_of_their_own(tmp_path, capsys):
     (["--grid", "P=1:100:1000", "--grid", "D=1:10:10000"], "1,000 P × 10,000 D = 10,000,000 runs"),
     (["--grid", "P=1,2", "--backend", "ray", "--address", "127.0.0.1:9"], "does not answer"),
     (["--grid", "P=1,2"], "sweep needs --out DIR"),
+    (["--grid", "P=50,100", "--samples", "5", "--seed", "-1"], "the seed must be a whole number ≥ 0, got -1"),
 ])
 def test_bad_input_is_one_sentence_and_writes_nothing(tmp_path, capsys, args, words):
     out = tmp_path / "d"

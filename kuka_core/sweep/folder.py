@@ -9,6 +9,8 @@ The journal is what makes a sweep lossless and resumable: a run is recorded only
 ended (its session.json is in place first), so a sweep killed at any instant has lost at most
 the runs in flight, and a half-written last line (the kill fell inside a write) is dropped
 when the folder is opened again. The same command run again skips every run id in the journal.
+One sweep writes to a folder at a time: it holds an exclusive lock on the journal (flock)
+while it runs, and a second one is refused in one sentence.
 """
 
 from __future__ import annotations
@@ -16,6 +18,11 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+
+try:
+    import fcntl
+except ImportError:  # (Windows: no lock, one sweep per folder is then the user's to keep)
+    fcntl = None  # type: ignore[assignment]
 from pathlib import Path
 from typing import Any
 
@@ -84,12 +91,22 @@ class ResultsFolder:
             if not (self.path / STUDY).exists():
                 write_atomic(self.path / STUDY, msgspec.json.format(msgspec.json.encode(self._study), indent=2) + b"\n")
             journal = self.path / JOURNAL
-            if journal.exists():
-                data = journal.read_bytes()
-                keep = data.rfind(b"\n") + 1
-                if keep < len(data):
-                    os.truncate(journal, keep)
             self._fd = os.open(journal, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            # One sweep at a time per folder: a second one would run the same runs again and
+            # could cut a line the first is writing. The lock goes with the descriptor (and
+            # with the process, if it is killed).
+            if fcntl is not None:
+                try:
+                    fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    os.close(self._fd)
+                    self._fd = None
+                    raise SweepError(f"another sweep is writing to {self.path} now; let it end (or stop it) "
+                                     f"and run this again: it goes on from the runs recorded") from None
+            data = journal.read_bytes()
+            keep = data.rfind(b"\n") + 1
+            if keep < len(data):
+                os.truncate(journal, keep)
         except OSError as exc:
             raise SweepError(f"cannot write to {self.path}: {exc.strerror or exc}") from None
 

@@ -129,6 +129,8 @@ def make_study(fixed: dict[str, Any], axes: list[Axis], samples: int | None = No
     """A Study, with every user file named (as `controller`, fixed or varied) read now; a
     controller value `x.py` or `x.py:fn` names a file, read relative to `folders[name]` when
     given (a study file's folder, for the names it holds), else to the working directory."""
+    if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):  # (numpy's generators take ≥ 0)
+        raise SweepError(f"the seed must be a whole number ≥ 0, got {seed!r}")
     files: dict[str, UserCode] = {}
     for name in controller_files(fixed, axes):
         try:
