@@ -5,7 +5,7 @@ Over the first two numeric axes varied (gains, or dt and the like): heatmaps of 
 the goals (the largest of them, mm) and of the settling time, and the stability map — the
 largest stability margin a run met, dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)), with the predicted
 boundary margin = 2 drawn as a contour, and each run's measured outcome on top (✕ diverged,
-○ stable). Other varied values (a controller, a switch) make one panel each (up to
+◆ margin ≥ 2 held by the torque limits, ○ stable). Other varied values (a controller, a switch) make one panel each (up to
 `MAX_SLICES`). One numeric axis gives curves instead; random samples give scatter plots.
 Then the best runs (smallest error at the goals among those that did not diverge), each with
 the command that re-runs it.
@@ -59,8 +59,12 @@ def sweep_report(table: pa.Table, study: Study) -> str:
         body.append(_card(f"Stability map over {x.name} × {y.name}",
                           _fig_html(_maps(rows, x, y, slices, "margin", study.samples is not None), "fig-stability")
                           + _caption("Colour: the largest stability margin dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)) met "
-                                     "during the run (log scale); red line: the predicted boundary, margin = 2; "
-                                     "markers: measured — ✕ diverged, ○ stable.")))
+                                     "during the run (log scale)"
+                                     + ("" if study.samples is not None else "; red line: the predicted boundary, "
+                                        "margin = 2")
+                                     + ". Markers: measured — ✕ diverged (stopped by the guard or as chattering), "
+                                     "◆ margin ≥ 2 but held by the torque limits (saturated, not stopped: not gains "
+                                     "to pick)" + ("" if study.samples is not None else ", ○ stable") + ".")))
     elif len(numeric) == 1:
         x = numeric[0]
         slices = _slices(rows, [a for a in study.axes if a is not x and not study.drawn(a)])
@@ -118,6 +122,12 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
                         vertical_spacing=min(0.15, 0.4 / nrows))
     log_colour = what in ("error", "margin")
     title = {"error": "mm", "settling": "s", "margin": "margin"}[what]
+    # One colour scale for every panel (each has its own bar position, only the first shows it):
+    # the range of the values over all of them.
+    every = [z for _t, group in slices for z in (_value(g, what) for g in group) if z is not None]
+    shown = [math.log10(z) if log_colour else z for z in every]
+    crange = {"zmin": min(shown), "zmax": max(shown)} if shown else {}
+    legend: set[str] = set()  # (each outcome once in the legend, from whichever panel has it first)
     for k, (_title, group) in enumerate(slices):
         r, c = k // cols + 1, k % cols + 1
         xs = [float(g[x.name]) if g.get(x.name) is not None else math.nan for g in group]
@@ -128,10 +138,22 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
                "y": 1 - (r - 0.5) / nrows, "x": 1.02 if c == cols else 0.45}
         hover = (f"{x.name} %{{x:.4g}}<br>{y.name} %{{y:.4g}}<br>{title} %{{customdata:.4g}}<extra></extra>")
         if sampled:
-            fig.add_trace(go.Scatter(x=xs, y=ys, mode="markers", customdata=[math.nan if z is None else z for z in zs],
-                                     hovertemplate=hover, marker={"color": np.asarray(colour, dtype=float), "colorscale": "Viridis", "size": 9,
+            # (a run without the value is a hollow ring: a NaN colour draws it grey, like a good value)
+            has = [i for i, z in enumerate(zs) if z is not None]
+            fig.add_trace(go.Scatter(x=[xs[i] for i in has], y=[ys[i] for i in has], mode="markers",
+                                     customdata=[zs[i] for i in has], hovertemplate=hover,
+                                     marker={"color": np.asarray([colour[i] for i in has], dtype=float),
+                                             "colorscale": "Viridis", "size": 9,
+                                             "cmin": crange.get("zmin"), "cmax": crange.get("zmax"),
                                              "colorbar": bar if k == 0 else None, "showscale": k == 0},
                                      showlegend=False), row=r, col=c)
+            none = [i for i, z in enumerate(zs) if z is None]
+            if none and what != "margin":  # (the stability map marks the diverged runs itself)
+                fig.add_trace(go.Scatter(x=[xs[i] for i in none], y=[ys[i] for i in none], mode="markers",
+                                         marker={"size": 8, "color": "rgba(0,0,0,0)",
+                                                 "line": {"width": 1.5, "color": "#888"}},
+                                         name="no value (diverged or stopped first)", showlegend=k == 0,
+                                         hoverinfo="skip"), row=r, col=c)
         else:
             xv, yv = sorted({v for v in xs if not math.isnan(v)}), sorted({v for v in ys if not math.isnan(v)})
             col, row = {v: i for i, v in enumerate(xv)}, {v: i for i, v in enumerate(yv)}
@@ -142,7 +164,7 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
                     grid[row[yi], col[xi]] = ci
                     raw[row[yi], col[xi]] = zi
             fig.add_trace(go.Heatmap(x=xv, y=yv, z=grid, customdata=raw, hovertemplate=hover, colorscale="Viridis",
-                                     colorbar=bar, showscale=k == 0, coloraxis=None), row=r, col=c)
+                                     colorbar=bar, showscale=k == 0, coloraxis=None, **crange), row=r, col=c)
             if what == "margin" and np.isfinite(raw).sum() >= 4:
                 fig.add_trace(go.Contour(x=xv, y=yv, z=raw, contours={"start": MARGIN_BOUND, "end": MARGIN_BOUND,
                                                                        "size": 1, "coloring": "lines"},
@@ -152,19 +174,30 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
                                          hoverinfo="skip", name="margin = 2 (predicted)", showlegend=k == 0),
                               row=r, col=c)
         if what == "margin":
+            # The measured outcome, in the best-runs table's terms: diverged (stopped by the guard or
+            # as chattering), held at the torque limits (margin ≥ 2 but not stopped: saturation kept
+            # it bounded), or stable. A sampled map's colour is the margin itself: no discs over it.
             div = [g for g in group if g.get("diverged")]
-            ok = [g for g in group if g.get("diverged") is False]
+            held = [g for g in group if g.get("diverged") is False and sampled_unstable(g)]
+            ok = [] if sampled else [g for g in group if g.get("diverged") is False and not sampled_unstable(g)]
             # (a white disc with a dark rim: seen on the heatmap's dark and light cells and in the legend)
             for runs, symbol, name, color, rim in ((div, "x", "diverged (measured)", "rgb(220,40,40)", "rgb(220,40,40)"),
+                                                   (held, "diamond", "margin ≥ 2, held by the torque limits",
+                                                    "rgb(255,108,10)", "#333333"),
                                                    (ok, "circle", "stable (measured)", "#ffffff", "#333333")):
+                if not runs:
+                    continue
                 fig.add_trace(go.Scatter(x=[g[x.name] for g in runs], y=[g[y.name] for g in runs], mode="markers",
                                          marker={"symbol": symbol, "size": 8, "color": color,
                                                  "line": {"width": 1.5, "color": rim}}, name=name,
-                                         showlegend=k == 0, hoverinfo="skip"), row=r, col=c)
+                                         showlegend=name not in legend, hoverinfo="skip"), row=r, col=c)
+                legend.add(name)
         fig.update_xaxes(title_text=x.name, type="log" if x.log else "linear", row=r, col=c)
         fig.update_yaxes(title_text=y.name, type="log" if y.log else "linear", row=r, col=c)
     _layout(fig, height=max(420, 380 * nrows))
-    fig.update_layout(hovermode="closest", legend={"orientation": "h", "y": -0.12, "yref": "paper"})
+    # (the legend below the x axis title, not over it)
+    fig.update_layout(hovermode="closest", legend={"orientation": "h", "y": -0.2, "yref": "paper", "yanchor": "top"},
+                      margin={"b": 110})
     if all(_value(g, what) is None for _t, group in slices for g in group):
         fig.add_annotation(text={"error": "no run was at its goals when they were due",
                                  "settling": "no run settled within 5 mm of its last goal",
