@@ -271,7 +271,7 @@ def test_random_samples_from_the_command_line(tmp_path, capsys):
     assert len(rows) == 5 and all(10 <= r["P"] <= 1000 and 0.5 <= r["D"] <= 4 for r in rows)
     assert len({r["P"] for r in rows}) == 5
     page = (out / "report.html").read_text()
-    assert '"type":"scatter"' in page and "Stability map over D × P" in page  # (--grid axes, then --log-grid)
+    assert '"type":"scatter"' in page and "Stability map over P × D" in page  # (the axes in the order given)
 
 
 def test_the_text_summary_of_a_user_file_s_sweep_says_its_margin_was_not_computed(tmp_path, capsys):
@@ -320,3 +320,13 @@ def test_a_gain_a_run_s_law_does_not_have_prints_as_a_dash_in_the_best_runs(tmp_
     best = [line for line in stdout.splitlines() if line.strip().startswith("best ")]
     assert any("D=— controller=computed_torque" in line for line in best), stdout
     assert "None" not in stdout
+
+
+def test_grid_and_log_grid_axes_keep_the_order_given(tmp_path, capsys):
+    """--log-grid P … --grid D made "D × P" (every --grid axis first): the first axis given is
+    the maps' x, whichever flag gives it; a second parse in the process starts afresh."""
+    for first, second, words in ((["--log-grid", "P=20:500:3"], ["--grid", "D=0.5:8:2"], "3 P × 2 D = 6 runs"),
+                                 (["--grid", "D=0.5:8:2"], ["--log-grid", "P=20:500:3"], "2 D × 3 P = 6 runs")):
+        out = tmp_path / words[:3].replace(" ", "")
+        code, stdout, _ = run(capsys, "sweep", *SHORT, *first, *second, "--workers", "0", "--out", str(out), "--json")
+        assert code == 0 and json.loads(stdout)["study"] == words

@@ -55,9 +55,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--spec", metavar="STUDY.toml", help="a study file (TOML): fixed fields, [grid], [sample], …")
     p.add_argument("--controller", metavar="NAME|FILE.py[:fn]", action="append", default=[],
                    help=f"one of: {', '.join(CONTROLLERS)}, or your own file; repeat to vary it (default pd)")
-    p.add_argument("--grid", metavar="NAME=VALUES", action="append", default=[],
+    p.add_argument("--grid", metavar="NAME=VALUES", action=_AxisFlag, default=[],
                    help="vary NAME over a,b,c or a:b:n (repeatable: the runs are the product)")
-    p.add_argument("--log-grid", metavar="NAME=VALUES", action="append", default=[],
+    p.add_argument("--log-grid", metavar="NAME=VALUES", action=_AxisFlag, default=[],
                    help="vary NAME over a:b:n in geometric progression")
     p.add_argument("--samples", type=int, metavar="N", help="N random runs from the axes instead of the grid")
     p.add_argument("--seed", type=int, metavar="S", help="seed of --samples (default 0)")
@@ -85,8 +85,9 @@ def study_from_args(args: argparse.Namespace) -> Study:
                                       else ({}, [], None, 0))
         # (the study file's controller paths are read from its folder; the flags' from here)
         folders = {name: Path(args.spec).parent for name in controller_files(fixed, axes)} if args.spec else {}
-        flag_axes = [parse_axis(t) for t in args.grid] + [parse_axis(t, log=True, flag="--log-grid")
-                                                          for t in args.log_grid]
+        # (in the order given: the first two numeric axes are the maps' x and y)
+        flag_axes = [parse_axis(t, log=True, flag="--log-grid") if flag == "--log-grid" else parse_axis(t)
+                     for flag, t in getattr(args, "axis_flags", [])]
     except SweepError as exc:
         raise UsageError(str(exc)) from None
     changes = _task_changes(args)
@@ -181,6 +182,17 @@ def summary(result: SweepResult, study: Study, args: argparse.Namespace) -> dict
             "wall_s": result.wall_s,
             "runs_per_s": result.ran / result.wall_s if result.wall_s > 0 else None, "files": result.files,
             "best": best[:BEST_SHOWN]}
+
+
+class _AxisFlag(argparse.Action):
+    """--grid / --log-grid: appended to its own list and, with the flag, to `axis_flags`, which
+    keeps the order of both as given (the report's maps take the first two numeric axes)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        # (new lists, as argparse's own "append" makes: the default [] is shared between parses)
+        setattr(namespace, self.dest, [*(getattr(namespace, self.dest, None) or []), values])
+        namespace.axis_flags = [*(getattr(namespace, "axis_flags", None) or []), (option_string, values)]
 
 
 def _where(backend: str, workers: int | None) -> str:
