@@ -174,7 +174,7 @@ class SweepGrid:
         first). RunFileError when the study varies fewer than two numeric values."""
         numeric = numeric_axes(sweep.study, sweep.rows)
         if len(numeric) < 2:
-            raise RunFileError(f"{sweep.path} varies {len(numeric)} numeric value(s) "
+            raise RunFileError(f"{sweep.path} varies {len(numeric)} numeric value{'' if len(numeric) == 1 else 's'} "
                                f"({', '.join(a.name for a in numeric) or 'none'}): a heatmap needs two "
                                f"(its report.html shows it)")
         x, y = numeric[:2]

@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sv = sub.add_parser("serve", help="start the browser dashboard", epilog=EXIT_CODES,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     sv.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1, this machine only)")
-    sv.add_argument("--port", type=int, default=8080)
+    sv.add_argument("--port", type=int, default=8080, help="the port to serve on (default 8080)")
     sv.add_argument("--robot", default="iiwa14", choices=list(ROBOTS))
     sv.add_argument("--controller-file", action="append", default=[], metavar="FILE.py[:NAME]",
                     help="your own controller file (repeatable): in the controller dropdown under its name, "

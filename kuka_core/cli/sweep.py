@@ -212,5 +212,8 @@ def _print(obj: dict[str, Any], result: SweepResult, study: Study) -> None:
         emit(f"  best {k}: {values}  goal error {r['max_goal_error_m'] * 1e3:.3f} mm · rms "
              f"{r['rms_error_m'] * 1e3:.3f} mm · {verdict(r)} · run {r['run_id']}")
     if obj["files"]:
-        emit("wrote " + ", ".join(obj["files"]) + f" and {obj['recorded']} session{'' if obj['recorded'] == 1 else 's'} in {obj['out']}/runs/")
+        # (the runs' sessions are written as each run ends: this call wrote those of the runs it ran)
+        sessions = (f" and {obj['ran']} session{'' if obj['ran'] == 1 else 's'} in {obj['out']}/runs/" if obj["ran"]
+                    else f" ({obj['recorded']} sessions were already in {obj['out']}/runs/)")
+        emit("wrote " + ", ".join(obj["files"]) + sessions)
 
