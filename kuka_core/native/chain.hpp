@@ -119,7 +119,6 @@ class ChainDynamics {
         f_[i - 1] += f_[i] + Y_[i] * c_[i] + UDinv_[i] * u_[i];
         Y_[i - 1] += Y_[i];
       }
-      U_[i] = U;
     }
     Vec6 acc;
     acc.head<3>() = -model.gravity.linear();
@@ -168,7 +167,7 @@ class ChainDynamics {
   std::array<int, kMaxJoints + 1> axis_{};
   std::array<Mat3, kMaxJoints + 1> R_;
   std::array<Vec3, kMaxJoints + 1> p_;
-  std::array<Vec6, kMaxJoints + 1> v_, S_, c_, f_, fg_, U_, UDinv_;
+  std::array<Vec6, kMaxJoints + 1> v_, S_, c_, f_, fg_, UDinv_;
   std::array<Mat6, kMaxJoints + 1> Y_;
   std::array<double, kMaxJoints + 1> u_{}, Dinv_{};
 };
