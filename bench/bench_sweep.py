@@ -4,12 +4,15 @@ The runs are the course's 12 s task (two 5 s segments + 2 s hold) of pd at 1 kHz
 iiwa14-course, each with its own P (P = 90 … 110, so every run id differs), into a results
 folder (journal, sessions, Parquet, CSV and report included).
 
-(a) Throughput: the same study of N runs on 1 worker and on 2, interleaved, `--repeats`
-    times; runs/s = N / wall time of the whole `run_sweep` call (the pool's start included,
-    the forkserver's once-per-process start not: a warm-up sweep runs first) and, in
-    brackets, between the first and the last result (steady state), with how many runs were
-    in progress on average. Issue targets:
-    ≥ 30 runs/s on 2 workers; 2 workers ≥ 1.8× one.
+(a) Throughput: the same study of N runs on 1 worker and on 2, interleaved (which goes first
+    alternates), `--repeats` times; runs/s = N / wall time of the whole `run_sweep` call (the
+    pool's start and the report included, the forkserver's once-per-process start not: a
+    warm-up sweep runs first) and, in brackets, between the first and the last result
+    (steady state), with how many runs were in progress on average. After each pair, what the
+    machine itself gives two processes (the task's runs in two processes at once against one
+    alone, as in (d)): the 2-worker ratio cannot exceed it, and the share of it the sweep keeps
+    is what the sweep's own machinery costs. Issue targets: ≥ 30 runs/s on 2 workers;
+    2 workers ≥ 1.8× one.
 (b) Per-run overhead beyond the ticks, in this process, in CPU time (time.process_time: what
     the process itself spent, so the other load on a shared machine counts less than in wall
     time): the whole run as a worker does it
@@ -27,7 +30,7 @@ folder (journal, sessions, Parquet, CSV and report included).
 
 The machine may be shared: the load average is printed with every section.
 
-    python bench/bench_sweep.py [--runs 120] [--repeats 2] [--sections throughput,overhead,ray,pair] [--json]
+    python bench/bench_sweep.py [--runs 120] [--repeats 3] [--sections throughput,overhead,ray,pair] [--json]
 """
 
 from __future__ import annotations
@@ -80,24 +83,55 @@ def timed_sweep(s: Study, workers: int, backend: str = "local") -> dict[str, flo
             "concurrency": sum(run_walls) / wall, "first_result_s": stamps[0] - t0 if stamps else wall}
 
 
-def throughput(n: int, repeats: int) -> dict[str, Any]:
+def throughput(n: int, repeats: int, machine_s: float = 1.5) -> dict[str, Any]:
+    """(a) Each repeat: the same study on 1 worker and on 2 (which goes first alternates, so a
+    drift of the host's speed does not favour one side), then what this machine itself gives
+    two processes: the task's runs back to back in one process alone, in two at once, and alone
+    again (`machine_s` each; see `pair`). Per repeat: the sweep's ratio wall(1) / wall(2), the
+    machine's (two processes' runs per second over one alone's), and their quotient (what the
+    sweep keeps of what the cores give). Medians over the repeats."""
+    import multiprocessing
+
     out: dict[str, list[dict[str, float]]] = {"1": [], "2": []}
+    ratios: list[float] = []
+    machine: list[float] = []
     # The forkserver (which imports kuka-lab once, seconds on a loaded machine) starts with the
     # process's first pool: here, so that neither side pays it.
     timed_sweep(study(2, 70.0, 71.0), 2)
-    for k in range(repeats):
-        s = study(n, 90.0 + k * 1e-6, 110.0)  # a new study each repeat: nothing to resume
-        for w in ("1", "2"):
-            out[w].append(timed_sweep(s, int(w)))
-            r = out[w][-1]
-            print(f"  repeat {k + 1}, {w} worker(s): {r['runs_per_s']:.1f} runs/s (steady {r['steady_runs_per_s']:.1f}, "
-                  f"{r['concurrency']:.2f} runs at once, first result after {r['first_result_s']:.1f} s), "
-                  f"load {load()}", flush=True)
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.starmap(_pair_child, [(0.1,), (0.1,)])  # (the children import kuka-lab and load the arm)
+        for k in range(repeats):
+            s = study(n, 90.0 + k * 1e-6, 110.0)  # a new study each repeat: nothing to resume
+            for w in (("1", "2") if k % 2 == 0 else ("2", "1")):
+                out[w].append(timed_sweep(s, int(w)))
+                r = out[w][-1]
+                print(f"  repeat {k + 1}, {w} worker(s): {r['runs_per_s']:.1f} runs/s (steady {r['steady_runs_per_s']:.1f}, "
+                      f"{r['concurrency']:.2f} runs at once, first result after {r['first_result_s']:.2f} s), "
+                      f"load {load()}", flush=True)
+            ratios.append(out["1"][-1]["wall_s"] / out["2"][-1]["wall_s"])
+            m = _machine(pool, machine_s)
+            machine.append(m["ratio"])
+            print(f"  repeat {k + 1}: sweep 2 / 1 workers {ratios[-1]:.2f}×; the machine: two processes "
+                  f"{m['ratio']:.2f}× one ({m['alone_us']:.2f} µs/tick alone, {m['together_us'][0]:.2f} and "
+                  f"{m['together_us'][1]:.2f} two at once) → the sweep keeps {ratios[-1] / m['ratio']:.0%}", flush=True)
     med = {w: statistics.median(r["runs_per_s"] for r in rs) for w, rs in out.items()}
     steady = {w: statistics.median(r["steady_runs_per_s"] for r in rs) for w, rs in out.items()}
     return {"runs": n, "repeats": repeats, "runs_per_s": med, "steady_runs_per_s": steady,
-            "speedup_2_over_1": med["2"] / med["1"], "steady_speedup_2_over_1": steady["2"] / steady["1"],
+            "speedup_2_over_1": statistics.median(ratios), "speedups": ratios,
+            "steady_speedup_2_over_1": steady["2"] / steady["1"],
+            "machine_2_over_1": statistics.median(machine), "machine": machine,
+            "kept": statistics.median(r / m for r, m in zip(ratios, machine, strict=True)),
             "all": out, "load": load()}
+
+
+def _machine(pool: Any, seconds: float) -> dict[str, Any]:
+    """Two processes' throughput over one alone's, for the task's runs back to back: alone,
+    both at once, alone again (the mean of the two alone figures, so a drift cancels)."""
+    a = pool.apply(_pair_child, (seconds,))
+    both = pool.starmap(_pair_child, [(seconds,), (seconds,)])
+    b = pool.apply(_pair_child, (seconds,))
+    alone = (a + b) / 2
+    return {"ratio": (1 / both[0] + 1 / both[1]) * alone, "alone_us": alone, "together_us": both}
 
 
 def overhead(n: int) -> dict[str, Any]:
@@ -226,7 +260,7 @@ def pair(seconds: float = 4.0) -> dict[str, Any]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=120, help="runs per throughput sweep (default 120)")
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sections", default="throughput,overhead,ray,pair")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -241,9 +275,11 @@ def main() -> None:
     if "throughput" in sections:
         report["throughput"] = r = throughput(args.runs, args.repeats)
         print(f"(a) {args.runs} runs: 1 worker {r['runs_per_s']['1']:.1f} runs/s, 2 workers "
-              f"{r['runs_per_s']['2']:.1f} runs/s → {r['speedup_2_over_1']:.2f}× (steady "
-              f"{r['steady_runs_per_s']['1']:.1f} / {r['steady_runs_per_s']['2']:.1f}, "
-              f"{r['steady_speedup_2_over_1']:.2f}×); load {r['load']}", flush=True)
+              f"{r['runs_per_s']['2']:.1f} runs/s → {r['speedup_2_over_1']:.2f}× (median of "
+              f"{', '.join(f'{x:.2f}' for x in r['speedups'])}; steady {r['steady_runs_per_s']['1']:.1f} / "
+              f"{r['steady_runs_per_s']['2']:.1f}, {r['steady_speedup_2_over_1']:.2f}×); the machine gives two "
+              f"processes {r['machine_2_over_1']:.2f}× one (of {', '.join(f'{x:.2f}' for x in r['machine'])}), "
+              f"the sweep keeps {r['kept']:.0%} of it; load {r['load']}", flush=True)
     if "ray" in sections:
         report["ray"] = r = ray_vs_local(200)
         if "skipped" in r:

@@ -400,3 +400,69 @@ def test_the_stability_map_tells_runs_held_by_the_torque_limits_from_stable_ones
     assert marks["diverged (measured)"] == [(100.0, 4.0)]
     assert marks["margin ≥ 2, held by the torque limits"] == [(50.0, 4.0)]  # margin 2.4, not diverged
     assert sorted(marks["stable (measured)"]) == [(50.0, 1.0), (100.0, 1.0)]
+
+
+def test_the_journal_is_fsynced_once_per_interval_and_at_the_end_not_per_run(tmp_path, monkeypatch):
+    """An fsync per run cost the sweep's process ~1 ms of CPU per run (taken from the workers):
+    the journal is synced when the last sync is `SYNC_EVERY_S` old, and when the folder closes."""
+    from kuka_core.sweep import folder as folder_module
+
+    synced: list[int] = []
+    real_fsync = folder_module.os.fsync
+    monkeypatch.setattr(folder_module.os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd))[1])
+    clock = [1000.0]
+    monkeypatch.setattr(folder_module.time, "monotonic", lambda: clock[0])
+    study = make_study(TASK, [make_axis("P", [50, 100])])
+    f = ResultsFolder(tmp_path / "d", study, 2)
+    f.open()
+    for k in range(50):  # 50 runs within one interval: the first line is synced, the rest wait
+        f.record({"index": k, "run_id": f"r{k}"}, b"{}")
+        clock[0] += folder_module.SYNC_EVERY_S / 100
+    assert len(synced) == 1
+    clock[0] += folder_module.SYNC_EVERY_S
+    f.record({"index": 50, "run_id": "r50"}, None)  # the interval passed: this line syncs
+    assert len(synced) == 2
+    f.close()
+    assert len(synced) == 3  # (and the end)
+    assert [r["index"] for r in read_journal(tmp_path / "d" / JOURNAL)] == list(range(51))
+    assert (tmp_path / "d" / "runs" / "r49" / "session.json").read_bytes() == b"{}"
+
+
+@pytest.mark.parametrize(("run_s", "left", "workers", "expected"), [
+    (None, 1000, 2, 1),      # no run has ended yet: one run per task
+    (0.015, 1000, 2, 3),     # 15 ms runs: three fill the 50 ms a task aims at
+    (0.001, 10_000, 2, 16),  # very short runs: at most MAX_TASK_RUNS
+    (5.0, 1000, 2, 1),       # long runs: one each
+    (0.015, 11, 2, 1),       # the last runs: one per task, so that the workers end together
+    (0.015, 12, 2, 2),
+    (0.015, None, 2, 3),     # the count not known
+])
+def test_a_pool_task_holds_as_many_runs_as_fill_its_time_and_single_runs_at_the_end(run_s, left, workers, expected):
+    from kuka_core.sweep.backends import task_runs
+
+    assert task_runs(run_s, left, workers) == expected
+
+
+def test_a_pool_of_tasks_of_several_runs_gives_every_run_once_with_the_rows_of_one_process(tmp_path):
+    """Short runs go several to a task: the tasks really hold several runs (the last ones one
+    each), every run comes back once, and the rows equal those made in this process."""
+    from kuka_core.sweep.backends import LocalPool
+    from kuka_core.sweep.driver import _payloads
+
+    short = {**TASK, "segment_time": 0.05, "hold_time": 0.02}  # ~2 ms runs
+    study = make_study(short, [make_axis("P", [40.0 + 2 * k for k in range(40)])])
+    pool = LocalPool(2, study.robots())
+    sizes: list[int] = []
+    submit = pool.executor.submit
+    pool.executor.submit = lambda fn, chunk, *a: (sizes.append(len(chunk)), submit(fn, chunk, *a))[1]  # type: ignore[method-assign]
+    try:
+        pooled = [r["row"] for r in pool.results(_payloads(study, set()), 40)]
+    finally:
+        pool.close()
+    assert sum(sizes) == 40 and max(sizes) > 1 and sizes[-1] == 1, sizes
+    assert sorted(r["index"] for r in pooled) == list(range(40))
+    inline = kuka_core.sweep(out=tmp_path / "inline", workers=0, grid={"P": [40.0 + 2 * k for k in range(40)]},
+                             **short).to_pylist()
+    timing = {"wall_s", "setup_s", "sim_wall_s", "worker_pid"}
+    by_index = {r["index"]: {k: v for k, v in r.items() if k not in timing} for r in pooled}
+    assert [by_index[r["index"]] == {k: v for k, v in r.items() if k not in timing} for r in inline] == [True] * 40

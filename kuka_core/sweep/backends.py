@@ -2,13 +2,15 @@
 
 Every backend runs the same function (`worker.run_payload`) on the same payloads, so a run's
 row is the same bit for bit whichever ran it (the timing columns aside). `results` yields the
-results as runs end, with at most `2 × workers` runs submitted ahead (a study of 10⁷ runs is
-never queued whole); `close` stops what is still queued or running (Ctrl-C).
+results as runs end, with at most `AHEAD` tasks per worker submitted beyond the one it runs (a
+study of 10⁷ runs is never queued whole); `close` stops what is still queued or running
+(Ctrl-C).
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import multiprocessing
 import os
 import socket
@@ -20,9 +22,14 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from .errors import SweepError
-from .worker import Payload, init_worker, run_in_worker, run_payload
+from .worker import Payload, init_worker, run_in_worker, run_payload, run_payloads
 
-AHEAD = 2  # runs submitted per worker beyond the one it runs: keeps every worker busy between results
+AHEAD = 2  # tasks submitted per worker beyond the one it runs: keeps every worker busy between results
+# A local pool's task is one run, or several when runs are short: each task costs the sweep's
+# own process ~0.8 ms of CPU in the executor's threads and pipes (bench/bench_sweep.py), which
+# on a machine with as many workers as cores is taken from the workers (5 % of a 15 ms run).
+TASK_S = 0.05  # a task's target length [s], from the runs' own wall times so far
+MAX_TASK_RUNS = 16
 RAY_CONNECT_TIMEOUT_S = 5.0  # how long a Ray address may take to accept a TCP connection and answer [s]
 # HTTP/2's client connection preface and an empty SETTINGS frame (RFC 9113 §3.4, §6.5)
 H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
@@ -39,8 +46,10 @@ class Backend(ABC):
     workers: int = 1
 
     @abstractmethod
-    def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:
-        """Each payload's result (see `worker.run_payload`), in the order the runs end."""
+    def results(self, payloads: Iterator[Payload], count: int | None = None) -> Iterator[dict[str, Any]]:
+        """Each payload's result (see `worker.run_payload`), in the order the runs end;
+        `count`: how many payloads there are, if known (a pool's tasks shrink to one run each
+        towards the end, so that no worker waits long for the last one)."""
 
     def close(self) -> None:  # (only the parallel backends have something to stop)
         """Stop everything still queued or running; nothing more is yielded."""
@@ -56,7 +65,7 @@ class InProcess(Backend):
         self.max_log_bytes = max_log_bytes
         self.workers = 1
 
-    def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:
+    def results(self, payloads: Iterator[Payload], count: int | None = None) -> Iterator[dict[str, Any]]:
         for p in payloads:
             yield run_payload(p, self.max_log_bytes)
 
@@ -81,24 +90,31 @@ class LocalPool(Backend):
         self.executor = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=init_worker,
                                             initargs=(robots,))
 
-    def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:
-        pending: dict[Future[dict[str, Any]], Payload] = {}
+    def results(self, payloads: Iterator[Payload], count: int | None = None) -> Iterator[dict[str, Any]]:
+        pending: dict[Future[list[dict[str, Any]]], int] = {}  # a task → how many runs it holds
         source = iter(payloads)
+        left = count  # runs not yet submitted (None: not known)
+        run_s: float | None = None  # a run's wall time, a running mean over the results so far [s]
         try:
             while True:
                 while len(pending) < self.workers * (1 + AHEAD):
-                    p = next(source, None)
-                    if p is None:
+                    chunk = list(itertools.islice(source, task_runs(run_s, left, self.workers)))
+                    if not chunk:
                         break
-                    pending[self.executor.submit(run_payload, p, self.max_log_bytes)] = p
+                    if left is not None:
+                        left -= len(chunk)
+                    pending[self.executor.submit(run_payloads, chunk, self.max_log_bytes)] = len(chunk)
                 if not pending:
                     return
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
                     pending.pop(future)
-                    yield future.result()
+                    for res in future.result():
+                        wall = float(res["row"].get("wall_s", 0.0))
+                        run_s = wall if run_s is None else 0.8 * run_s + 0.2 * wall
+                        yield res
         except BrokenProcessPool:
-            raise WorkerLost(f"a worker process died; the {len(pending)} runs in flight were not recorded "
+            raise WorkerLost(f"a worker process died; the {sum(pending.values())} runs in flight were not recorded "
                              f"(run the same command again to do them)") from None
 
     def close(self) -> None:
@@ -143,7 +159,7 @@ class RayCluster(Backend):
         self.task = ray.remote(num_cpus=1)(run_in_worker)
         self.pending: list[Any] = []
 
-    def results(self, payloads: Iterator[Payload]) -> Iterator[dict[str, Any]]:
+    def results(self, payloads: Iterator[Payload], count: int | None = None) -> Iterator[dict[str, Any]]:
         ray = self.ray
         source = iter(payloads)
         while True:
@@ -168,6 +184,19 @@ class RayCluster(Backend):
         self.pending = []
         if self.started:
             self.ray.shutdown()
+
+
+def task_runs(run_s: float | None, left: int | None, workers: int) -> int:
+    """How many runs the next pool task holds: one until a run's length is known, then as many
+    as fill `TASK_S` (at most `MAX_TASK_RUNS`), and never more than the runs left over the
+    tasks that can be queued (`left / (workers·(1 + AHEAD))`: the last tasks are single runs,
+    so that the workers end together)."""
+    if run_s is None:
+        return 1
+    k = min(MAX_TASK_RUNS, max(1, int(TASK_S / max(run_s, 1e-6))))
+    if left is not None:
+        k = min(k, max(1, left // (workers * (1 + AHEAD))))
+    return k
 
 
 def check_ray_address(address: str) -> None:
@@ -234,4 +263,5 @@ def make_backend(backend: str, workers: int | None, robots: list[str], address: 
     return LocalPool(n, robots, max_log_bytes)
 
 
-__all__ = ["Backend", "InProcess", "LocalPool", "RayCluster", "WorkerLost", "check_ray_address", "make_backend"]
+__all__ = ["Backend", "InProcess", "LocalPool", "RayCluster", "WorkerLost", "check_ray_address", "make_backend",
+           "task_runs"]

@@ -95,7 +95,7 @@ def run_sweep(study: Study, out: str | Path | None = None, backend: str = "local
             folder.open()
         if on_start is not None:
             on_start(total, len(done))
-        for res in runner.results(_payloads(study, done)):
+        for res in runner.results(_payloads(study, done), total - len(done)):
             if folder is not None:
                 folder.record(res["row"], res["session"])
             else:

@@ -1,7 +1,7 @@
 """A sweep's results folder: the study it belongs to, the journal, one session per run.
 
     DIR/study.json          the study (format "kuka-lab-sweep"), written before the first run
-    DIR/journal.jsonl       one JSON row per finished run, appended and fsync'd as each run ends
+    DIR/journal.jsonl       one JSON row per finished run, appended as each run ends
     DIR/runs/<id>/session.json   each run's session: `kuka-lab run --session` re-runs it bit for bit
     DIR/results.parquet, DIR/results.csv, DIR/report.html   compacted from the journal (`table.py`)
 
@@ -9,6 +9,11 @@ The journal is what makes a sweep lossless and resumable: a run is recorded only
 ended (its session.json is in place first), so a sweep killed at any instant has lost at most
 the runs in flight, and a half-written last line (the kill fell inside a write) is dropped
 when the folder is opened again. The same command run again skips every run id in the journal.
+A killed sweep loses no line it wrote (the OS holds it); the journal is also fsync'd at most
+`SYNC_EVERY_S` after a line (and when the sweep ends), so a power cut or an OS crash loses at
+most the runs of that last interval. (An fsync per run cost the sweep's process ~1 ms of CPU
+per run, mostly the file system's journal commit, taken from the workers on a machine with as
+many workers as cores.)
 One sweep writes to a folder at a time: it holds an exclusive lock on the journal (flock)
 while it runs, and a second one is refused in one sentence.
 """
@@ -18,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import time
 
 try:
     import fcntl
@@ -36,6 +42,7 @@ FORMAT = "kuka-lab-sweep"
 VERSION = 1
 STUDY, JOURNAL, RUNS = "study.json", "journal.jsonl", "runs"
 RESULT_FILES = ("results.parquet", "results.csv", "report.html")
+SYNC_EVERY_S = 0.5  # the journal's fsync interval [s]: what a power cut may lose at most
 
 
 class StudyFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -62,6 +69,7 @@ class ResultsFolder:
         self._check_owner()
         self._study = StudyFile(study_id=self.study_id, runs=runs, study=study)
         self._fd: int | None = None
+        self._synced = 0.0  # time.monotonic() of the journal's last fsync
 
     def _check_owner(self) -> None:
         study_file = self.path / STUDY
@@ -111,8 +119,8 @@ class ResultsFolder:
             raise SweepError(f"cannot write to {self.path}: {exc.strerror or exc}") from None
 
     def record(self, row: dict[str, Any], session: bytes | None) -> None:
-        """One finished run: its session.json first, then its journal line, fsync'd (a run is
-        in the journal only when both are on disk)."""
+        """One finished run: its session.json first, then its journal line (a run is in the
+        journal only once both are written); fsync'd when the last fsync is `SYNC_EVERY_S` old."""
         assert self._fd is not None, "open() first"
         if session is not None:
             # os calls, not pathlib's (this runs once per run in the sweep's own process, whose
@@ -126,10 +134,21 @@ class ResultsFolder:
                 f.write(session)
         line = msgspec.json.encode(row) + b"\n"
         os.write(self._fd, line)
-        os.fsync(self._fd)
+        now = time.monotonic()
+        if now - self._synced >= SYNC_EVERY_S:
+            self.sync()
+            self._synced = now
+
+    def sync(self) -> None:
+        """The journal's lines on the disk now (fsync: the session files of those runs go in
+        the same file-system commit on ext4 and most others)."""
+        if self._fd is not None:
+            os.fsync(self._fd)
 
     def close(self) -> None:
         if self._fd is not None:
+            with contextlib.suppress(OSError):  # (a full disk: the lines written are in the OS's hands)
+                os.fsync(self._fd)
             os.close(self._fd)
             self._fd = None
 

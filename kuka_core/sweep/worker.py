@@ -56,6 +56,12 @@ def run_in_worker(payload: Payload, max_log_bytes: int | None = None) -> dict[st
     return run_payload(payload, max_log_bytes)
 
 
+def run_payloads(payloads: list[Payload], max_log_bytes: int | None = None) -> list[dict[str, Any]]:
+    """`run_payload` of each, one after another: a pool task of several short runs (one
+    wake-up of the sweep's process per task rather than per run; `backends.LocalPool`)."""
+    return [run_payload(p, max_log_bytes) for p in payloads]
+
+
 def run_payload(payload: Payload, max_log_bytes: int | None = None) -> dict[str, Any]:
     """Run one job; returns {"row": …, "session": bytes | None}. A scenario the Runner refuses
     (a user's file that fails to load, a gain length this arm does not take) gives a row with
@@ -102,4 +108,4 @@ def flatten(obj: dict[str, Any], varied: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-__all__ = ["Payload", "flatten", "init_worker", "run_in_worker", "run_payload", "tune_allocator"]
+__all__ = ["Payload", "flatten", "init_worker", "run_in_worker", "run_payload", "run_payloads", "tune_allocator"]
