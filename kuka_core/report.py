@@ -11,6 +11,7 @@ at import time).
 
 from __future__ import annotations
 
+import copy
 import html
 import math
 from collections.abc import Sequence
@@ -317,16 +318,31 @@ def _time_marks(data: dict[str, np.ndarray], goal_times: Sequence[float], run: d
     return marks
 
 
+# The look every report figure shares (graph objects through `_layout`, dict figures through
+# `_layout_dict`): one place to change it.
+FIGURE_LAYOUT: dict[str, Any] = {
+    "margin": {"l": 60, "r": 20, "t": 64, "b": 40}, "paper_bgcolor": "#fff", "plot_bgcolor": "#fff",
+    "font": {"family": "Inter, Helvetica Neue, Arial", "size": 12, "color": INK},
+    "legend": {"orientation": "h", "yref": "container", "yanchor": "top", "y": 1.0, "x": 0}, "hovermode": "x"}
+AXIS_STYLE: dict[str, Any] = {"showgrid": True, "gridcolor": "#eceded", "zeroline": False, "linecolor": "#c8c9cc",
+                              "ticks": "outside"}
+
+
 def _layout(fig: go.Figure, height: int) -> None:
     import plotly.graph_objects as go
 
-    fig.update_layout(template=go.layout.Template(), height=height, margin={"l": 60, "r": 20, "t": 64, "b": 40},
-                      paper_bgcolor="#fff", plot_bgcolor="#fff", font={"family": "Inter, Helvetica Neue, Arial",
-                                                                          "size": 12, "color": INK},
-                      legend={"orientation": "h", "yref": "container", "yanchor": "top", "y": 1.0, "x": 0},
-                      hovermode="x")
-    fig.update_xaxes(showgrid=True, gridcolor="#eceded", zeroline=False, linecolor="#c8c9cc", ticks="outside")
-    fig.update_yaxes(showgrid=True, gridcolor="#eceded", zeroline=False, linecolor="#c8c9cc", ticks="outside")
+    fig.update_layout(template=go.layout.Template(), height=height, **FIGURE_LAYOUT)
+    fig.update_xaxes(**AXIS_STYLE)
+    fig.update_yaxes(**AXIS_STYLE)
+
+
+def _layout_dict(fig: dict[str, Any], height: int) -> None:
+    """`_layout` for a figure dict (`plot_grid`): no template (plotly.js's plain defaults, as
+    the empty Template gives), the shared look, every axis styled."""
+    from .plot_grid import style_axes, update_layout
+
+    update_layout(fig, template={}, height=height, **copy.deepcopy(FIGURE_LAYOUT))
+    style_axes(fig, AXIS_STYLE)
 
 
 def _add_marks(fig: go.Figure, marks: list[tuple[float, str, str]], label_row: bool = True) -> None:
@@ -391,9 +407,13 @@ def _error_figure(curves: list[tuple[str, dict[str, np.ndarray], str]], marks: l
     return fig
 
 
-def _fig_html(fig: go.Figure, div_id: str) -> str:
-    return fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id,
-                       config={"displaylogo": False, "responsive": True})
+def _fig_html(fig: go.Figure | dict[str, Any], div_id: str) -> str:
+    """The figure's <div> and script (plotly.js itself is in the page's head). A dict figure
+    is rendered as it is (`validate=False`: the tests validate it, not every report)."""
+    import plotly.io as pio
+
+    return pio.to_html(fig, full_html=False, include_plotlyjs=False, div_id=div_id,
+                       config={"displaylogo": False, "responsive": True}, validate=not isinstance(fig, dict))
 
 
 __all__ = ["MAX_POINTS", "compare_report", "metric_rows", "run_report", "summary_cells", "summary_columns"]

@@ -379,11 +379,11 @@ def test_the_report_s_panels_share_one_colour_scale():
     rows = run_sweep(study, None, workers=0).table.to_pylist()
     x, y, d6 = study.axes
     fig = _maps(rows, x, y, _slices(rows, [d6]), "error", False)
-    heat = [t for t in fig.data if t.type == "heatmap"]
+    heat = [t for t in fig["data"] if t["type"] == "heatmap"]
     logs = [math.log10(r["max_goal_error_m"] * 1e3) for r in rows]
     assert len(heat) == 2 and max(logs) - min(logs) > 0.01
     for t in heat:  # (both: the range over all eight runs, not over their own four)
-        assert (t.zmin, t.zmax) == pytest.approx((min(logs), max(logs)))
+        assert (t["zmin"], t["zmax"]) == pytest.approx((min(logs), max(logs)))
 
 
 def test_the_stability_map_tells_runs_held_by_the_torque_limits_from_stable_ones():
@@ -396,7 +396,7 @@ def test_the_stability_map_tells_runs_held_by_the_torque_limits_from_stable_ones
     rows = [{"P": p, "D": d, "diverged": d > 3 and p > 60, "max_stability_margin": 0.4 * d * (1 + p / 100),
              "max_goal_error_m": 1e-3, "error": None} for p in (50.0, 100.0) for d in (1.0, 4.0)]
     fig = _maps(rows, x, y, [("all runs", rows)], "margin", False)
-    marks = {t.name: list(zip(t.x, t.y, strict=True)) for t in fig.data if t.type == "scatter"}
+    marks = {t["name"]: list(zip(t["x"], t["y"], strict=True)) for t in fig["data"] if t["type"] == "scatter"}
     assert marks["diverged (measured)"] == [(100.0, 4.0)]
     assert marks["margin ≥ 2, held by the torque limits"] == [(50.0, 4.0)]  # margin 2.4, not diverged
     assert sorted(marks["stable (measured)"]) == [(50.0, 1.0), (100.0, 1.0)]

@@ -18,15 +18,13 @@ import itertools
 import math
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from ..report import _card, _fig_html, _layout, _mm, _num, _page
+from ..plot_grid import add_trace, subplot_grid, update_axes, update_layout
+from ..report import _card, _fig_html, _layout_dict, _mm, _num, _page
 from .best import ranked_rows, sampled_unstable
 from .grid import Axis, shown_value
 from .study import Study
 
 if TYPE_CHECKING:
-    import plotly.graph_objects as go
     import pyarrow as pa
 
 MAX_SLICES = 4  # panels per map (one per combination of the other varied values)
@@ -112,14 +110,14 @@ def _value(row: dict[str, Any], what: str) -> float | None:
 
 
 def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, list[dict[str, Any]]]], what: str,
-          sampled: bool) -> go.Figure:
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
+          sampled: bool) -> dict[str, Any]:
+    """One map per slice over x × y, as a plotly figure dict (`plot_grid`): a heatmap of the
+    value on a grid, or coloured points for random samples; the stability map adds the
+    predicted boundary (contour at margin = 2) and the measured outcome of every run."""
     cols = min(2, len(slices))
     nrows = math.ceil(len(slices) / cols)
-    fig = make_subplots(rows=nrows, cols=cols, subplot_titles=[t for t, _ in slices], horizontal_spacing=0.12,
-                        vertical_spacing=min(0.15, 0.4 / nrows))
+    fig = subplot_grid(nrows, cols, [t for t, _ in slices], horizontal_spacing=0.12,
+                       vertical_spacing=min(0.15, 0.4 / nrows))
     log_colour = what in ("error", "margin")
     title = {"error": "mm", "settling": "s", "margin": "margin"}[what]
     # One colour scale for every panel (each has its own bar position, only the first shows it):
@@ -140,39 +138,39 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
         if sampled:
             # (a run without the value is a hollow ring: a NaN colour draws it grey, like a good value)
             has = [i for i, z in enumerate(zs) if z is not None]
-            fig.add_trace(go.Scatter(x=[xs[i] for i in has], y=[ys[i] for i in has], mode="markers",
-                                     customdata=[zs[i] for i in has], hovertemplate=hover,
-                                     marker={"color": np.asarray([colour[i] for i in has], dtype=float),
-                                             "colorscale": "Viridis", "size": 9,
-                                             "cmin": crange.get("zmin"), "cmax": crange.get("zmax"),
-                                             "colorbar": bar if k == 0 else None, "showscale": k == 0},
-                                     showlegend=False), row=r, col=c)
+            marker = {"color": [colour[i] for i in has], "colorscale": "Viridis", "size": 9,
+                      "showscale": k == 0, **({"cmin": crange["zmin"], "cmax": crange["zmax"]} if crange else {})}
+            if k == 0:
+                marker["colorbar"] = bar
+            add_trace(fig, {"type": "scatter", "x": [xs[i] for i in has], "y": [ys[i] for i in has],
+                            "mode": "markers", "customdata": [zs[i] for i in has], "hovertemplate": hover,
+                            "marker": marker, "showlegend": False}, r, c, cols)
             none = [i for i, z in enumerate(zs) if z is None]
             if none and what != "margin":  # (the stability map marks the diverged runs itself)
-                fig.add_trace(go.Scatter(x=[xs[i] for i in none], y=[ys[i] for i in none], mode="markers",
-                                         marker={"size": 8, "color": "rgba(0,0,0,0)",
-                                                 "line": {"width": 1.5, "color": "#888"}},
-                                         name="no value (diverged or stopped first)", showlegend=k == 0,
-                                         hoverinfo="skip"), row=r, col=c)
+                add_trace(fig, {"type": "scatter", "x": [xs[i] for i in none], "y": [ys[i] for i in none],
+                                "mode": "markers", "marker": {"size": 8, "color": "rgba(0,0,0,0)",
+                                                              "line": {"width": 1.5, "color": "#888"}},
+                                "name": "no value (diverged or stopped first)", "showlegend": k == 0,
+                                "hoverinfo": "skip"}, r, c, cols)
         else:
             xv, yv = sorted({v for v in xs if not math.isnan(v)}), sorted({v for v in ys if not math.isnan(v)})
             col, row = {v: i for i, v in enumerate(xv)}, {v: i for i, v in enumerate(yv)}
-            grid = np.full((len(yv), len(xv)), np.nan)
-            raw = np.full((len(yv), len(xv)), np.nan)
+            grid: list[list[float | None]] = [[None] * len(xv) for _ in yv]  # (None: a blank cell)
+            raw: list[list[float | None]] = [[None] * len(xv) for _ in yv]
             for xi, yi, ci, zi in zip(xs, ys, colour, zs, strict=True):
                 if not (math.isnan(ci) or math.isnan(xi) or math.isnan(yi)):
-                    grid[row[yi], col[xi]] = ci
-                    raw[row[yi], col[xi]] = zi
-            fig.add_trace(go.Heatmap(x=xv, y=yv, z=grid, customdata=raw, hovertemplate=hover, colorscale="Viridis",
-                                     colorbar=bar, showscale=k == 0, coloraxis=None, **crange), row=r, col=c)
-            if what == "margin" and np.isfinite(raw).sum() >= 4:
-                fig.add_trace(go.Contour(x=xv, y=yv, z=raw, contours={"start": MARGIN_BOUND, "end": MARGIN_BOUND,
-                                                                       "size": 1, "coloring": "lines"},
-                                         line={"color": "rgb(220,40,40)", "width": 3}, showscale=False,
-                                         # (one colour end to end: the legend draws the line red, not a ramp)
-                                         colorscale=[[0.0, "rgb(220,40,40)"], [1.0, "rgb(220,40,40)"]],
-                                         hoverinfo="skip", name="margin = 2 (predicted)", showlegend=k == 0),
-                              row=r, col=c)
+                    grid[row[yi]][col[xi]] = ci
+                    raw[row[yi]][col[xi]] = zi
+            add_trace(fig, {"type": "heatmap", "x": xv, "y": yv, "z": grid, "customdata": raw, "hovertemplate": hover,
+                            "colorscale": "Viridis", "colorbar": bar, "showscale": k == 0, **crange}, r, c, cols)
+            if what == "margin" and sum(v is not None for line in raw for v in line) >= 4:
+                add_trace(fig, {"type": "contour", "x": xv, "y": yv, "z": raw,
+                                "contours": {"start": MARGIN_BOUND, "end": MARGIN_BOUND, "size": 1, "coloring": "lines"},
+                                "line": {"color": "rgb(220,40,40)", "width": 3}, "showscale": False,
+                                # (one colour end to end: the legend draws the line red, not a ramp)
+                                "colorscale": [[0.0, "rgb(220,40,40)"], [1.0, "rgb(220,40,40)"]],
+                                "hoverinfo": "skip", "name": "margin = 2 (predicted)", "showlegend": k == 0},
+                          r, c, cols)
         if what == "margin":
             # The measured outcome, in the best-runs table's terms: diverged (stopped by the guard or
             # as chattering), held at the torque limits (margin ≥ 2 but not stopped: saturation kept
@@ -187,50 +185,49 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
                                                    (ok, "circle", "stable (measured)", "#ffffff", "#333333")):
                 if not runs:
                     continue
-                fig.add_trace(go.Scatter(x=[g[x.name] for g in runs], y=[g[y.name] for g in runs], mode="markers",
-                                         marker={"symbol": symbol, "size": 8, "color": color,
-                                                 "line": {"width": 1.5, "color": rim}}, name=name,
-                                         showlegend=name not in legend, hoverinfo="skip"), row=r, col=c)
+                add_trace(fig, {"type": "scatter", "x": [g[x.name] for g in runs], "y": [g[y.name] for g in runs],
+                                "mode": "markers", "marker": {"symbol": symbol, "size": 8, "color": color,
+                                                              "line": {"width": 1.5, "color": rim}},
+                                "name": name, "showlegend": name not in legend, "hoverinfo": "skip"}, r, c, cols)
                 legend.add(name)
-        fig.update_xaxes(title_text=x.name, type="log" if x.log else "linear", row=r, col=c)
-        fig.update_yaxes(title_text=y.name, type="log" if y.log else "linear", row=r, col=c)
-    _layout(fig, height=max(420, 380 * nrows))
+        update_axes(fig, r, c, cols, x={"title": {"text": x.name}, "type": "log" if x.log else "linear"},
+                    y={"title": {"text": y.name}, "type": "log" if y.log else "linear"})
+    _layout_dict(fig, height=max(420, 380 * nrows))
     # (the legend below the x axis title, not over it)
-    fig.update_layout(hovermode="closest", legend={"orientation": "h", "y": -0.2, "yref": "paper", "yanchor": "top"},
-                      margin={"b": 110})
+    update_layout(fig, hovermode="closest", legend={"orientation": "h", "y": -0.2, "yref": "paper", "yanchor": "top"},
+                  margin={"b": 110})
     if all(_value(g, what) is None for _t, group in slices for g in group):
-        fig.add_annotation(text={"error": "no run was at its goals when they were due",
-                                 "settling": "no run settled within 5 mm of its last goal",
-                                 "margin": "no margin was recorded"}[what],
-                           x=0.5, y=0.5, xref="paper", yref="paper", showarrow=False, font={"size": 15})
+        fig["layout"]["annotations"].append(
+            {"text": {"error": "no run was at its goals when they were due",
+                      "settling": "no run settled within 5 mm of its last goal",
+                      "margin": "no margin was recorded"}[what],
+             "x": 0.5, "y": 0.5, "xref": "paper", "yref": "paper", "showarrow": False, "font": {"size": 15}})
     return fig
 
 
-def _curves(rows: list[dict[str, Any]], x: Axis, slices: list[tuple[str, list[dict[str, Any]]]]) -> go.Figure:
-    """One numeric axis: error, settling and margin against it, one curve per slice."""
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
-    fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.06,
-                        subplot_titles=["error at the goals [mm]", "settling time [s]",
-                                        "largest stability margin (boundary: 2)"])
+def _curves(rows: list[dict[str, Any]], x: Axis, slices: list[tuple[str, list[dict[str, Any]]]]) -> dict[str, Any]:
+    """One numeric axis: error, settling and margin against it, one curve per slice (a figure
+    dict, `plot_grid`)."""
+    fig = subplot_grid(3, 1, ["error at the goals [mm]", "settling time [s]", "largest stability margin (boundary: 2)"],
+                       vertical_spacing=0.06, shared_xaxes=True)
     palette = ("rgb(255,108,10)", "rgb(31,119,180)", "rgb(44,160,44)", "rgb(148,103,189)")
     for k, (title, group) in enumerate(slices):
         group = sorted(group, key=lambda g: g.get(x.name) or 0.0)
         xs = [g.get(x.name) for g in group]
         for r, what in enumerate(("error", "settling", "margin"), start=1):
-            fig.add_trace(go.Scatter(x=xs, y=[_value(g, what) for g in group], mode="lines+markers", name=title,
-                                     legendgroup=title, showlegend=r == 1,
-                                     line={"color": palette[k % len(palette)]}), row=r, col=1)
+            add_trace(fig, {"type": "scatter", "x": xs, "y": [_value(g, what) for g in group], "mode": "lines+markers",
+                            "name": title, "legendgroup": title, "showlegend": r == 1,
+                            "line": {"color": palette[k % len(palette)]}}, r, 1, 1)
         div = [g for g in group if g.get("diverged")]
-        fig.add_trace(go.Scatter(x=[g.get(x.name) for g in div], y=[_value(g, "margin") for g in div],
-                                 mode="markers", marker={"symbol": "x", "size": 9, "color": "rgb(220,40,40)"},
-                                 name="diverged (measured)", showlegend=k == 0), row=3, col=1)
-    fig.add_hline(y=MARGIN_BOUND, line={"color": "rgb(220,40,40)", "dash": "dash"}, row=3, col=1)
-    _layout(fig, height=720)
-    fig.update_yaxes(type="log", row=1, col=1)
-    fig.update_yaxes(type="log", row=3, col=1)
-    fig.update_xaxes(title_text=x.name, type="log" if x.log else "linear", row=3, col=1)
+        add_trace(fig, {"type": "scatter", "x": [g.get(x.name) for g in div], "y": [_value(g, "margin") for g in div],
+                        "mode": "markers", "marker": {"symbol": "x", "size": 9, "color": "rgb(220,40,40)"},
+                        "name": "diverged (measured)", "showlegend": k == 0}, 3, 1, 1)
+    # the boundary across the whole bottom panel (what add_hline(row=3) draws)
+    fig["layout"]["shapes"] = [{"type": "line", "x0": 0, "x1": 1, "xref": "x3 domain", "y0": MARGIN_BOUND,
+                                "y1": MARGIN_BOUND, "yref": "y3", "line": {"color": "rgb(220,40,40)", "dash": "dash"}}]
+    _layout_dict(fig, height=720)
+    update_axes(fig, 1, 1, 1, y={"type": "log"})
+    update_axes(fig, 3, 1, 1, x={"title": {"text": x.name}, "type": "log" if x.log else "linear"}, y={"type": "log"})
     return fig
 
 
