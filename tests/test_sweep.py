@@ -51,7 +51,8 @@ def test_a_per_joint_axis_names_its_joint_and_a_field_axis_its_kind():
 @pytest.mark.parametrize(("text", "words"), [
     ("P=", "the grid is empty"), ("P=1:10:0", "is empty (n = 0)"), ("P", "needs NAME=VALUES"),
     ("P=1:x:3", "'x' is not a number"), ("P=1:10:2.5", "must be a whole number"),
-    ("dt[2]=1,2", "only a gain can be varied per joint"), ("rotor_inertia=maybe", "expected on/off")])
+    ("dt[2]=1,2", "only a gain can be varied per joint"), ("rotor_inertia=maybe", "expected on/off"),
+    ("P=1,,2", "has an empty value"), ("P=50,100,", "has an empty value")])
 def test_a_bad_axis_is_one_sentence(text, words):
     with pytest.raises(SweepError, match=None) as exc:
         parse_axis(text)
@@ -241,7 +242,38 @@ def test_a_bigger_grid_in_the_same_folder_is_another_study_and_refused(swept):
     with pytest.raises(SweepError) as exc:
         kuka_core.sweep(**TASK, grid={"P": [50, 200, 400], "D": "0.5:4:3"}, out=out, workers=0)
     assert "holds the results of another study" in str(exc.value)
+    assert "its P has 2 values, this one 3" in str(exc.value)  # (and says how it differs)
     assert (out / JOURNAL).read_bytes() == before
+
+
+@pytest.mark.parametrize(("change", "words"), [
+    ({"grid": {"P": [50, 300], "D": "0.5:4:3"}}, "the values of P differ"),
+    ({"grid": {"P": [50, 200]}}, "it varies P, D, this one P"),
+    ({"grid": {"P": [50, 200], "D": "0.5:4:3"}, "dt": 2e-3}, "fixed dt: 0.001 there, 0.002 here"),
+    ({"grid": {"P": [50, 200], "D": "0.5:4:3"}, "hold_time": None}, "fixed hold_time: 0.2 there, not set here"),
+])
+def test_a_refused_folder_says_how_its_study_differs(swept, change, words):
+    from kuka_core.sweep.folder import what_differs
+    from kuka_core.sweep.study import Study
+
+    out, _table = swept
+    recorded = json.loads((out / "study.json").read_text())["study"]
+    args = {**TASK, **change}
+    args = {k: v for k, v in args.items() if v is not None}
+    study = study_from_mapping(args)
+    assert isinstance(study, Study) and words in what_differs(recorded, study)
+
+
+def test_a_changed_controller_file_is_named_as_what_differs(tmp_path):
+    from kuka_core.sweep.folder import what_differs
+
+    law = tmp_path / "my_pd.py"
+    law.write_text("import numpy as np\ndef controller(state, gains):\n    return gains['P'] * (state.q_des - state.q)\n")
+    first = study_from_mapping({**TASK, "controller": str(law), "grid": {"P": [50, 100]}})
+    law.write_text(law.read_text() + "# tuned\n")
+    second = study_from_mapping({**TASK, "controller": str(law), "grid": {"P": [50, 100]}})
+    assert first.study_id() != second.study_id()
+    assert "the code of" in what_differs(msgspec.to_builtins(first), second)
 
 
 def test_a_killed_write_s_half_line_is_dropped_and_the_run_done_again(tmp_path):

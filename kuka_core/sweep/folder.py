@@ -66,8 +66,8 @@ class ResultsFolder:
             check_out_dir(self.path, [STUDY, JOURNAL, *RESULT_FILES, f"{RUNS}/x/session.json"])
         except ExportError as exc:
             raise SweepError(str(exc)) from None
-        self._check_owner()
         self._study = StudyFile(study_id=self.study_id, runs=runs, study=study)
+        self._check_owner()
         self._fd: int | None = None
         self._synced = 0.0  # time.monotonic() of the journal's last fsync
 
@@ -81,8 +81,10 @@ class ResultsFolder:
             if not isinstance(other, dict) or other.get("format") != FORMAT:
                 raise SweepError(f"{study_file} is not a kuka-lab sweep's study file; give another --out")
             if other.get("study_id") != self.study_id:
+                differs = what_differs(other.get("study"), self._study.study)
                 raise SweepError(f"{self.path} holds the results of another study (id {other.get('study_id')}, "
-                                 f"{other.get('runs')} runs); give another --out, or delete that folder to start over")
+                                 f"{other.get('runs')} runs{': ' + differs if differs else ''}); give another "
+                                 f"--out, or delete that folder to start over")
             return
         found = [n for n in (JOURNAL, *RESULT_FILES) if (self.path / n).exists()]
         if found:
@@ -162,6 +164,50 @@ class ResultsFolder:
         return {str(r["run_id"]) for r in self.rows()}
 
 
+def what_differs(theirs: Any, ours: Study, most: int = 3) -> str:
+    """How the study recorded in a folder (study.json's "study", as JSON) differs from `ours`,
+    in a few words each ("its P has 3 values, this one 5"; "fixed dt: 0.002 there, 0.001
+    here"; "the code of my_pd.py changed"), at most `most` of them; "" if it cannot tell."""
+    if not isinstance(theirs, dict):
+        return ""
+    mine = msgspec.to_builtins(ours)
+    out: list[str] = []
+    their_axes = {a.get("name"): a for a in theirs.get("axes", []) if isinstance(a, dict)}
+    my_axes = {a["name"]: a for a in mine.get("axes", [])}
+    if list(their_axes) != list(my_axes):
+        out.append(f"it varies {', '.join(map(str, their_axes)) or 'nothing'}, this one "
+                   f"{', '.join(my_axes) or 'nothing'}")
+    else:
+        for name, a in my_axes.items():
+            b = their_axes[name]
+            if len(b.get("values", [])) != len(a["values"]):
+                out.append(f"its {name} has {len(b.get('values', []))} values, this one {len(a['values'])}")
+            elif b.get("values") != a["values"] or b.get("log", False) != a.get("log", False):
+                out.append(f"the values of {name} differ")
+            elif theirs.get("samples") is not None and (b.get("low"), b.get("high")) != (a.get("low"), a.get("high")):
+                out.append(f"the range of {name} differs")
+    their_fixed, my_fixed = theirs.get("fixed", {}) or {}, mine.get("fixed", {})
+    for key in sorted(set(their_fixed) | set(my_fixed)):
+        if their_fixed.get(key) != my_fixed.get(key):
+            there = "not set" if key not in their_fixed else _short(their_fixed[key])
+            here = "not set" if key not in my_fixed else _short(my_fixed[key])
+            out.append(f"fixed {key}: {there} there, {here} here")
+    for key, word in (("samples", "samples"), ("seed", "seed")):
+        if theirs.get(key) != mine.get(key):
+            out.append(f"{word} {theirs.get(key)} there, {mine.get(key)} here")
+    their_files = theirs.get("files", {}) or {}
+    for name, code in mine.get("files", {}).items():
+        other = their_files.get(name)
+        if isinstance(other, dict) and other.get("sha256") != code.get("sha256"):
+            out.append(f"the code of {code.get('filename', name)} changed since that sweep")
+    return "; ".join(out[:most]) + (f"; and {len(out) - most} more" if len(out) > most else "")
+
+
+def _short(value: Any) -> str:
+    text = msgspec.json.encode(value).decode()
+    return text if len(text) <= 40 else text[:37] + "…"
+
+
 def read_journal(path: Path) -> list[dict[str, Any]]:
     """Rows of a journal file, skipping a half-written last line; one per run id, by index."""
     try:
@@ -196,4 +242,4 @@ def write_atomic(path: Path, data: bytes) -> None:
 
 
 __all__ = ["FORMAT", "JOURNAL", "RESULT_FILES", "RUNS", "STUDY", "VERSION", "ResultsFolder", "StudyFile",
-           "read_journal", "write_atomic"]
+           "read_journal", "what_differs", "write_atomic"]

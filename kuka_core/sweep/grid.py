@@ -106,6 +106,9 @@ def make_axis(name: str, values: Any, log: bool = False, where: str = "") -> Axi
         if ":" in text and kind in ("gain", "float"):
             return _range_axis(name, text, log, where)
         items: list[Any] = [v.strip() for v in text.split(",")] if text else []
+        if "" in items and any(items):  # (`1,,2` or `1,2,`: a value was lost in typing, not meant away)
+            raise SweepError(f"{where}: {text!r} has an empty value; separate the values with single commas, "
+                             f"e.g. {name}=50,100,200")
     elif isinstance(values, (list, tuple)):
         items = list(values)
     else:
