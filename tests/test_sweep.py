@@ -498,3 +498,71 @@ def test_a_pool_of_tasks_of_several_runs_gives_every_run_once_with_the_rows_of_o
     timing = {"wall_s", "setup_s", "sim_wall_s", "worker_pid"}
     by_index = {r["index"]: {k: v for k, v in r.items() if k not in timing} for r in pooled}
     assert [by_index[r["index"]] == {k: v for k, v in r.items() if k not in timing} for r in inline] == [True] * 40
+
+
+def _report_rows(diverging_d: float = 3.0):
+    """A P × D table as the journal holds it: a run diverges at D > `diverging_d` with P > 60."""
+    return [{"P": p, "D": d, "diverged": d > diverging_d and p > 60, "max_stability_margin": 0.4 * d * (1 + p / 100),
+             "max_goal_error_m": None if d > diverging_d and p > 60 else 1e-3 * p / 50, "settling_time_s": None,
+             "error": None, "saturation_time_s": 0.1} for p in (50.0, 100.0) for d in (0.5, 1.0, 4.0)]
+
+
+def test_a_blank_heatmap_cell_hovers_as_none_not_as_zero_and_an_empty_panel_keeps_the_study_s_range():
+    """A diverged cell's hover printed "mm 0.000"; a panel with no value drew plotly's default
+    axes (−1…6) and one message between the panels."""
+    from kuka_core.sweep.grid import Axis
+    from kuka_core.sweep.report import _maps
+
+    x, y = Axis(name="P", values=[50.0, 100.0]), Axis(name="D", values=[0.5, 1.0, 4.0], log=True)
+    rows = _report_rows()
+    error = _maps(rows, x, y, [("all runs", rows)], "error", False)
+    heat = next(t for t in error["data"] if t["type"] == "heatmap")
+    assert heat["y"] == [0.5, 1.0, 4.0] and heat["text"][2][1] == "none (diverged or stopped first)"
+    assert heat["z"][2][1] is None and heat["text"][0][0] == f"{50.0 / 50:.4g}"
+    assert "%{text}" in heat["hovertemplate"] and "customdata" not in heat
+    settling = _maps(rows, x, y, [("all runs", rows)], "settling", False)
+    corners = [t for t in settling["data"] if t["type"] == "scatter" and t["marker"].get("opacity") == 0]
+    assert [(c["x"], c["y"]) for c in corners] == [([50.0, 100.0], [0.5, 4.0])]
+    assert "no run here settled" in settling["layout"]["annotations"][0]["text"]  # (under the panel's title)
+    # a log axis's ticks are the grid's values, printed in full (plotly's own print 0.5 and 5 both as "5")
+    assert settling["layout"]["yaxis"]["tickvals"] == [0.5, 1.0, 4.0]
+    assert settling["layout"]["yaxis"]["ticktext"] == ["0.5", "1", "4"]
+
+
+def test_no_boundary_is_drawn_or_listed_where_the_margin_never_crosses_2():
+    from kuka_core.sweep.grid import Axis
+    from kuka_core.sweep.report import _maps
+
+    x, y = Axis(name="P", values=[50.0, 100.0]), Axis(name="D", values=[0.5, 1.0, 4.0])
+    rows = _report_rows()
+    crossing = _maps(rows, x, y, [("all runs", rows)], "margin", False)
+    assert [t["name"] for t in crossing["data"] if t["type"] == "contour"] == ["margin = 2 (predicted)"]
+    above = [{**r, "max_stability_margin": 2.5 + r["D"]} for r in rows]
+    none = _maps(above, x, y, [("all runs", above)], "margin", False)
+    assert not [t for t in none["data"] if t["type"] == "contour"]
+
+
+def test_the_curves_of_a_log_axis_share_it_and_mark_runs_held_by_the_torque_limits():
+    """A one-axis --log-grid drew the top two panels on a linear axis (plotly.js ignored their
+    `matches`: the types differed), and runs held by the torque limits were not marked."""
+    from kuka_core.sweep.grid import Axis
+    from kuka_core.sweep.report import HELD, _curves
+
+    x = Axis(name="P", values=[20.0, 200.0, 2000.0], log=True)
+    rows = [{"P": p, "diverged": False, "max_stability_margin": p / 500, "max_goal_error_m": 1e-3,
+             "settling_time_s": None, "error": None} for p in x.values]
+    fig = _curves(rows, x, [("all runs", rows)])
+    assert [fig["layout"][k]["type"] for k in ("xaxis", "xaxis2", "xaxis3")] == ["log"] * 3
+    held = next(t for t in fig["data"] if t.get("name") == HELD)
+    assert held["x"] == [2000.0] and held["marker"]["symbol"] == "diamond"
+    assert any("no run settled" in a["text"] for a in fig["layout"]["annotations"])
+
+
+def test_the_best_runs_mark_a_run_held_by_the_torque_limits_as_the_map_does():
+    from kuka_core.sweep.report import _best_html
+
+    study = make_study(TASK, [make_axis("P", [50, 100])])
+    rows = [{"P": 50.0, "run_id": "a", "diverged": False, "max_stability_margin": 2.4, "max_goal_error_m": 1e-3,
+             "rms_error_m": 1e-3, "settling_time_s": 0.1, "saturation_time_s": 0.5, "error": None}]
+    page = _best_html(rows, study.axes)
+    assert "2.4 ◆ ≥ 2" in page and "✕" not in page

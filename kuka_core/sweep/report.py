@@ -18,7 +18,7 @@ import itertools
 import math
 from typing import TYPE_CHECKING, Any
 
-from ..plot_grid import add_trace, subplot_grid, update_axes, update_layout
+from ..plot_grid import add_trace, axis_names, subplot_grid, update_axes, update_layout
 from ..report import _card, _fig_html, _layout_dict, _mm, _num, _page
 from .best import ranked_rows, sampled_unstable
 from .grid import Axis, shown_value
@@ -113,7 +113,8 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
           sampled: bool) -> dict[str, Any]:
     """One map per slice over x × y, as a plotly figure dict (`plot_grid`): a heatmap of the
     value on a grid, or coloured points for random samples; the stability map adds the
-    predicted boundary (contour at margin = 2) and the measured outcome of every run."""
+    predicted boundary (contour at margin = 2) and the measured outcome of every run. Every
+    panel spans the same x and y range, so panels compare by position."""
     cols = min(2, len(slices))
     nrows = math.ceil(len(slices) / cols)
     fig = subplot_grid(nrows, cols, [t for t, _ in slices], horizontal_spacing=0.12,
@@ -125,6 +126,8 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
     every = [z for _t, group in slices for z in (_value(g, what) for g in group) if z is not None]
     shown = [math.log10(z) if log_colour else z for z in every]
     crange = {"zmin": min(shown), "zmax": max(shown)} if shown else {}
+    x_all = sorted({float(g[x.name]) for _t, group in slices for g in group if g.get(x.name) is not None})
+    y_all = sorted({float(g[y.name]) for _t, group in slices for g in group if g.get(y.name) is not None})
     legend: set[str] = set()  # (each outcome once in the legend, from whichever panel has it first)
     for k, (_title, group) in enumerate(slices):
         r, c = k // cols + 1, k % cols + 1
@@ -134,7 +137,8 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
         colour = [math.nan if z is None else (math.log10(z) if log_colour else z) for z in zs]
         bar = {"title": {"text": f"log₁₀ {title}" if log_colour else title}, "len": 0.9 / nrows,
                "y": 1 - (r - 0.5) / nrows, "x": 1.02 if c == cols else 0.45}
-        hover = (f"{x.name} %{{x:.4g}}<br>{y.name} %{{y:.4g}}<br>{title} %{{customdata:.4g}}<extra></extra>")
+        # (the value as text: a blank cell's hover says why it is blank, where a number format gave 0.000)
+        hover = f"{x.name} %{{x:.4g}}<br>{y.name} %{{y:.4g}}<br>{title} %{{text}}<extra></extra>"
         if sampled:
             # (a run without the value is a hollow ring: a NaN colour draws it grey, like a good value)
             has = [i for i, z in enumerate(zs) if z is not None]
@@ -143,34 +147,41 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
             if k == 0:
                 marker["colorbar"] = bar
             add_trace(fig, {"type": "scatter", "x": [xs[i] for i in has], "y": [ys[i] for i in has],
-                            "mode": "markers", "customdata": [zs[i] for i in has], "hovertemplate": hover,
+                            "mode": "markers", "text": [_shown(zs[i]) for i in has], "hovertemplate": hover,
                             "marker": marker, "showlegend": False}, r, c, cols)
             none = [i for i, z in enumerate(zs) if z is None]
             if none and what != "margin":  # (the stability map marks the diverged runs itself)
                 add_trace(fig, {"type": "scatter", "x": [xs[i] for i in none], "y": [ys[i] for i in none],
                                 "mode": "markers", "marker": {"size": 8, "color": "rgba(0,0,0,0)",
                                                               "line": {"width": 1.5, "color": "#888"}},
-                                "name": "no value (diverged or stopped first)", "showlegend": k == 0,
+                                "name": "no value (diverged or stopped first)", "showlegend": "none" not in legend,
                                 "hoverinfo": "skip"}, r, c, cols)
+                legend.add("none")
         else:
             xv, yv = sorted({v for v in xs if not math.isnan(v)}), sorted({v for v in ys if not math.isnan(v)})
             col, row = {v: i for i, v in enumerate(xv)}, {v: i for i, v in enumerate(yv)}
             grid: list[list[float | None]] = [[None] * len(xv) for _ in yv]  # (None: a blank cell)
             raw: list[list[float | None]] = [[None] * len(xv) for _ in yv]
+            text = [[_shown(None)] * len(xv) for _ in yv]
             for xi, yi, ci, zi in zip(xs, ys, colour, zs, strict=True):
                 if not (math.isnan(ci) or math.isnan(xi) or math.isnan(yi)):
                     grid[row[yi]][col[xi]] = ci
                     raw[row[yi]][col[xi]] = zi
-            add_trace(fig, {"type": "heatmap", "x": xv, "y": yv, "z": grid, "customdata": raw, "hovertemplate": hover,
+                    text[row[yi]][col[xi]] = _shown(zi)
+            add_trace(fig, {"type": "heatmap", "x": xv, "y": yv, "z": grid, "text": text, "hovertemplate": hover,
                             "colorscale": "Viridis", "colorbar": bar, "showscale": k == 0, **crange}, r, c, cols)
-            if what == "margin" and sum(v is not None for line in raw for v in line) >= 4:
+            known = [v for line in raw for v in line if v is not None]
+            # the predicted boundary, where the margin crosses 2 between cells (no crossing: no line,
+            # and no legend entry for one)
+            if what == "margin" and len(known) >= 4 and min(known) < MARGIN_BOUND < max(known):
                 add_trace(fig, {"type": "contour", "x": xv, "y": yv, "z": raw,
                                 "contours": {"start": MARGIN_BOUND, "end": MARGIN_BOUND, "size": 1, "coloring": "lines"},
                                 "line": {"color": "rgb(220,40,40)", "width": 3}, "showscale": False,
                                 # (one colour end to end: the legend draws the line red, not a ramp)
                                 "colorscale": [[0.0, "rgb(220,40,40)"], [1.0, "rgb(220,40,40)"]],
-                                "hoverinfo": "skip", "name": "margin = 2 (predicted)", "showlegend": k == 0},
-                          r, c, cols)
+                                "hoverinfo": "skip", "name": "margin = 2 (predicted)",
+                                "showlegend": "contour" not in legend}, r, c, cols)
+                legend.add("contour")
         if what == "margin":
             # The measured outcome, in the best-runs table's terms: diverged (stopped by the guard or
             # as chattering), held at the torque limits (margin ≥ 2 but not stopped: saturation kept
@@ -180,8 +191,7 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
             ok = [] if sampled else [g for g in group if g.get("diverged") is False and not sampled_unstable(g)]
             # (a white disc with a dark rim: seen on the heatmap's dark and light cells and in the legend)
             for runs, symbol, name, color, rim in ((div, "x", "diverged (measured)", "rgb(220,40,40)", "rgb(220,40,40)"),
-                                                   (held, "diamond", "margin ≥ 2, held by the torque limits",
-                                                    "rgb(255,108,10)", "#333333"),
+                                                   (held, "diamond", HELD, "rgb(255,108,10)", "#333333"),
                                                    (ok, "circle", "stable (measured)", "#ffffff", "#333333")):
                 if not runs:
                     continue
@@ -190,44 +200,113 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
                                                               "line": {"width": 1.5, "color": rim}},
                                 "name": name, "showlegend": name not in legend, "hoverinfo": "skip"}, r, c, cols)
                 legend.add(name)
-        update_axes(fig, r, c, cols, x={"title": {"text": x.name}, "type": "log" if x.log else "linear"},
-                    y={"title": {"text": y.name}, "type": "log" if y.log else "linear"})
+        if all(z is None for z in zs):
+            # Nothing to colour here: the axes still span the study's values (an invisible point at
+            # each corner; plotly's own default range is −1…6), and the panel says why it is empty.
+            add_trace(fig, {"type": "scatter", "x": [x_all[0], x_all[-1]] if x_all else [],
+                            "y": [y_all[0], y_all[-1]] if y_all else [], "mode": "markers",
+                            "marker": {"opacity": 0}, "hoverinfo": "skip", "showlegend": False}, r, c, cols)
+            _note(fig, k, EMPTY[what])
+        update_axes(fig, r, c, cols, x={"title": {"text": x.name}, **_axis(x, x_all, sampled)},
+                    y={"title": {"text": y.name}, **_axis(y, y_all, sampled)})
     _layout_dict(fig, height=max(420, 380 * nrows))
     # (the legend below the x axis title, not over it)
     update_layout(fig, hovermode="closest", legend={"orientation": "h", "y": -0.2, "yref": "paper", "yanchor": "top"},
                   margin={"b": 110})
-    if all(_value(g, what) is None for _t, group in slices for g in group):
-        fig["layout"]["annotations"].append(
-            {"text": {"error": "no run was at its goals when they were due",
-                      "settling": "no run settled within 5 mm of its last goal",
-                      "margin": "no margin was recorded"}[what],
-             "x": 0.5, "y": 0.5, "xref": "paper", "yref": "paper", "showarrow": False, "font": {"size": 15}})
     return fig
+
+
+HELD = "margin ≥ 2, held by the torque limits"
+EMPTY = {"error": "no run here was at its goals when they were due",
+         "settling": "no run here settled within 5 mm of its last goal",
+         "margin": "no margin was recorded here"}
+
+
+def _shown(z: float | None) -> str:
+    """A value as the hover label prints it; a blank one says why."""
+    return "none (diverged or stopped first)" if z is None else f"{z:.4g}"
+
+
+def _note(fig: dict[str, Any], panel: int, text: str) -> None:
+    """A sentence under panel `panel`'s title (0-based, the grid's order), in smaller type: it
+    says why the panel is empty without covering anything drawn in it."""
+    title = fig["layout"]["annotations"][panel]
+    title["text"] = f"{title['text']}<br><span style=\"font-size:12px\">{html.escape(text)}</span>"
+
+
+def _axis(axis: Axis, values: list[float], sampled: bool) -> dict[str, Any]:
+    """An axis's type and ticks: on a log axis, ticks at the grid's values (≤ 10 of them) or at
+    1, 2, 5 × 10ᵏ, each printed in full (plotly's own log ticks print 0.5, 5 and 50 all as "5");
+    random samples also get one range for every panel."""
+    out: dict[str, Any] = {"type": "log" if axis.log else "linear"}
+    positive = [v for v in values if v > 0]
+    if axis.log and positive:
+        lo, hi = positive[0], positive[-1]
+        if not sampled and len(positive) <= 10:
+            ticks = positive
+        else:
+            ticks = [m * 10.0 ** e for e in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
+                     for m in ((1, 2, 5) if hi / lo <= 1e3 else (1,)) if lo <= m * 10.0 ** e <= hi]
+            ticks = ticks if len(ticks) >= 2 else [lo, hi]
+        out.update(tickmode="array", tickvals=ticks, ticktext=[f"{v:.4g}" for v in ticks])
+    if sampled and values:
+        lo, hi = values[0], values[-1]
+        if axis.log and positive:
+            a, b = math.log10(positive[0]), math.log10(positive[-1])
+            pad = 0.05 * (b - a or 1.0)
+            out["range"] = [a - pad, b + pad]  # (a log axis's range is in log₁₀ units)
+        else:
+            pad = 0.05 * (hi - lo or abs(hi) or 1.0)
+            out["range"] = [lo - pad, hi + pad]
+    return out
 
 
 def _curves(rows: list[dict[str, Any]], x: Axis, slices: list[tuple[str, list[dict[str, Any]]]]) -> dict[str, Any]:
     """One numeric axis: error, settling and margin against it, one curve per slice (a figure
-    dict, `plot_grid`)."""
-    fig = subplot_grid(3, 1, ["error at the goals [mm]", "settling time [s]", "largest stability margin (boundary: 2)"],
-                       vertical_spacing=0.06, shared_xaxes=True)
+    dict, `plot_grid`), the runs' measured outcome on the margin's panel."""
+    names = ["error at the goals [mm]", "settling time [s]", "largest stability margin (boundary: 2)"]
+    fig = subplot_grid(3, 1, names, vertical_spacing=0.06, shared_xaxes=True)
     palette = ("rgb(255,108,10)", "rgb(31,119,180)", "rgb(44,160,44)", "rgb(148,103,189)")
+    units = {"error": "mm", "settling": "s", "margin": "margin"}
+    legend: set[str] = set()
     for k, (title, group) in enumerate(slices):
         group = sorted(group, key=lambda g: g.get(x.name) or 0.0)
         xs = [g.get(x.name) for g in group]
         for r, what in enumerate(("error", "settling", "margin"), start=1):
             add_trace(fig, {"type": "scatter", "x": xs, "y": [_value(g, what) for g in group], "mode": "lines+markers",
                             "name": title, "legendgroup": title, "showlegend": r == 1,
+                            "hovertemplate": f"{x.name} %{{x:.4g}}<br>{units[what]} %{{y:.4g}}<extra>{html.escape(title)}</extra>",
                             "line": {"color": palette[k % len(palette)]}}, r, 1, 1)
-        div = [g for g in group if g.get("diverged")]
-        add_trace(fig, {"type": "scatter", "x": [g.get(x.name) for g in div], "y": [_value(g, "margin") for g in div],
-                        "mode": "markers", "marker": {"symbol": "x", "size": 9, "color": "rgb(220,40,40)"},
-                        "name": "diverged (measured)", "showlegend": k == 0}, 3, 1, 1)
+        for runs, symbol, name, color in (([g for g in group if g.get("diverged")], "x", "diverged (measured)",
+                                           "rgb(220,40,40)"),
+                                          ([g for g in group if g.get("diverged") is False and sampled_unstable(g)],
+                                           "diamond", HELD, "rgb(255,108,10)")):
+            if runs:
+                add_trace(fig, {"type": "scatter", "x": [g.get(x.name) for g in runs],
+                                "y": [_value(g, "margin") for g in runs], "mode": "markers",
+                                "marker": {"symbol": symbol, "size": 10, "color": color,
+                                           "line": {"width": 1.5, "color": "#333333" if symbol == "diamond" else color}},
+                                "name": name, "showlegend": name not in legend, "hoverinfo": "skip"}, 3, 1, 1)
+                legend.add(name)
+    for r, what in enumerate(("error", "settling", "margin"), start=1):
+        if all(_value(g, what) is None for _t, group in slices for g in group):
+            # (nothing is drawn in it: the sentence in its middle, and no ticks for values it has not)
+            xref, yref = axis_names(1, r, 1)
+            fig["layout"]["annotations"].append(
+                {"text": EMPTY[what].replace(" here", ""), "x": 0.5, "y": 0.5, "xref": f"{xref} domain",
+                 "yref": f"{yref} domain", "showarrow": False, "font": {"size": 13}})
+            update_axes(fig, r, 1, 1, y={"showticklabels": False, "range": [0, 1]})
     # the boundary across the whole bottom panel (what add_hline(row=3) draws)
     fig["layout"]["shapes"] = [{"type": "line", "x0": 0, "x1": 1, "xref": "x3 domain", "y0": MARGIN_BOUND,
                                 "y1": MARGIN_BOUND, "yref": "y3", "line": {"color": "rgb(220,40,40)", "dash": "dash"}}]
     _layout_dict(fig, height=720)
+    values = sorted({float(g[x.name]) for _t, group in slices for g in group if g.get(x.name) is not None})
+    ticks = _axis(x, values, sampled=True)
+    ticks.pop("range", None)
+    for r in (1, 2, 3):  # (every panel's x axis of one type: plotly.js ignores `matches` between a log and a linear one)
+        update_axes(fig, r, 1, 1, x=ticks)
     update_axes(fig, 1, 1, 1, y={"type": "log"})
-    update_axes(fig, 3, 1, 1, x={"title": {"text": x.name}, "type": "log" if x.log else "linear"}, y={"type": "log"})
+    update_axes(fig, 3, 1, 1, x={"title": {"text": x.name}}, y={"type": "log"})
     return fig
 
 
@@ -269,7 +348,7 @@ def _best_html(rows: list[dict[str, Any]], axes: list[Axis]) -> str:
         cells = [shown_value(r.get(n)) for n in names] + [_mm(r["max_goal_error_m"]), _mm(r.get("rms_error_m")),
                                                    _num(r.get("settling_time_s"), ".3f"),
                                                    _num(r.get("max_stability_margin"), ".3g")
-                                                   + (" ✕ ≥ 2" if sampled_unstable(r) else ""),
+                                                   + (" ◆ ≥ 2" if sampled_unstable(r) else ""),
                                                    _num(r.get("saturation_time_s"), ".2f")]
         cmd = f"kuka-lab run --session runs/{r['run_id']}/session.json"
         body.append("<tr>" + "".join(f'<td class="num">{html.escape(c)}</td>' for c in cells)
@@ -278,7 +357,7 @@ def _best_html(rows: list[dict[str, Any]], axes: list[Axis]) -> str:
         return "<p>No run reached its goals: every run diverged, was refused, or ended before a goal was due.</p>"
     return (f'<div class="scroll"><table class="wide"><tr>{head}<th>re-run</th></tr>{"".join(body)}</table></div>'
             + _caption("The runs that stayed sampled-control stable (largest margin < 2) first, then those "
-                       "whose margin reached 2 (✕: their torques chatter at the limits, not gains to pick); each "
+                       "whose margin reached 2 (◆: held by the torque limits, which chatter: not gains to pick); each "
                        "group sorted by the largest error at the goals, then the rms tracking error. Each run's "
                        "session.json re-runs it bit for bit (paths relative to the results folder)."))
 
