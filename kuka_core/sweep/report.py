@@ -207,8 +207,10 @@ def _maps(rows: list[dict[str, Any]], x: Axis, y: Axis, slices: list[tuple[str, 
                             "y": [y_all[0], y_all[-1]] if y_all else [], "mode": "markers",
                             "marker": {"opacity": 0}, "hoverinfo": "skip", "showlegend": False}, r, c, cols)
             _note(fig, k, EMPTY[what])
-        update_axes(fig, r, c, cols, x={"title": {"text": x.name}, **_axis(x, x_all, sampled)},
-                    y={"title": {"text": y.name}, **_axis(y, y_all, sampled)})
+        # (the x title under the lowest panel of each column only: the room above a panel is its title's)
+        update_axes(fig, r, c, cols, x={"title": {"text": x.name if k + cols >= len(slices) else ""},
+                                        **_axis(x, x_all, sampled)},
+                    y={"title": {"text": y.name, "standoff": 12}, **_axis(y, y_all, sampled)})
     _layout_dict(fig, height=max(420, 380 * nrows))
     # (the legend below the x axis title, not over it)
     update_layout(fig, hovermode="closest", legend={"orientation": "h", "y": -0.2, "yref": "paper", "yanchor": "top"},
@@ -235,19 +237,19 @@ def _note(fig: dict[str, Any], panel: int, text: str) -> None:
 
 
 def _axis(axis: Axis, values: list[float], sampled: bool) -> dict[str, Any]:
-    """An axis's type and ticks: on a log axis, ticks at the grid's values (≤ 10 of them) or at
-    1, 2, 5 × 10ᵏ, each printed in full (plotly's own log ticks print 0.5, 5 and 50 all as "5");
-    random samples also get one range for every panel."""
-    out: dict[str, Any] = {"type": "log" if axis.log else "linear"}
+    """An axis's type and ticks: a grid's axis is ticked at its values (≤ 10 of them: the cells'
+    centres); a log axis otherwise at 1, 2, 5 × 10ᵏ, each printed in full (plotly's own log
+    ticks print 0.5, 5 and 50 all as "5"); random samples also get one range for every panel."""
+    # (automargin: the title moves out of the way of long tick labels such as 13.37)
+    out: dict[str, Any] = {"type": "log" if axis.log else "linear", "automargin": True}
     positive = [v for v in values if v > 0]
-    if axis.log and positive:
+    if not sampled and 2 <= len(values) <= 10 and (positive == values or not axis.log):
+        out.update(tickmode="array", tickvals=values, ticktext=[f"{v:.4g}" for v in values])
+    elif axis.log and positive:
         lo, hi = positive[0], positive[-1]
-        if not sampled and len(positive) <= 10:
-            ticks = positive
-        else:
-            ticks = [m * 10.0 ** e for e in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
-                     for m in ((1, 2, 5) if hi / lo <= 1e3 else (1,)) if lo <= m * 10.0 ** e <= hi]
-            ticks = ticks if len(ticks) >= 2 else [lo, hi]
+        ticks = [m * 10.0 ** e for e in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
+                 for m in ((1, 2, 5) if hi / lo <= 1e3 else (1,)) if lo <= m * 10.0 ** e <= hi]
+        ticks = ticks if len(ticks) >= 2 else [lo, hi]
         out.update(tickmode="array", tickvals=ticks, ticktext=[f"{v:.4g}" for v in ticks])
     if sampled and values:
         lo, hi = values[0], values[-1]
