@@ -566,3 +566,25 @@ def test_the_best_runs_mark_a_run_held_by_the_torque_limits_as_the_map_does():
              "rms_error_m": 1e-3, "settling_time_s": 0.1, "saturation_time_s": 0.5, "error": None}]
     page = _best_html(rows, study.axes)
     assert "2.4 ◆ ≥ 2" in page and "✕" not in page
+
+
+def test_a_study_of_names_only_draws_a_bar_per_run_with_the_diverged_ones_marked():
+    """Varying only the controller (or robot, or a switch) drew no figure at all: the diverged
+    run showed only in the count."""
+    from kuka_core.sweep.grid import Axis
+    from kuka_core.sweep.report import _bars
+
+    axes = [Axis(name="controller", values=["pd", "rrc"]), Axis(name="rotor_inertia", values=[True, False])]
+    rows = [{"controller": c, "rotor_inertia": ri, "diverged": c == "rrc" and not ri,
+             "max_stability_margin": 2.5 if c == "rrc" and not ri else 0.5, "settling_time_s": 0.2,
+             "max_goal_error_m": None if c == "rrc" and not ri else 2e-3, "error": None}
+            for c in ("pd", "rrc") for ri in (True, False)]
+    fig = _bars(rows, axes)
+    bars = [t for t in fig["data"] if t["type"] == "bar"]
+    assert len(bars) == 3 and bars[0]["x"] == ["pd · on", "pd · off", "rrc · on", "rrc · off"]
+    assert bars[0]["y"] == [2.0, 2.0, 2.0, None]  # (error in mm; the diverged run has none)
+    diverged = next(t for t in fig["data"] if t.get("name") == "diverged (measured)")
+    assert diverged["x"] == ["rrc · off"] and diverged["xaxis"] == "x3"
+    import plotly.graph_objects as go
+
+    go.Figure(fig)  # (plotly's validation)

@@ -6,7 +6,8 @@ the goals (the largest of them, mm) and of the settling time, and the stability 
 largest stability margin a run met, dt·λmax(M⁻¹(D_eff + (dt/2)·K_eff)), with the predicted
 boundary margin = 2 drawn as a contour, and each run's measured outcome on top (✕ diverged,
 ◆ margin ≥ 2 held by the torque limits, ○ stable). Other varied values (a controller, a switch) make one panel each (up to
-`MAX_SLICES`). One numeric axis gives curves instead; random samples give scatter plots.
+`MAX_SLICES`). One numeric axis gives curves instead, names and switches alone (controllers,
+robots, on/off) a bar per run; random samples give scatter plots.
 Then the best runs (smallest error at the goals among those that did not diverge), each with
 the command that re-runs it.
 """
@@ -68,6 +69,12 @@ def sweep_report(table: pa.Table, study: Study) -> str:
         slices = _slices(rows, [a for a in study.axes if a is not x and not study.drawn(a)])
         body.append(_card(f"Error, settling and stability over {x.name}", _fig_html(_curves(rows, x, slices),
                                                                                     "fig-curves")))
+    elif rows and study.axes:  # (only names and switches varied: controllers, robots, rotor inertia on/off)
+        body.append(_card(f"Error, settling and stability per run ({', '.join(a.name for a in study.axes)})",
+                          _fig_html(_bars(rows, study.axes), "fig-bars")
+                          + _caption("One bar per run, in the study's order; ✕: the run diverged (no error or "
+                                     "settling bar: it stopped first), ◆: margin ≥ 2 but held by the torque "
+                                     "limits.")))
     body.append(_card("Best runs", _best_html(rows, study.axes)))
     return _page("kuka-lab sweep", "sweep", study.describe_recorded(len(rows)), "".join(body), "")
 
@@ -236,6 +243,15 @@ def _note(fig: dict[str, Any], panel: int, text: str) -> None:
     title["text"] = f"{title['text']}<br><span style=\"font-size:12px\">{html.escape(text)}</span>"
 
 
+def _empty_row(fig: dict[str, Any], row: int, text: str) -> None:
+    """Row `row` of a one-column figure has nothing drawn: the sentence in its middle, and no
+    ticks for values it has not (plotly's default range is −1…4)."""
+    xref, yref = axis_names(1, row, 1)
+    fig["layout"]["annotations"].append({"text": text, "x": 0.5, "y": 0.5, "xref": f"{xref} domain",
+                                         "yref": f"{yref} domain", "showarrow": False, "font": {"size": 13}})
+    update_axes(fig, row, 1, 1, y={"showticklabels": False, "range": [0, 1]})
+
+
 def _axis(axis: Axis, values: list[float], sampled: bool) -> dict[str, Any]:
     """An axis's type and ticks: a grid's axis is ticked at its values (≤ 10 of them: the cells'
     centres); a log axis otherwise at 1, 2, 5 × 10ᵏ, each printed in full (plotly's own log
@@ -292,12 +308,7 @@ def _curves(rows: list[dict[str, Any]], x: Axis, slices: list[tuple[str, list[di
                 legend.add(name)
     for r, what in enumerate(("error", "settling", "margin"), start=1):
         if all(_value(g, what) is None for _t, group in slices for g in group):
-            # (nothing is drawn in it: the sentence in its middle, and no ticks for values it has not)
-            xref, yref = axis_names(1, r, 1)
-            fig["layout"]["annotations"].append(
-                {"text": EMPTY[what].replace(" here", ""), "x": 0.5, "y": 0.5, "xref": f"{xref} domain",
-                 "yref": f"{yref} domain", "showarrow": False, "font": {"size": 13}})
-            update_axes(fig, r, 1, 1, y={"showticklabels": False, "range": [0, 1]})
+            _empty_row(fig, r, EMPTY[what].replace(" here", ""))
     # the boundary across the whole bottom panel (what add_hline(row=3) draws)
     fig["layout"]["shapes"] = [{"type": "line", "x0": 0, "x1": 1, "xref": "x3 domain", "y0": MARGIN_BOUND,
                                 "y1": MARGIN_BOUND, "yref": "y3", "line": {"color": "rgb(220,40,40)", "dash": "dash"}}]
@@ -310,6 +321,42 @@ def _curves(rows: list[dict[str, Any]], x: Axis, slices: list[tuple[str, list[di
     update_axes(fig, 1, 1, 1, y={"type": "log"})
     update_axes(fig, 3, 1, 1, x={"title": {"text": x.name}}, y={"type": "log"})
     return fig
+
+
+def _bars(rows: list[dict[str, Any]], axes: list[Axis]) -> dict[str, Any]:
+    """No numeric axis: error, settling and margin as one bar per run (labelled by its varied
+    values), the measured outcome marked over the margin's bar (a figure dict, `plot_grid`)."""
+    rows = rows[:MAX_BARS]
+    fig = subplot_grid(3, 1, ["error at the goals [mm]", "settling time [s]", "largest stability margin (boundary: 2)"],
+                       vertical_spacing=0.08, shared_xaxes=True)
+    labels = [" · ".join(shown_value(r.get(a.name)) for a in axes) for r in rows]
+    units = {"error": "mm", "settling": "s", "margin": "margin"}
+    for r, what in enumerate(("error", "settling", "margin"), start=1):
+        add_trace(fig, {"type": "bar", "x": labels, "y": [_value(g, what) for g in rows], "showlegend": False,
+                        "marker": {"color": "rgb(255,108,10)"},
+                        "hovertemplate": f"%{{x}}<br>{units[what]} %{{y:.4g}}<extra></extra>"}, r, 1, 1)
+    for runs, symbol, name, color in (([k for k, g in enumerate(rows) if g.get("diverged")], "x", "diverged (measured)",
+                                       "rgb(220,40,40)"),
+                                      ([k for k, g in enumerate(rows) if g.get("diverged") is False
+                                        and sampled_unstable(g)], "diamond", HELD, "rgb(255,108,10)")):
+        if runs:
+            add_trace(fig, {"type": "scatter", "x": [labels[k] for k in runs],
+                            "y": [_value(rows[k], "margin") for k in runs], "mode": "markers", "name": name,
+                            "marker": {"symbol": symbol, "size": 11, "color": color,
+                                       "line": {"width": 1.5, "color": "#333333" if symbol == "diamond" else color}},
+                            "hoverinfo": "skip"}, 3, 1, 1)
+    fig["layout"]["shapes"] = [{"type": "line", "x0": 0, "x1": 1, "xref": "x3 domain", "y0": MARGIN_BOUND,
+                                "y1": MARGIN_BOUND, "yref": "y3", "line": {"color": "rgb(220,40,40)", "dash": "dash"}}]
+    _layout_dict(fig, height=720)
+    for r, what in enumerate(("error", "settling", "margin"), start=1):
+        # (categories: the labels as given, in the study's order; bars on a linear axis from 0)
+        update_axes(fig, r, 1, 1, x={"type": "category"}, y={"rangemode": "tozero"})
+        if all(_value(g, what) is None for g in rows):
+            _empty_row(fig, r, EMPTY[what].replace(" here", ""))
+    return fig
+
+
+MAX_BARS = 60  # runs drawn as bars (the table has them all)
 
 
 def _caption(text: str) -> str:
